@@ -1,0 +1,1 @@
+//! COLMAP database (both schema generations) and camera models.

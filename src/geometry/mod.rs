@@ -1,0 +1,1 @@
+//! Two-view geometry estimators, mirroring COLMAP's (essential, fundamental, homography, LO-RANSAC).

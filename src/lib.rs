@@ -1,0 +1,13 @@
+//! rdd-colmap: RDD features (CVPR 2025) for COLMAP.
+//!
+//! - [`model`]: the RDD network (descriptor branch, keypoint branch, DKD) in candle.
+//! - [`colmap`]: COLMAP's database and camera models.
+//! - [`geometry`]: COLMAP's two-view geometry estimators.
+//! - [`matching`]: dual-softmax mutual nearest neighbour matching.
+//! - [`pairs`]: image pair selection, as hloc's `pairs_from_*`.
+pub mod colmap;
+pub mod error;
+pub mod geometry;
+pub mod matching;
+pub mod model;
+pub mod pairs;

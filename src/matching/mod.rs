@@ -1,0 +1,1 @@
+//! Dual-softmax mutual nearest neighbour matching of RDD descriptors.

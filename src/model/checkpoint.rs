@@ -1,0 +1,1 @@
+//! Loading RDD weights: PyTorch `.pth` zip files and `.safetensors`.

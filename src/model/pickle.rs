@@ -1,0 +1,1 @@
+//! A safe reader for the pickle streams inside PyTorch `.pth` files.

@@ -1,0 +1,1 @@
+//! Image pair selection, mirroring hloc's pairs_from_* modules.
