@@ -9,6 +9,8 @@ pub enum Error {
     Config(String),
     #[error("tensor `{name}`: {reason}")]
     Tensor { name: String, reason: String },
+    #[error("{path}: cannot read image: {reason}")]
+    Image { path: PathBuf, reason: String },
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
     #[error(transparent)]

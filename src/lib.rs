@@ -8,6 +8,7 @@
 pub mod colmap;
 pub mod error;
 pub mod geometry;
+pub mod images;
 pub mod matching;
 pub mod model;
 pub mod pairs;

@@ -1,4 +1,31 @@
-//! The RDD network: descriptor branch (backbone, deformable encoder, descriptor
-//! map, matchability) and keypoint branch (score map, DKD), in candle.
+//! The RDD network (the paper's Fig. 2) in candle.
+//!
+//! - descriptor branch: [`backbone`] -> input projections -> [`encoder`]
+//!   (multi-scale [`deformable_attention`]) -> descriptor map + matchability
+//!   ([`descriptor_branch`]);
+//! - [`keypoint_branch`]: the score map;
+//! - [`dkd`]: sub-pixel keypoints by soft detection; [`extract`]: features.
+//!
+//! Loading: [`checkpoint`] (`.pth`, `.safetensors`), [`config`] (yacs YAML,
+//! embedded, defaults), [`architecture`] (sizes from the tensors' shapes),
+//! [`weights`] (strict tensor serving).
+pub mod architecture;
+pub mod backbone;
 pub mod checkpoint;
+pub mod config;
+pub mod deformable_attention;
+pub mod descriptor_branch;
+pub mod dkd;
+pub mod encoder;
+pub mod extract;
+pub mod keypoint_branch;
+pub mod kernels;
+pub mod layers;
+mod load;
 pub mod pickle;
+pub mod position_encoding;
+pub mod rdd;
+pub mod weights;
+
+pub use extract::{ExtractOptions, Features, PointFeatures};
+pub use rdd::{Rdd, RddMaps};

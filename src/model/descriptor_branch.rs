@@ -1,0 +1,159 @@
+//! The descriptor branch (the paper's Fig. 2, top): backbone -> input
+//! projections (+ an extra stride-2 level) -> deformable encoder -> the
+//! levels upsampled and summed into the 1/4-resolution descriptor map, and
+//! the matchability head on it.
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use super::architecture::Architecture;
+use super::backbone::Backbone;
+use super::encoder::DeformableEncoder;
+use super::layers::{BatchNorm2d, Conv2d, GroupNorm};
+use super::position_encoding::sine_position_encoding;
+
+/// Dense outputs of the descriptor branch for one image.
+pub struct DescriptorOutput {
+    /// The four backbone maps (strides 4, 8, 16, 32).
+    pub backbone: Vec<Tensor>,
+    /// Position encodings of the levels (before the level embedding).
+    pub positions: Vec<Tensor>,
+    /// `[1, d, H/4, W/4]`, before L2 normalisation.
+    pub descriptor_map: Tensor,
+    /// `[1, 1, H/4, W/4]`, in (0, 1).
+    pub matchability: Tensor,
+}
+
+/// Conv + GroupNorm(32) bringing one level to `d_model` channels.
+struct InputProjection {
+    conv: Conv2d,
+    norm: GroupNorm,
+}
+
+impl InputProjection {
+    fn new(vb: VarBuilder, c_in: usize, d: usize, k: usize, stride: usize) -> Result<Self> {
+        Ok(Self { conv: Conv2d::new(vb.pp("0"), c_in, d, k, stride, k / 2, true)?, norm: GroupNorm::new(vb.pp("1"), 32, d)? })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.norm.forward(&self.conv.forward(x)?)
+    }
+}
+
+/// Conv1x1 (no bias) -> BatchNorm (affine=False) -> ReLU.
+struct BasicLayer {
+    conv: Conv2d,
+    bn: BatchNorm2d,
+}
+
+impl BasicLayer {
+    fn new(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
+        Ok(Self { conv: Conv2d::new(vb.pp("layer.0"), c_in, c_out, 1, 1, 0, false)?, bn: BatchNorm2d::new(vb.pp("layer.1"), c_out, 1e-5, false)? })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.bn.forward(&self.conv.forward(x)?)?.relu()
+    }
+}
+
+/// Matchability: two BasicLayers (d -> max(d/2, 64) -> max(d/4, 32)), conv1x1, sigmoid.
+struct MatchabilityHead {
+    hidden: BasicLayer,
+    low: BasicLayer,
+    out: Conv2d,
+}
+
+impl MatchabilityHead {
+    fn new(vb: VarBuilder, d: usize) -> Result<Self> {
+        let hidden = (d / 2).max(64);
+        let low = (hidden / 2).max(32);
+        Ok(Self {
+            hidden: BasicLayer::new(vb.pp("0"), d, hidden)?,
+            low: BasicLayer::new(vb.pp("1"), hidden, low)?,
+            out: Conv2d::new(vb.pp("2"), low, 1, 1, 1, 0, true)?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        candle_nn::ops::sigmoid(&self.out.forward(&self.low.forward(&self.hidden.forward(x)?)?)?)
+    }
+}
+
+pub struct DescriptorBranch {
+    backbone: Backbone,
+    backbone_levels: usize,
+    projections: Vec<InputProjection>,
+    encoder: Option<DeformableEncoder>,
+    matchability: MatchabilityHead,
+    d_model: usize,
+}
+
+impl DescriptorBranch {
+    /// `vb` is the model's root.
+    pub fn new(vb: &VarBuilder, arch: &Architecture) -> Result<Self> {
+        let d = arch.d_model;
+        let channels = arch.backbone.channels();
+        let used = &channels[4 - arch.backbone_levels..];
+        let proj_vb = vb.pp("descriptor.input_proj");
+        let mut projections = Vec::with_capacity(arch.num_levels);
+        for (l, &c) in used.iter().enumerate() {
+            projections.push(InputProjection::new(proj_vb.pp(l), c, d, 1, 1)?);
+        }
+        for l in used.len()..arch.num_levels {
+            // The first extra level reads the last backbone map, later ones the previous level.
+            let c_in = if l == used.len() { channels[3] } else { d };
+            projections.push(InputProjection::new(proj_vb.pp(l), c_in, d, 3, 2)?);
+        }
+        let encoder = match &arch.encoder {
+            Some(e) => Some(DeformableEncoder::new(vb.pp("descriptor.transformer"), e, d, arch.num_levels)?),
+            None => None,
+        };
+        Ok(Self {
+            backbone: Backbone::new(vb, &arch.backbone)?,
+            backbone_levels: arch.backbone_levels,
+            projections,
+            encoder,
+            matchability: MatchabilityHead::new(vb.pp("descriptor.matchibility_head"), d)?,
+            d_model: d,
+        })
+    }
+
+    pub fn forward(&self, image: &Tensor) -> Result<DescriptorOutput> {
+        let backbone = self.backbone.forward(image)?;
+        let levels = self.project(&backbone[4 - self.backbone_levels..])?;
+        let positions = match &self.encoder {
+            Some(_) => levels.iter().map(|s| sine_position_encoding(self.d_model, s.dim(2)?, s.dim(3)?, s.device())).collect::<Result<Vec<_>>>()?,
+            None => Vec::new(),
+        };
+        let encoded = match &self.encoder {
+            Some(encoder) => encoder.forward(&levels, &positions)?,
+            None => levels,
+        };
+        let descriptor_map = upsample_and_sum(&encoded)?;
+        let matchability = self.matchability.forward(&descriptor_map)?;
+        Ok(DescriptorOutput { backbone, positions, descriptor_map, matchability })
+    }
+
+    fn project(&self, maps: &[Tensor]) -> Result<Vec<Tensor>> {
+        let last_map = maps.last().expect("at least one backbone level");
+        let mut levels: Vec<Tensor> = Vec::with_capacity(self.projections.len());
+        for (l, proj) in self.projections.iter().enumerate() {
+            let input = match (maps.get(l), levels.last()) {
+                (Some(map), _) => map,
+                (None, Some(prev)) if l > maps.len() => prev,
+                _ => last_map,
+            };
+            levels.push(proj.forward(input)?);
+        }
+        Ok(levels)
+    }
+}
+
+/// Every level upsampled bilinearly (align_corners=False) to level 0's size, summed.
+fn upsample_and_sum(levels: &[Tensor]) -> Result<Tensor> {
+    let (h, w) = (levels[0].dim(2)?, levels[0].dim(3)?);
+    let mut sum = levels[0].clone();
+    for level in &levels[1..] {
+        sum = (sum + level.upsample_bilinear2d(h, w, false)?)?;
+    }
+    Ok(sum)
+}

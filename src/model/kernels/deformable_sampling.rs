@@ -1,0 +1,203 @@
+//! The core of multi-scale deformable attention (Deformable DETR's
+//! `ms_deform_attn_core`): every query reads `points` bilinear samples per
+//! head and level around its reference point, and sums them with its
+//! softmax attention weights.
+//!
+//! Conventions of the reference: a query of level `lq` at cell `(i, j)` has
+//! the normalised reference point `((j + 0.5) / W_lq, (i + 0.5) / H_lq)` on
+//! every level; the sampling location on level `l` is that point plus
+//! `offset / (W_l, H_l)`; it is read with `grid_sample(2 loc - 1,
+//! align_corners=False, padding_mode='zeros')`, i.e. at pixel
+//! `loc * (W_l, H_l) - 0.5` with zero outside the map.
+use candle_core::{DType, Device, Result, Tensor, D};
+use rayon::prelude::*;
+
+use super::cpu_f32;
+
+/// Sizes of one attention call.
+#[derive(Debug, Clone)]
+pub struct DeformableLayout {
+    /// `(H_l, W_l)` of each level, in token order.
+    pub shapes: Vec<(usize, usize)>,
+    pub heads: usize,
+    pub points: usize,
+}
+
+impl DeformableLayout {
+    pub fn levels(&self) -> usize {
+        self.shapes.len()
+    }
+
+    pub fn tokens(&self) -> usize {
+        self.shapes.iter().map(|(h, w)| h * w).sum()
+    }
+
+    fn level_starts(&self) -> Vec<usize> {
+        self.shapes.iter().scan(0, |acc, (h, w)| { let s = *acc; *acc += h * w; Some(s) }).collect()
+    }
+
+    /// Normalised reference point `(x, y)` of every token.
+    pub fn reference_points(&self) -> Vec<[f32; 2]> {
+        self.shapes
+            .iter()
+            .flat_map(|&(h, w)| {
+                (0..h * w).map(move |t| [((t % w) as f32 + 0.5) / w as f32, ((t / w) as f32 + 0.5) / h as f32])
+            })
+            .collect()
+    }
+}
+
+/// `value`: `[tokens, d]` (heads x head_dim), `offsets`: `[tokens, heads *
+/// levels * points * 2]`, `logits`: `[tokens, heads * levels * points]`
+/// (before the softmax). Returns `[tokens, d]`.
+pub fn deformable_sampling(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    match value.device() {
+        Device::Cpu => deformable_sampling_cpu(value, offsets, logits, layout),
+        _ => deformable_sampling_ops(value, offsets, logits, layout),
+    }
+}
+
+fn deformable_sampling_cpu(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    let (tokens, d) = value.dims2()?;
+    let value = cpu_f32(value)?;
+    let offsets = cpu_f32(offsets)?;
+    let logits = cpu_f32(logits)?;
+    let refs = layout.reference_points();
+    let starts = layout.level_starts();
+    let lp = layout.levels() * layout.points;
+    let mut out = vec![0f32; tokens * d];
+    out.par_chunks_mut(d).enumerate().for_each(|(q, dst)| {
+        let sampler = QuerySampler { layout, starts: &starts, value: &value, d };
+        for h in 0..layout.heads {
+            let row = (q * layout.heads + h) * lp;
+            let weights = softmax(&logits[row..row + lp]);
+            sampler.head(h, refs[q], &offsets[row * 2..(row + lp) * 2], &weights, &mut dst[h * d / layout.heads..(h + 1) * d / layout.heads]);
+        }
+    });
+    Tensor::from_vec(out, (tokens, d), &Device::Cpu)
+}
+
+fn softmax(logits: &[f32]) -> Vec<f32> {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let exps: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
+    let sum: f32 = exps.iter().sum();
+    exps.into_iter().map(|e| e / sum).collect()
+}
+
+/// Reads the samples of one query.
+struct QuerySampler<'a> {
+    layout: &'a DeformableLayout,
+    starts: &'a [usize],
+    value: &'a [f32],
+    d: usize,
+}
+
+impl QuerySampler<'_> {
+    /// Accumulate head `h`'s weighted samples into `dst` (head_dim values).
+    fn head(&self, h: usize, reference: [f32; 2], offsets: &[f32], weights: &[f32], dst: &mut [f32]) {
+        let head_dim = dst.len();
+        let points = self.layout.points;
+        for (l, &(lh, lw)) in self.layout.shapes.iter().enumerate() {
+            for p in 0..points {
+                let k = l * points + p;
+                let loc_x = reference[0] + offsets[2 * k] / lw as f32;
+                let loc_y = reference[1] + offsets[2 * k + 1] / lh as f32;
+                let (x, y) = (loc_x * lw as f32 - 0.5, loc_y * lh as f32 - 0.5);
+                let (x0, y0) = (x.floor(), y.floor());
+                let (tx, ty) = (x - x0, y - y0);
+                let corners = [(0, 0, (1.0 - tx) * (1.0 - ty)), (1, 0, tx * (1.0 - ty)), (0, 1, (1.0 - tx) * ty), (1, 1, tx * ty)];
+                for (dx, dy, cw) in corners {
+                    let (cx, cy) = (x0 as i64 + dx, y0 as i64 + dy);
+                    if cx < 0 || cy < 0 || cx >= lw as i64 || cy >= lh as i64 {
+                        continue;
+                    }
+                    let token = self.starts[l] + cy as usize * lw + cx as usize;
+                    let at = token * self.d + h * head_dim;
+                    let w = weights[k] * cw;
+                    dst.iter_mut().zip(&self.value[at..at + head_dim]).for_each(|(o, v)| *o += w * v);
+                }
+            }
+        }
+    }
+}
+
+/// The same function from candle ops, in chunks of queries so that the
+/// gathered samples stay bounded (any device, differentiable).
+pub fn deformable_sampling_ops(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    let (tokens, d) = value.dims2()?;
+    let (heads, points, levels) = (layout.heads, layout.points, layout.levels());
+    let dev = value.device();
+    let refs: Vec<f32> = layout.reference_points().into_iter().flatten().collect();
+    let refs = Tensor::from_vec(refs, (tokens, 1, 1, 1, 2), dev)?;
+    let offsets = offsets.reshape((tokens, heads, levels, points, 2))?;
+    let weights = candle_nn::ops::softmax_last_dim(&logits.reshape((tokens, heads, levels * points))?)?
+        .reshape((tokens, heads, levels, points))?;
+    let chunk = 4096;
+    let mut outs = Vec::new();
+    for q0 in (0..tokens).step_by(chunk) {
+        let n = chunk.min(tokens - q0);
+        let mut acc = Tensor::zeros((n, heads, d / heads), DType::F32, dev)?;
+        for (l, &(lh, lw)) in layout.shapes.iter().enumerate() {
+            let off = offsets.narrow(0, q0, n)?.narrow(2, l, 1)?.squeeze(2)?; // n, heads, points, 2
+            let size = Tensor::new(&[lw as f32, lh as f32], dev)?;
+            let loc = refs.narrow(0, q0, n)?.squeeze(2)?.broadcast_add(&off.broadcast_div(&size)?)?;
+            let px = (loc.broadcast_mul(&size)? - 0.5)?;
+            let w = weights.narrow(0, q0, n)?.narrow(2, l, 1)?.squeeze(2)?; // n, heads, points
+            let start = layout.level_starts()[l];
+            let level_value = value.narrow(0, start, lh * lw)?.reshape((lh * lw, heads, d / heads))?.transpose(0, 1)?.contiguous()?;
+            acc = (acc + bilinear_gather(&level_value, &px, &w, (lh, lw))?)?;
+        }
+        outs.push(acc.reshape((n, d))?);
+    }
+    Tensor::cat(&outs, 0)
+}
+
+/// Bilinear, zero-padded samples of `level_value` (`[heads, H*W, hd]`) at
+/// pixels `px` (`[n, heads, points, 2]`), summed over points with weights
+/// `w` (`[n, heads, points]`). Returns `[n, heads, hd]`.
+fn bilinear_gather(level_value: &Tensor, px: &Tensor, w: &Tensor, (lh, lw): (usize, usize)) -> Result<Tensor> {
+    let (heads, hw, hd) = level_value.dims3()?;
+    let (n, _, points, _) = px.dims4()?;
+    let dev = px.device();
+    let x = px.narrow(3, 0, 1)?.squeeze(3)?;
+    let y = px.narrow(3, 1, 1)?.squeeze(3)?;
+    let (x0, y0) = (x.floor()?, y.floor()?);
+    let (tx, ty) = ((&x - &x0)?, (&y - &y0)?);
+    let head_base = Tensor::arange(0u32, heads as u32, dev)?.to_dtype(DType::F32)?.affine(hw as f64, 0.0)?.reshape((1, heads, 1))?;
+    let flat = level_value.reshape((heads * hw, hd))?;
+    let mut acc = Tensor::zeros((n, heads, hd), DType::F32, dev)?;
+    for (dx, dy) in [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+        let cx = (&x0 + dx)?;
+        let cy = (&y0 + dy)?;
+        let wx = if dx == 0.0 { (1.0 - &tx)? } else { tx.clone() };
+        let wy = if dy == 0.0 { (1.0 - &ty)? } else { ty.clone() };
+        let inside = cx.ge(0.0)?.mul(&cx.lt(lw as f64)?)?.mul(&cy.ge(0.0)?)?.mul(&cy.lt(lh as f64)?)?.to_dtype(DType::F32)?;
+        let cw = (wx * wy)?.mul(&inside)?.mul(w)?;
+        let idx = (cy.clamp(0.0, (lh - 1) as f64)? * lw as f64)?.add(&cx.clamp(0.0, (lw - 1) as f64)?)?.broadcast_add(&head_base)?;
+        let idx = idx.to_dtype(DType::U32)?.flatten_all()?;
+        let samples = flat.index_select(&idx, 0)?.reshape((n, heads, points, hd))?;
+        acc = (acc + samples.broadcast_mul(&cw.unsqueeze(D::Minus1)?)?.sum(2)?)?;
+    }
+    Ok(acc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_kernel_matches_tensor_ops() -> Result<()> {
+        let dev = Device::Cpu;
+        let layout = DeformableLayout { shapes: vec![(6, 5), (3, 3), (2, 1)], heads: 2, points: 3 };
+        let (t, d) = (layout.tokens(), 8);
+        let value = Tensor::randn(0f32, 1.0, (t, d), &dev)?;
+        // Offsets of a few cells, so that some samples fall outside.
+        let offsets = Tensor::randn(0f32, 2.0, (t, 2 * 3 * 3 * 2), &dev)?;
+        let logits = Tensor::randn(0f32, 1.0, (t, 2 * 3 * 3), &dev)?;
+        let fast = deformable_sampling_cpu(&value, &offsets, &logits, &layout)?;
+        let slow = deformable_sampling_ops(&value, &offsets, &logits, &layout)?;
+        let diff = (fast - slow)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        assert!(diff < 1e-5, "max difference {diff}");
+        Ok(())
+    }
+}

@@ -1,0 +1,139 @@
+//! The keypoint branch: a full-resolution score map in (0, 1).
+//!
+//! `legacy` is the paper's separate small CNN on the image (ALIKE-style
+//! blocks at 1, 1/2, 1/8 and 1/32 resolution, fused at full resolution);
+//! `shared_descriptor` upsamples the descriptor map instead.
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use super::architecture::KeypointArch;
+use super::layers::{normalize_rgb, BatchNorm2d, Conv2d};
+
+const MEAN: [f32; 3] = [0.430, 0.411, 0.296];
+const STD: [f32; 3] = [0.213, 0.156, 0.143];
+const BN_EPS: f64 = 1e-5;
+
+/// conv3x3 (no bias) + BatchNorm.
+struct ConvBn {
+    conv: Conv2d,
+    bn: BatchNorm2d,
+}
+
+impl ConvBn {
+    fn new(vb: &VarBuilder, conv: &str, bn: &str, c_in: usize, c_out: usize) -> Result<Self> {
+        Ok(Self { conv: Conv2d::new(vb.pp(conv), c_in, c_out, 3, 1, 1, false)?, bn: BatchNorm2d::new(vb.pp(bn), c_out, BN_EPS, true)? })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.bn.forward(&self.conv.forward(x)?)
+    }
+}
+
+/// Two conv-BN-ReLU; with `skip` (a 1x1 conv with bias) a residual block.
+struct Block {
+    first: ConvBn,
+    second: ConvBn,
+    skip: Option<Conv2d>,
+}
+
+impl Block {
+    fn new(vb: VarBuilder, c_in: usize, c_out: usize, residual: bool) -> Result<Self> {
+        let skip = if residual { Some(Conv2d::new(vb.pp("downsample"), c_in, c_out, 1, 1, 0, true)?) } else { None };
+        Ok(Self { first: ConvBn::new(&vb, "conv1", "bn1", c_in, c_out)?, second: ConvBn::new(&vb, "conv2", "bn2", c_out, c_out)?, skip })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = self.first.forward(x)?.relu()?;
+        let y = self.second.forward(&y)?;
+        match &self.skip {
+            Some(skip) => (y + skip.forward(x)?)?.relu(),
+            None => y.relu(),
+        }
+    }
+}
+
+pub struct LegacyKeypointBranch {
+    blocks: [Block; 4],
+    reducers: [Conv2d; 4],
+    head: Conv2d,
+}
+
+impl LegacyKeypointBranch {
+    pub fn new(vb: VarBuilder, dims: &[usize; 4]) -> Result<Self> {
+        let hidden = dims[3];
+        let quarter = hidden / 4;
+        let block = |i: usize, c_in: usize| Block::new(vb.pp(format!("block{}", i + 1)), c_in, dims[i], i > 0);
+        let reducer = |i: usize| Conv2d::new(vb.pp(format!("conv{}", i + 1)), dims[i], quarter, 1, 1, 0, false);
+        Ok(Self {
+            blocks: [block(0, 3)?, block(1, dims[0])?, block(2, dims[1])?, block(3, dims[2])?],
+            reducers: [reducer(0)?, reducer(1)?, reducer(2)?, reducer(3)?],
+            head: Conv2d::new(vb.pp("convhead2.0"), 4 * quarter, 1, 1, 1, 0, false)?,
+        })
+    }
+
+    pub fn forward(&self, image: &Tensor) -> Result<Tensor> {
+        let x = normalize_rgb(image, MEAN, STD)?;
+        let (h, w) = (x.dim(2)?, x.dim(3)?);
+        let x1 = self.blocks[0].forward(&x)?;
+        let x2 = self.blocks[1].forward(&x1.max_pool2d(2)?)?;
+        let x3 = self.blocks[2].forward(&x2.max_pool2d(4)?)?;
+        let x4 = self.blocks[3].forward(&x3.max_pool2d(4)?)?;
+        let fused = [x1, x2, x3, x4]
+            .iter()
+            .zip(&self.reducers)
+            .map(|(x, r)| {
+                let y = r.forward(x)?.relu()?;
+                if y.dim(2)? == h { Ok(y) } else { y.upsample_bilinear2d(h, w, true) }
+            })
+            .collect::<Result<Vec<_>>>()?;
+        candle_nn::ops::sigmoid(&self.head.forward(&Tensor::cat(&fused, 1)?)?)
+    }
+}
+
+pub struct SharedDescriptorKeypointBranch {
+    blocks: Vec<(Conv2d, BatchNorm2d)>,
+    head: Conv2d,
+}
+
+impl SharedDescriptorKeypointBranch {
+    pub fn new(vb: VarBuilder, input_dim: usize, upsample_dims: &[usize]) -> Result<Self> {
+        let mut c_in = input_dim;
+        let mut blocks = Vec::with_capacity(upsample_dims.len());
+        for (i, &c) in upsample_dims.iter().enumerate() {
+            let b = vb.pp(format!("blocks.{i}"));
+            blocks.push((Conv2d::new(b.pp("0"), c_in, c, 3, 1, 1, false)?, BatchNorm2d::new(b.pp("1"), c, BN_EPS, true)?));
+            c_in = c;
+        }
+        Ok(Self { blocks, head: Conv2d::new(vb.pp("score_head"), c_in, 1, 1, 1, 0, true)? })
+    }
+
+    /// From the descriptor map to an `(h, w)` score map.
+    pub fn forward(&self, descriptor_map: &Tensor, (h, w): (usize, usize)) -> Result<Tensor> {
+        let mut x = descriptor_map.clone();
+        for (conv, bn) in &self.blocks {
+            x = bn.forward(&conv.forward(&x)?)?.relu()?;
+            x = x.upsample_bilinear2d(x.dim(2)? * 2, x.dim(3)? * 2, false)?;
+        }
+        let x = self.head.forward(&x)?;
+        let x = if (x.dim(2)?, x.dim(3)?) == (h, w) { x } else { x.upsample_bilinear2d(h, w, false)? };
+        candle_nn::ops::sigmoid(&x)
+    }
+}
+
+/// Either keypoint branch.
+pub enum KeypointBranch {
+    Legacy(LegacyKeypointBranch),
+    SharedDescriptor(SharedDescriptorKeypointBranch),
+}
+
+impl KeypointBranch {
+    /// `vb` at `detector`.
+    pub fn new(vb: VarBuilder, arch: &KeypointArch) -> Result<Self> {
+        Ok(match arch {
+            KeypointArch::Legacy { block_dims } => KeypointBranch::Legacy(LegacyKeypointBranch::new(vb, block_dims)?),
+            KeypointArch::SharedDescriptor { input_dim, upsample_dims } => {
+                KeypointBranch::SharedDescriptor(SharedDescriptorKeypointBranch::new(vb, *input_dim, upsample_dims)?)
+            }
+        })
+    }
+}

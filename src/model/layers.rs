@@ -1,0 +1,170 @@
+//! Small layers the reference takes from PyTorch, in its eval-mode form.
+use candle_core::{DType, Module, Result, Tensor, D};
+use candle_nn::{Conv2dConfig, VarBuilder};
+
+/// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
+#[derive(Debug, Clone)]
+pub struct Conv2d {
+    pub weight: Tensor,
+    pub bias: Option<Tensor>,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl Conv2d {
+    pub fn new(vb: VarBuilder, c_in: usize, c_out: usize, k: usize, stride: usize, padding: usize, bias: bool) -> Result<Self> {
+        let weight = vb.get((c_out, c_in, k, k), "weight")?;
+        let bias = if bias { Some(vb.get(c_out, "bias")?) } else { None };
+        Ok(Self { weight, bias, stride, padding })
+    }
+
+    pub fn out_channels(&self) -> usize {
+        self.weight.dim(0).unwrap_or(0)
+    }
+}
+
+impl Module for Conv2d {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (_, _, kh, kw) = self.weight.dims4()?;
+        let y = if kh == 1 && kw == 1 && self.stride == 1 && self.padding == 0 {
+            conv1x1(x, &self.weight)?
+        } else {
+            let cfg = Conv2dConfig { padding: self.padding, stride: self.stride, dilation: 1, groups: 1, cudnn_fwd_algo: None };
+            x.conv2d(&self.weight, cfg.padding, cfg.stride, cfg.dilation, cfg.groups)?
+        };
+        match &self.bias {
+            Some(b) => y.broadcast_add(&b.reshape((1, (), 1, 1))?),
+            None => Ok(y),
+        }
+    }
+}
+
+/// A 1x1 convolution as one matrix product over the pixels.
+fn conv1x1(x: &Tensor, weight: &Tensor) -> Result<Tensor> {
+    let (n, c, h, w) = x.dims4()?;
+    let c_out = weight.dim(0)?;
+    let w2 = weight.reshape((c_out, c))?;
+    let x2 = x.reshape((n, c, h * w))?;
+    w2.broadcast_left(n)?.matmul(&x2)?.reshape((n, c_out, h, w))
+}
+
+/// BatchNorm in eval mode (running statistics), optionally affine; also
+/// torchvision's FrozenBatchNorm2d. Folded into one scale and shift.
+#[derive(Debug, Clone)]
+pub struct BatchNorm2d {
+    scale: Tensor,
+    shift: Tensor,
+}
+
+impl BatchNorm2d {
+    pub fn new(vb: VarBuilder, c: usize, eps: f64, affine: bool) -> Result<Self> {
+        let mean = vb.get(c, "running_mean")?;
+        let var = vb.get(c, "running_var")?;
+        let inv_std = (var + eps)?.sqrt()?.recip()?;
+        let (scale, shift) = if affine {
+            let w = vb.get(c, "weight")?;
+            let b = vb.get(c, "bias")?;
+            let scale = (w * &inv_std)?;
+            let shift = (b - (&mean * &scale)?)?;
+            (scale, shift)
+        } else {
+            let shift = (&mean * &inv_std)?.neg()?;
+            (inv_std, shift)
+        };
+        Ok(Self { scale: scale.reshape((1, c, 1, 1))?, shift: shift.reshape((1, c, 1, 1))? })
+    }
+}
+
+impl Module for BatchNorm2d {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.broadcast_mul(&self.scale)?.broadcast_add(&self.shift)
+    }
+}
+
+/// `nn.GroupNorm(groups, c)` with eps 1e-5, on NCHW.
+#[derive(Debug, Clone)]
+pub struct GroupNorm {
+    groups: usize,
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl GroupNorm {
+    pub fn new(vb: VarBuilder, groups: usize, c: usize) -> Result<Self> {
+        Ok(Self { groups, weight: vb.get(c, "weight")?, bias: vb.get(c, "bias")? })
+    }
+}
+
+impl Module for GroupNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (n, c, h, w) = x.dims4()?;
+        let g = x.reshape((n, self.groups, (c / self.groups) * h * w))?;
+        let mean = g.mean_keepdim(D::Minus1)?;
+        let centred = g.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        let normed = centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?.reshape((n, c, h, w))?;
+        normed
+            .broadcast_mul(&self.weight.reshape((1, c, 1, 1))?)?
+            .broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
+    }
+}
+
+/// LayerNorm over the last dimension.
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f32,
+}
+
+impl LayerNorm {
+    pub fn new(vb: VarBuilder, c: usize, eps: f32) -> Result<Self> {
+        Ok(Self { weight: vb.get(c, "weight")?, bias: vb.get(c, "bias")?, eps })
+    }
+
+    /// ConvNeXt's `channels_first` LayerNorm: normalise over C of NCHW.
+    pub fn forward_channels_first(&self, x: &Tensor) -> Result<Tensor> {
+        let y = self.forward(&x.permute((0, 2, 3, 1))?)?;
+        y.permute((0, 3, 1, 2))?.contiguous()
+    }
+}
+
+impl Module for LayerNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, self.eps)
+    }
+}
+
+/// `nn.Linear`: `x @ W^T + b` over the last dimension.
+#[derive(Debug, Clone)]
+pub struct Linear {
+    weight_t: Tensor,
+    bias: Tensor,
+}
+
+impl Linear {
+    pub fn new(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
+        let weight = vb.get((c_out, c_in), "weight")?;
+        Ok(Self { weight_t: weight.t()?.contiguous()?, bias: vb.get(c_out, "bias")? })
+    }
+}
+
+impl Module for Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let c_in = dims[dims.len() - 1];
+        let rows = x.elem_count() / c_in;
+        let y = x.reshape((rows, c_in))?.matmul(&self.weight_t)?.broadcast_add(&self.bias)?;
+        let mut out = dims;
+        *out.last_mut().expect("non-empty") = self.weight_t.dim(1)?;
+        y.reshape(out)
+    }
+}
+
+/// Normalise an RGB image in [0, 1] (NCHW) with per-channel mean and std.
+pub fn normalize_rgb(x: &Tensor, mean: [f32; 3], std: [f32; 3]) -> Result<Tensor> {
+    let dev = x.device();
+    let m = Tensor::new(&mean, dev)?.reshape((1, 3, 1, 1))?.to_dtype(DType::F32)?;
+    let s = Tensor::new(&std, dev)?.reshape((1, 3, 1, 1))?;
+    x.broadcast_sub(&m)?.broadcast_div(&s)
+}

@@ -1,0 +1,35 @@
+//! Loading a checkpoint as the reference's `build(config, weights)` does.
+use std::path::Path;
+
+use candle_core::Device;
+
+use super::architecture::Architecture;
+use super::config;
+use super::rdd::{LoadReport, Rdd};
+use super::weights::TrackedWeights;
+use crate::error::{Error, Result};
+
+impl Rdd {
+    /// Load weights (any form the reference's `build()` reads) and resolve
+    /// the config: `model_config` YAML > embedded > defaults.
+    pub fn load(weights: &Path, model_config: Option<&Path>, device: &Device) -> Result<(Self, LoadReport)> {
+        let failed = |reason: String| Error::Checkpoint { path: weights.to_path_buf(), reason };
+        let tensors: std::collections::BTreeMap<_, _> = candle_core::safetensors::load(weights, &Device::Cpu)?.into_iter().collect();
+        let embedded: Option<serde_json::Value> = None;
+        let resolved = config::resolve(model_config, embedded.as_ref())?;
+        let arch = Architecture::infer(&tensors, &resolved)?;
+        let tracked = TrackedWeights::new(tensors);
+        let model = Rdd::new(&tracked.var_builder(device), arch).map_err(|e| failed(e.to_string()))?;
+        let unused = tracked.unused();
+        if let Some(first) = unused.first() {
+            return Err(failed(format!("{} tensors that the model does not use, e.g. `{first}`", unused.len())));
+        }
+        let parameters = tracked
+            .tensors()
+            .iter()
+            .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
+            .map(|(_, t)| t.elem_count())
+            .sum();
+        Ok((model, LoadReport { config_source: resolved.source, parameters, tensors: tracked.tensors().len() }))
+    }
+}

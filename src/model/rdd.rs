@@ -1,0 +1,61 @@
+//! The whole network: descriptor branch + keypoint branch, built from a
+//! checkpoint (strictly: every tensor used, every parameter found) or from
+//! any `VarBuilder` (random weights, training).
+use candle_core::{Device, Result as CResult, Tensor};
+use candle_nn::VarBuilder;
+
+use super::architecture::Architecture;
+use super::config::ConfigSource;
+use super::descriptor_branch::{DescriptorBranch, DescriptorOutput};
+use super::keypoint_branch::KeypointBranch;
+
+/// All dense outputs for one (multiple-of-32) image.
+pub struct RddMaps {
+    pub descriptor: DescriptorOutput,
+    /// `[1, 1, H, W]` keypoint score map.
+    pub scoremap: Tensor,
+}
+
+pub struct Rdd {
+    pub arch: Architecture,
+    descriptor: DescriptorBranch,
+    keypoint: KeypointBranch,
+    device: Device,
+}
+
+/// What `Rdd::load` found, for `model-info`.
+#[derive(Debug, Clone)]
+pub struct LoadReport {
+    pub config_source: ConfigSource,
+    pub parameters: usize,
+    pub tensors: usize,
+}
+
+impl Rdd {
+    /// Build with weights from `vb` (names as the reference's state_dict).
+    pub fn new(vb: &VarBuilder, arch: Architecture) -> CResult<Self> {
+        let descriptor = DescriptorBranch::new(vb, &arch)?;
+        let keypoint = KeypointBranch::new(vb.pp("detector"), &arch.keypoint)?;
+        Ok(Self { arch, descriptor, keypoint, device: vb.device().clone() })
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Dense maps of an RGB image in [0, 1], `[1, 3, H, W]`, H and W multiples of 32.
+    pub fn forward(&self, image: &Tensor) -> CResult<RddMaps> {
+        let (h, w) = (image.dim(2)?, image.dim(3)?);
+        match &self.keypoint {
+            KeypointBranch::Legacy(branch) => {
+                let scoremap = branch.forward(image)?;
+                Ok(RddMaps { descriptor: self.descriptor.forward(image)?, scoremap })
+            }
+            KeypointBranch::SharedDescriptor(branch) => {
+                let descriptor = self.descriptor.forward(image)?;
+                let scoremap = branch.forward(&descriptor.descriptor_map, (h, w))?;
+                Ok(RddMaps { descriptor, scoremap })
+            }
+        }
+    }
+}
