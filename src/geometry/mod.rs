@@ -1,1 +1,22 @@
-//! Two-view geometry estimators, mirroring COLMAP's (essential, fundamental, homography, LO-RANSAC).
+//! Two-view geometry estimators, mirroring COLMAP's (`estimators/two_view_geometry.cc`):
+//! essential (5-point), fundamental (7- and 8-point) and homography (4-point)
+//! matrices in LO-RANSAC, and COLMAP's decision between CALIBRATED,
+//! UNCALIBRATED, PLANAR, PANORAMIC, WATERMARK and DEGENERATE.
+
+pub mod camera;
+pub mod error;
+pub mod essential;
+pub mod fundamental;
+pub mod homography;
+mod linear;
+mod polynomial;
+pub mod pose;
+pub mod ransac;
+pub mod two_view;
+pub mod watermark;
+
+pub use camera::{ImageToCamera, SimpleRadialCamera};
+pub use error::GeometryError;
+pub use pose::Rigid3;
+pub use ransac::RansacOptions;
+pub use two_view::{estimate_two_view_geometry, FeatureMatch, TwoViewConfig, TwoViewGeometry, TwoViewGeometryOptions};

@@ -1,0 +1,464 @@
+//! COLMAP's two-view geometry estimation (`EstimateTwoViewGeometry`): which
+//! models are fitted, how their inlier counts decide the configuration, watermark
+//! detection and the relative pose.
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+
+use super::camera::ImageToCamera;
+use super::error::GeometryError;
+use super::essential::{pose_from_essential, CamPoint, EssentialFivePoint};
+use super::fundamental::{FundamentalEightPoint, FundamentalSevenPoint};
+use super::homography::{pose_from_homography, HomographyEstimator};
+use super::pose::Rigid3;
+use super::ransac::{LoRansac, RansacOptions, Report};
+use super::watermark::{is_watermark, WatermarkOptions};
+
+/// A match: keypoint index in image 1, keypoint index in image 2 (COLMAP's `FeatureMatch`).
+pub type FeatureMatch = [u32; 2];
+
+/// COLMAP's `TwoViewGeometry::ConfigurationType`, with its integer codes as stored
+/// in the `two_view_geometries.config` column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(i32)]
+pub enum TwoViewConfig {
+    /// Not estimated.
+    Undefined = 0,
+    /// No model with enough inliers.
+    Degenerate = 1,
+    /// Essential matrix, both cameras calibrated.
+    Calibrated = 2,
+    /// Fundamental matrix.
+    Uncalibrated = 3,
+    /// Homography of a planar scene (camera moved).
+    Planar = 4,
+    /// Homography of a pure rotation.
+    Panoramic = 5,
+    /// Homography, not told apart (relative pose not computed).
+    PlanarOrPanoramic = 6,
+    /// Pure image translation in the border: a watermark.
+    Watermark = 7,
+    /// Several models (see `multiple_models`).
+    Multiple = 8,
+}
+
+impl TwoViewConfig {
+    /// The integer COLMAP stores.
+    pub fn code(self) -> i32 {
+        self as i32
+    }
+
+    /// The configuration of a stored integer, if it is one.
+    pub fn from_code(code: i32) -> Option<Self> {
+        use TwoViewConfig::*;
+        [Undefined, Degenerate, Calibrated, Uncalibrated, Planar, Panoramic, PlanarOrPanoramic, Watermark, Multiple]
+            .into_iter()
+            .find(|c| c.code() == code)
+    }
+}
+
+/// COLMAP's `TwoViewGeometryOptions` (the fields this estimator implements).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TwoViewGeometryOptions {
+    /// Fewest inliers of a non-degenerate geometry.
+    pub min_num_inliers: usize,
+    /// Smallest inlier ratio of a calibrated geometry; disabled at 0.
+    pub min_inlier_ratio: f64,
+    /// E is trusted (CALIBRATED) when it has more than this fraction of F's inliers.
+    pub min_e_f_inlier_ratio: f64,
+    /// A homography with more than this fraction of E's / F's inliers means planar or panoramic.
+    pub max_h_inlier_ratio: f64,
+    /// Fraction of inliers in the border, following a translation, that makes a watermark.
+    pub watermark_min_inlier_ratio: f64,
+    /// Border width, as a fraction of the image diagonal.
+    pub watermark_border_size: f64,
+    /// Whether to look for watermarks.
+    pub detect_watermark: bool,
+    /// Whether watermark models are left out of multiple-model estimation.
+    pub multiple_ignore_watermark: bool,
+    /// Largest translation error (pixels) of a watermark inlier.
+    pub watermark_detection_max_error: f64,
+    /// Whether to compute `cam2_from_cam1` (and to tell PLANAR from PANORAMIC).
+    pub compute_relative_pose: bool,
+    /// Whether to fit models one after the other on the remaining matches.
+    pub multiple_models: bool,
+    /// LO-RANSAC settings shared by all models.
+    pub ransac: RansacOptions,
+}
+
+impl Default for TwoViewGeometryOptions {
+    fn default() -> Self {
+        Self {
+            min_num_inliers: 15,
+            min_inlier_ratio: 0.0,
+            min_e_f_inlier_ratio: 0.95,
+            max_h_inlier_ratio: 0.8,
+            watermark_min_inlier_ratio: 0.7,
+            watermark_border_size: 0.1,
+            detect_watermark: true,
+            multiple_ignore_watermark: true,
+            watermark_detection_max_error: 4.0,
+            compute_relative_pose: false,
+            multiple_models: false,
+            ransac: RansacOptions::default(),
+        }
+    }
+}
+
+impl TwoViewGeometryOptions {
+    /// COLMAP's `TwoViewGeometryOptions::Check`.
+    pub fn check(&self) -> Result<(), GeometryError> {
+        let unit = "must lie in [0, 1]";
+        let ratios = [
+            ("min_inlier_ratio", self.min_inlier_ratio),
+            ("min_E_F_inlier_ratio", self.min_e_f_inlier_ratio),
+            ("max_H_inlier_ratio", self.max_h_inlier_ratio),
+            ("watermark_min_inlier_ratio", self.watermark_min_inlier_ratio),
+            ("watermark_border_size", self.watermark_border_size),
+            ("ransac.min_inlier_ratio", self.ransac.min_inlier_ratio),
+            ("ransac.confidence", self.ransac.confidence),
+        ];
+        for (name, value) in ratios {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(GeometryError::InvalidOption { name, value, reason: unit });
+            }
+        }
+        let positive = [
+            ("ransac.max_error", self.ransac.max_error),
+            ("watermark_detection_max_error", self.watermark_detection_max_error),
+        ];
+        for (name, value) in positive {
+            if !(value > 0.0) {
+                return Err(GeometryError::InvalidOption { name, value, reason: "must be positive" });
+            }
+        }
+        if self.ransac.min_num_trials > self.ransac.max_num_trials {
+            return Err(GeometryError::InvalidOption {
+                name: "ransac.min_num_trials",
+                value: self.ransac.min_num_trials as f64,
+                reason: "must not exceed ransac.max_num_trials",
+            });
+        }
+        Ok(())
+    }
+
+    fn watermark(&self) -> WatermarkOptions {
+        WatermarkOptions {
+            border_size: self.watermark_border_size,
+            min_inlier_ratio: self.watermark_min_inlier_ratio,
+            max_error: self.watermark_detection_max_error,
+            ransac: self.ransac.clone(),
+        }
+    }
+}
+
+/// The verified geometry of an image pair (COLMAP's `TwoViewGeometry`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TwoViewGeometry {
+    /// The configuration.
+    pub config: TwoViewConfig,
+    /// Matches that are inliers of the chosen model.
+    pub inlier_matches: Vec<FeatureMatch>,
+    /// Fundamental matrix (pixels), `x2^T F x1 = 0`.
+    pub f: Option<Matrix3<f64>>,
+    /// Essential matrix (normalised coordinates).
+    pub e: Option<Matrix3<f64>>,
+    /// Homography (pixels), `x2 ~ H x1`.
+    pub h: Option<Matrix3<f64>>,
+    /// Relative pose, when `compute_relative_pose` and the configuration allows it.
+    pub cam2_from_cam1: Option<Rigid3>,
+}
+
+impl TwoViewGeometry {
+    fn with_config(config: TwoViewConfig) -> Self {
+        Self { config, inlier_matches: Vec::new(), f: None, e: None, h: None, cam2_from_cam1: None }
+    }
+}
+
+/// Verifies `matches` between keypoints `points1` (pixels, image 1) and
+/// `points2`: the essential matrix when both cameras have a prior focal length,
+/// else the fundamental matrix, each against a homography, as COLMAP does.
+pub fn estimate_two_view_geometry(
+    camera1: &impl ImageToCamera,
+    points1: &[Vector2<f64>],
+    camera2: &impl ImageToCamera,
+    points2: &[Vector2<f64>],
+    matches: &[FeatureMatch],
+    options: &TwoViewGeometryOptions,
+) -> Result<TwoViewGeometry, GeometryError> {
+    options.check()?;
+    check_matches(points1, points2, matches)?;
+    if options.multiple_models {
+        return Ok(estimate_multiple(camera1, points1, camera2, points2, matches, options));
+    }
+    Ok(estimate_single(camera1, points1, camera2, points2, matches, options))
+}
+
+fn check_matches(points1: &[Vector2<f64>], points2: &[Vector2<f64>], matches: &[FeatureMatch]) -> Result<(), GeometryError> {
+    for (match_index, m) in matches.iter().enumerate() {
+        for (image, keypoint, num_keypoints) in [(1u8, m[0], points1.len()), (2u8, m[1], points2.len())] {
+            if keypoint as usize >= num_keypoints {
+                return Err(GeometryError::MatchOutOfRange { match_index, image, keypoint, num_keypoints });
+            }
+        }
+    }
+    Ok(())
+}
+
+fn estimate_single(
+    camera1: &impl ImageToCamera,
+    points1: &[Vector2<f64>],
+    camera2: &impl ImageToCamera,
+    points2: &[Vector2<f64>],
+    matches: &[FeatureMatch],
+    options: &TwoViewGeometryOptions,
+) -> TwoViewGeometry {
+    if matches.len() < options.min_num_inliers {
+        return TwoViewGeometry::with_config(TwoViewConfig::Degenerate);
+    }
+    let pair = MatchedPoints::new(points1, points2, matches);
+    let mut geometry = if camera1.has_prior_focal_length() && camera2.has_prior_focal_length() {
+        estimate_calibrated(camera1, camera2, &pair, options)
+    } else {
+        estimate_uncalibrated(&pair, options)
+    };
+    if let Some(mask) = geometry.chosen_mask.take() {
+        if options.detect_watermark
+            && is_watermark(camera1, &pair.pixels1, camera2, &pair.pixels2, &mask, &options.watermark())
+        {
+            geometry.geometry.config = TwoViewConfig::Watermark;
+        }
+        if options.compute_relative_pose {
+            estimate_relative_pose(camera1, camera2, &pair, &mask, &mut geometry.geometry);
+        }
+    }
+    geometry.geometry
+}
+
+/// The pixel coordinates of the matched keypoints, in match order.
+struct MatchedPoints<'a> {
+    matches: &'a [FeatureMatch],
+    pixels1: Vec<Vector2<f64>>,
+    pixels2: Vec<Vector2<f64>>,
+}
+
+impl<'a> MatchedPoints<'a> {
+    fn new(points1: &[Vector2<f64>], points2: &[Vector2<f64>], matches: &'a [FeatureMatch]) -> Self {
+        Self {
+            matches,
+            pixels1: matches.iter().map(|m| points1[m[0] as usize]).collect(),
+            pixels2: matches.iter().map(|m| points2[m[1] as usize]).collect(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.matches.len()
+    }
+
+    fn inliers(&self, mask: &[bool]) -> Vec<FeatureMatch> {
+        self.matches.iter().zip(mask).filter(|(_, &inlier)| inlier).map(|(m, _)| *m).collect()
+    }
+}
+
+/// A geometry before the watermark test and the pose, with the inlier mask of its chosen model.
+struct Decided {
+    geometry: TwoViewGeometry,
+    chosen_mask: Option<Vec<bool>>,
+}
+
+impl Decided {
+    fn degenerate(mut geometry: TwoViewGeometry) -> Self {
+        geometry.config = TwoViewConfig::Degenerate;
+        geometry.inlier_matches.clear();
+        Self { geometry, chosen_mask: None }
+    }
+}
+
+fn cam_points(camera: &impl ImageToCamera, pixels: &[Vector2<f64>]) -> Vec<CamPoint> {
+    pixels
+        .iter()
+        .map(|&p| {
+            let u = camera.cam_from_img(p);
+            CamPoint::new(u.x, u.y, camera.cam_from_img_jacobian(p))
+        })
+        .collect()
+}
+
+fn estimate_fundamental(pair: &MatchedPoints, ransac: &RansacOptions) -> Report<Matrix3<f64>> {
+    LoRansac::new(ransac, FundamentalSevenPoint, FundamentalEightPoint).estimate(&pair.pixels1, &pair.pixels2)
+}
+
+/// The homography, with its trial budget cut to the inlier ratio it must reach
+/// to be chosen over `competitor_inliers` (COLMAP's budgeted H search).
+fn estimate_homography(pair: &MatchedPoints, ransac: &RansacOptions, max_h_inlier_ratio: f64, competitor_inliers: usize) -> Report<Matrix3<f64>> {
+    let needed_ratio = max_h_inlier_ratio * competitor_inliers as f64 / pair.len() as f64;
+    let options = RansacOptions { min_inlier_ratio: ransac.min_inlier_ratio.max(needed_ratio), ..ransac.clone() };
+    LoRansac::new(&options, HomographyEstimator, HomographyEstimator).estimate(&pair.pixels1, &pair.pixels2)
+}
+
+fn usable(report: &Report<Matrix3<f64>>, min_num_inliers: usize) -> bool {
+    report.success && report.support.num_inliers >= min_num_inliers
+}
+
+fn ratio(a: &Report<Matrix3<f64>>, b: &Report<Matrix3<f64>>) -> f64 {
+    a.support.num_inliers as f64 / b.support.num_inliers as f64
+}
+
+/// COLMAP's `EstimateCalibratedTwoViewGeometry`: E, F and H; E wins when it keeps
+/// nearly all of F's inliers, H when it explains nearly as many as the winner.
+fn estimate_calibrated(camera1: &impl ImageToCamera, camera2: &impl ImageToCamera, pair: &MatchedPoints, options: &TwoViewGeometryOptions) -> Decided {
+    let mut ransac = options.ransac.clone();
+    if options.min_inlier_ratio > 0.0 {
+        ransac.min_inlier_ratio = options.min_inlier_ratio;
+    }
+    let (cam1, cam2) = (cam_points(camera1, &pair.pixels1), cam_points(camera2, &pair.pixels2));
+    let e_report = LoRansac::new(&ransac, EssentialFivePoint::default(), EssentialFivePoint::default()).estimate(&cam1, &cam2);
+    let f_report = estimate_fundamental(pair, &ransac);
+    let competitor = e_report.support.num_inliers.min(f_report.support.num_inliers);
+    let h_report = estimate_homography(pair, &ransac, options.max_h_inlier_ratio, competitor);
+    let mut geometry = TwoViewGeometry::with_config(TwoViewConfig::Undefined);
+    geometry.e = e_report.model;
+    geometry.f = f_report.model;
+    geometry.h = h_report.model;
+
+    let min = options.min_num_inliers;
+    let all_failed = !e_report.success && !f_report.success && !h_report.success;
+    let all_few = [&e_report, &f_report, &h_report].iter().all(|r| r.support.num_inliers < min);
+    if all_failed || all_few {
+        return Decided::degenerate(geometry);
+    }
+    let (config, chosen) = if e_report.success && ratio(&e_report, &f_report) > options.min_e_f_inlier_ratio && e_report.support.num_inliers >= min {
+        let best = if e_report.support.num_inliers >= f_report.support.num_inliers { &e_report } else { &f_report };
+        if ratio(&h_report, &e_report) > options.max_h_inlier_ratio {
+            let chosen = if h_report.support.num_inliers > best.support.num_inliers { &h_report } else { best };
+            (TwoViewConfig::PlanarOrPanoramic, chosen)
+        } else {
+            (TwoViewConfig::Calibrated, best)
+        }
+    } else if usable(&f_report, min) {
+        if ratio(&h_report, &f_report) > options.max_h_inlier_ratio {
+            let chosen = if h_report.support.num_inliers > f_report.support.num_inliers { &h_report } else { &f_report };
+            (TwoViewConfig::PlanarOrPanoramic, chosen)
+        } else {
+            (TwoViewConfig::Uncalibrated, &f_report)
+        }
+    } else if usable(&h_report, min) {
+        (TwoViewConfig::PlanarOrPanoramic, &h_report)
+    } else {
+        return Decided::degenerate(geometry);
+    };
+    let num_inliers = chosen.support.num_inliers;
+    let mask = chosen.inlier_mask.clone();
+    geometry.config = config;
+    geometry.inlier_matches = pair.inliers(&mask);
+    if options.min_inlier_ratio > 0.0 && (num_inliers as f64 / pair.len() as f64) < options.min_inlier_ratio {
+        return Decided::degenerate(geometry);
+    }
+    Decided { geometry, chosen_mask: Some(mask) }
+}
+
+/// COLMAP's `EstimateUncalibratedTwoViewGeometry`: F against H.
+fn estimate_uncalibrated(pair: &MatchedPoints, options: &TwoViewGeometryOptions) -> Decided {
+    let f_report = estimate_fundamental(pair, &options.ransac);
+    let h_report = estimate_homography(pair, &options.ransac, options.max_h_inlier_ratio, f_report.support.num_inliers);
+    let mut geometry = TwoViewGeometry::with_config(TwoViewConfig::Undefined);
+    geometry.f = f_report.model;
+    geometry.h = h_report.model;
+    let min = options.min_num_inliers;
+    if (!f_report.success && !h_report.success) || (f_report.support.num_inliers < min && h_report.support.num_inliers < min) {
+        return Decided::degenerate(geometry);
+    }
+    let (config, chosen) = if ratio(&h_report, &f_report) > options.max_h_inlier_ratio {
+        let chosen = if h_report.support.num_inliers >= f_report.support.num_inliers { &h_report } else { &f_report };
+        (TwoViewConfig::PlanarOrPanoramic, chosen)
+    } else {
+        (TwoViewConfig::Uncalibrated, &f_report)
+    };
+    let mask = chosen.inlier_mask.clone();
+    geometry.config = config;
+    geometry.inlier_matches = pair.inliers(&mask);
+    Decided { geometry, chosen_mask: Some(mask) }
+}
+
+/// Translations shorter than this (squared) mean a pure rotation (COLMAP's `1e-12`).
+const MIN_SQUARED_TRANSLATION: f64 = 1e-12;
+
+/// COLMAP's `EstimateTwoViewGeometryPose`: decomposes the model of the
+/// configuration on the inlier rays; resolves PLANAR_OR_PANORAMIC.
+fn estimate_relative_pose(
+    camera1: &impl ImageToCamera,
+    camera2: &impl ImageToCamera,
+    pair: &MatchedPoints,
+    mask: &[bool],
+    geometry: &mut TwoViewGeometry,
+) {
+    let ray = |camera: &dyn Fn(Vector2<f64>) -> Vector2<f64>, p: &Vector2<f64>| camera(*p).push(1.0).normalize();
+    let (c1, c2) = (|p| camera1.cam_from_img(p), |p| camera2.cam_from_img(p));
+    let inliers = || pair.pixels1.iter().zip(&pair.pixels2).zip(mask).filter(|(_, &m)| m).map(|(pq, _)| pq);
+    let rays1: Vec<Vector3<f64>> = inliers().map(|(p, _)| ray(&c1, p)).collect();
+    let rays2: Vec<Vector3<f64>> = inliers().map(|(_, q)| ray(&c2, q)).collect();
+    if rays1.is_empty() {
+        return;
+    }
+    let (k1, k2) = (camera1.calibration_matrix(), camera2.calibration_matrix());
+    let essential = match geometry.config {
+        TwoViewConfig::Calibrated => geometry.e,
+        TwoViewConfig::Uncalibrated => geometry.f.map(|f| k2.transpose() * f * k1),
+        TwoViewConfig::Planar | TwoViewConfig::Panoramic | TwoViewConfig::PlanarOrPanoramic => {
+            let Some(h) = geometry.h else { return };
+            let Some((pose, points)) = pose_from_homography(&h, &k1, &k2, &rays1, &rays2) else { return };
+            if geometry.config == TwoViewConfig::PlanarOrPanoramic {
+                geometry.config = if pose.translation.vector.norm_squared() < MIN_SQUARED_TRANSLATION {
+                    TwoViewConfig::Panoramic
+                } else {
+                    TwoViewConfig::Planar
+                };
+            }
+            if geometry.config == TwoViewConfig::Planar && points.is_empty() {
+                return;
+            }
+            geometry.cam2_from_cam1 = Some(pose);
+            return;
+        }
+        _ => return,
+    };
+    let Some(e) = essential else { return };
+    if let Some((pose, valid)) = pose_from_essential(&e, &rays1, &rays2) {
+        if !valid.is_empty() {
+            geometry.cam2_from_cam1 = Some(pose);
+        }
+    }
+}
+
+/// COLMAP's `EstimateMultipleTwoViewGeometries`: fits geometries one after the
+/// other, each on the matches the previous ones left out.
+fn estimate_multiple(
+    camera1: &impl ImageToCamera,
+    points1: &[Vector2<f64>],
+    camera2: &impl ImageToCamera,
+    points2: &[Vector2<f64>],
+    matches: &[FeatureMatch],
+    options: &TwoViewGeometryOptions,
+) -> TwoViewGeometry {
+    let mut remaining = matches.to_vec();
+    let mut geometries = Vec::new();
+    loop {
+        let geometry = estimate_single(camera1, points1, camera2, points2, &remaining, options);
+        if geometry.config == TwoViewConfig::Degenerate {
+            break;
+        }
+        let inliers: std::collections::HashSet<FeatureMatch> = geometry.inlier_matches.iter().copied().collect();
+        remaining.retain(|m| !inliers.contains(m));
+        if !(options.multiple_ignore_watermark && geometry.config == TwoViewConfig::Watermark) {
+            geometries.push(geometry);
+        }
+    }
+    match geometries.len() {
+        0 => TwoViewGeometry::with_config(TwoViewConfig::Degenerate),
+        1 => geometries.remove(0),
+        _ => {
+            let mut multiple = TwoViewGeometry::with_config(TwoViewConfig::Multiple);
+            multiple.inlier_matches = geometries.into_iter().flat_map(|g| g.inlier_matches).collect();
+            multiple
+        }
+    }
+}
