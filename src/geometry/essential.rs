@@ -4,7 +4,7 @@
 //! Sampson error in pixels with the cheirality test (COLMAP's tangent Sampson
 //! error with cheirality); and the decomposition into a relative pose.
 
-use nalgebra::{Matrix2, Matrix3, SMatrix, Vector3};
+use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector3};
 
 use super::linear::{add_constraint, null_space, Matrix9, Vector9};
 use super::polynomial::{accumulate, multiply, real_roots};
@@ -289,6 +289,15 @@ impl Estimator for EssentialFivePoint {
         }
     }
 
+    /// Refines the current model on its inliers (falls back to the least-squares
+    /// 5-point solver when it has no pose).
+    fn local_fit(&mut self, x: &[CamPoint], y: &[CamPoint], current: &Matrix3<f64>, models: &mut Vec<Matrix3<f64>>) {
+        match refine_essential(current, x, y) {
+            Some(e) => models.push(e),
+            None => self.estimate(x, y, models),
+        }
+    }
+
     fn residuals(&mut self, x: &[CamPoint], y: &[CamPoint], e: &Matrix3<f64>, residuals: &mut Vec<f64>) {
         residuals.clear();
         let Some((r1, r2, t)) = decompose_essential(e) else {
@@ -321,6 +330,99 @@ impl Estimator for EssentialFivePoint {
             }
         }
     }
+}
+
+/// Largest number of Levenberg-Marquardt iterations of the refinement (COLMAP's 25).
+const MAX_REFINE_ITERATIONS: usize = 25;
+
+/// Signed Sampson residuals (pixels) of the pose `(rotation, t)`.
+fn pose_residuals(rotation: &Matrix3<f64>, t: &Vector3<f64>, x: &[CamPoint], y: &[CamPoint], out: &mut Vec<f64>) {
+    let e = t.cross_matrix() * rotation;
+    out.clear();
+    out.extend(x.iter().zip(y).map(|(p, q)| {
+        let squared = sampson_error_squared_px(&e, p, q);
+        squared.min(1e300).sqrt() * q.normalized.dot(&(e * p.normalized)).signum()
+    }));
+}
+
+/// The pose moved by `delta`: a rotation increment (axis-angle, applied on the
+/// left) and a step in the tangent plane of the unit translation.
+fn perturb(rotation: &Matrix3<f64>, t: &Vector3<f64>, tangent: &[Vector3<f64>; 2], delta: &SVector<f64, 5>) -> (Matrix3<f64>, Vector3<f64>) {
+    let step = nalgebra::Rotation3::new(Vector3::new(delta[0], delta[1], delta[2])).into_inner();
+    ((step * rotation), (t + tangent[0] * delta[3] + tangent[1] * delta[4]).normalize())
+}
+
+/// Refines `E` on its inliers by minimising the pixel Sampson error over the
+/// 5-DoF relative pose (Levenberg-Marquardt), as COLMAP's
+/// `EssentialMatrixTangentSampsonEstimator::Refine`. `None` when E has no pose.
+pub fn refine_essential(e: &Matrix3<f64>, x: &[CamPoint], y: &[CamPoint]) -> Option<Matrix3<f64>> {
+    let rays1: Vec<Vector3<f64>> = x.iter().map(|p| p.ray).collect();
+    let rays2: Vec<Vector3<f64>> = y.iter().map(|p| p.ray).collect();
+    let (pose, valid) = pose_from_essential(e, &rays1, &rays2)?;
+    if valid.is_empty() {
+        return None;
+    }
+    let mut rotation = pose.rotation.to_rotation_matrix().into_inner();
+    let mut t = pose.translation.vector;
+    let (mut residuals, mut trial) = (Vec::with_capacity(x.len()), Vec::with_capacity(x.len()));
+    let mut jacobian = vec![[0.0; 5]; x.len()];
+    pose_residuals(&rotation, &t, x, y, &mut residuals);
+    let mut cost: f64 = residuals.iter().map(|r| r * r).sum();
+    let mut lambda = 1e-4;
+    const STEP: f64 = 1e-7;
+    for _ in 0..MAX_REFINE_ITERATIONS {
+        let tangent = tangent_basis(&t);
+        for k in 0..5 {
+            let mut delta = SVector::<f64, 5>::zeros();
+            delta[k] = STEP;
+            let (r, tt) = perturb(&rotation, &t, &tangent, &delta);
+            pose_residuals(&r, &tt, x, y, &mut trial);
+            for (row, (a, b)) in jacobian.iter_mut().zip(trial.iter().zip(&residuals)) {
+                row[k] = (a - b) / STEP;
+            }
+        }
+        let mut jtj = SMatrix::<f64, 5, 5>::zeros();
+        let mut jtr = SVector::<f64, 5>::zeros();
+        for (row, r) in jacobian.iter().zip(&residuals) {
+            for i in 0..5 {
+                jtr[i] += row[i] * r;
+                for j in 0..5 {
+                    jtj[(i, j)] += row[i] * row[j];
+                }
+            }
+        }
+        let mut improved = false;
+        while lambda < 1e10 {
+            let mut damped = jtj;
+            for i in 0..5 {
+                damped[(i, i)] += lambda * jtj[(i, i)].max(1e-12);
+            }
+            let Some(delta) = damped.cholesky().map(|c| c.solve(&-jtr)) else { break };
+            let (r, tt) = perturb(&rotation, &t, &tangent, &delta);
+            pose_residuals(&r, &tt, x, y, &mut trial);
+            let trial_cost: f64 = trial.iter().map(|v| v * v).sum();
+            if trial_cost < cost {
+                let converged = cost - trial_cost < 1e-10 * cost;
+                (rotation, t, cost) = (r, tt, trial_cost);
+                std::mem::swap(&mut residuals, &mut trial);
+                lambda = (lambda / 10.0).max(1e-12);
+                improved = !converged;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    Some(t.cross_matrix() * rotation)
+}
+
+/// Two unit vectors spanning the plane orthogonal to the unit vector `t`.
+fn tangent_basis(t: &Vector3<f64>) -> [Vector3<f64>; 2] {
+    let helper = if t.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let a = t.cross(&helper).normalize();
+    [a, t.cross(&a)]
 }
 
 #[cfg(test)]

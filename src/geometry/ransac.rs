@@ -52,6 +52,13 @@ pub trait Estimator {
     const MIN_NUM_SAMPLES: usize;
     /// Fits models to `x`, `y` (at least `MIN_NUM_SAMPLES`), appending them to `models`.
     fn estimate(&mut self, x: &[Self::X], y: &[Self::Y], models: &mut Vec<Self::Model>);
+    /// Local optimisation: a model fitted to the inliers `x`, `y` of `current`.
+    /// By default a fresh (non-minimal) estimate; estimators that can refine
+    /// `current` in place override it, as COLMAP's `Refine`.
+    fn local_fit(&mut self, x: &[Self::X], y: &[Self::Y], current: &Self::Model, models: &mut Vec<Self::Model>) {
+        let _ = current;
+        self.estimate(x, y, models);
+    }
     /// Squared residual of every datum under `model`, written into `residuals`.
     fn residuals(&mut self, x: &[Self::X], y: &[Self::Y], model: &Self::Model, residuals: &mut Vec<f64>);
 }
@@ -301,7 +308,7 @@ where
                 }
             }
             buf.local_models.clear();
-            self.local_estimator.estimate(&buf.x_inliers, &buf.y_inliers, &mut buf.local_models);
+            self.local_estimator.local_fit(&buf.x_inliers, &buf.y_inliers, &best.1, &mut buf.local_models);
             let mut improved = false;
             let local_models = std::mem::take(&mut buf.local_models);
             for local_model in &local_models {

@@ -1,0 +1,172 @@
+//! Two-view geometry on synthetic scenes with a known pose: 1 px noise, 20-40 %
+//! outliers; planar scenes, pure rotations, watermarks and degenerate inputs.
+
+use nalgebra::Vector2;
+use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec, TwoViewScene};
+use rdd_colmap::geometry::{
+    estimate_two_view_geometry, GeometryError, SimpleRadialCamera, TwoViewConfig, TwoViewGeometry, TwoViewGeometryOptions,
+};
+
+fn with_pose() -> TwoViewGeometryOptions {
+    TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() }
+}
+
+fn verify(scene: &TwoViewScene, options: &TwoViewGeometryOptions) -> TwoViewGeometry {
+    estimate_two_view_geometry(&scene.camera1, &scene.points1, &scene.camera2, &scene.points2, &scene.matches, options)
+        .expect("valid input")
+}
+
+/// (recall of the true inliers, fraction of the found inliers that are true).
+fn inlier_quality(scene: &TwoViewScene, geometry: &TwoViewGeometry) -> (f64, f64) {
+    let true_found = geometry.inlier_matches.iter().filter(|m| scene.is_inlier[m[0] as usize]).count();
+    let num_true = scene.is_inlier.iter().filter(|&&b| b).count();
+    (true_found as f64 / num_true as f64, true_found as f64 / geometry.inlier_matches.len().max(1) as f64)
+}
+
+/// (rotation error, translation direction error) in degrees.
+fn pose_errors(scene: &TwoViewScene, geometry: &TwoViewGeometry) -> (f64, f64) {
+    let pose = geometry.cam2_from_cam1.expect("relative pose");
+    let rotation = pose.rotation.angle_to(&scene.cam2_from_cam1.rotation).to_degrees();
+    let (t, truth) = (pose.translation.vector, scene.cam2_from_cam1.translation.vector);
+    let translation = if truth.norm() == 0.0 { 0.0 } else { t.normalize().dot(&truth.normalize()).clamp(-1.0, 1.0).acos().to_degrees() };
+    (rotation, translation)
+}
+
+#[test]
+fn calibrated_scenes_recover_the_pose_within_a_tenth_of_a_degree() {
+    for (seed, outliers) in [(1, 200), (2, 300), (3, 400), (4, 250)] {
+        let scene = generate(&SceneSpec { seed, num_inliers: 1500, num_outliers: outliers * 15 / 6, ..Default::default() });
+        let geometry = verify(&scene, &with_pose());
+        assert_eq!(geometry.config, TwoViewConfig::Calibrated, "seed {seed}");
+        let (recall, precision) = inlier_quality(&scene, &geometry);
+        assert!(recall > 0.97 && precision > 0.97, "seed {seed}: recall {recall}, precision {precision}");
+        let (rotation, translation) = pose_errors(&scene, &geometry);
+        eprintln!("seed {seed}: {} inliers, recall {recall:.3}, precision {precision:.3}, rotation {rotation:.4} deg, translation {translation:.4} deg", geometry.inlier_matches.len());
+        assert!(rotation < 0.1 && translation < 0.1, "seed {seed}: rotation {rotation} deg, translation {translation} deg");
+        assert!(geometry.e.is_some() && geometry.f.is_some() && geometry.h.is_some());
+    }
+}
+
+#[test]
+fn uncalibrated_scenes_give_a_fundamental_matrix() {
+    for seed in [5, 6] {
+        let scene = generate(&SceneSpec { seed, has_prior_focal_length: false, ..Default::default() });
+        let geometry = verify(&scene, &with_pose());
+        assert_eq!(geometry.config, TwoViewConfig::Uncalibrated, "seed {seed}");
+        let (recall, precision) = inlier_quality(&scene, &geometry);
+        assert!(recall > 0.97 && precision > 0.97, "seed {seed}: recall {recall}, precision {precision}");
+        // The true inliers satisfy F within the noise.
+        let f = geometry.f.expect("F");
+        let errors: Vec<f64> = (0..scene.matches.len())
+            .filter(|&i| scene.is_inlier[i])
+            .map(|i| rdd_colmap::geometry::fundamental::sampson_error_squared(&f, &scene.points1[i], &scene.points2[i]).sqrt())
+            .collect();
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        assert!(mean < 1.5, "seed {seed}: mean Sampson error of true inliers {mean} px");
+        // With the true focal length the pose follows from F.
+        let (rotation, _) = pose_errors(&scene, &geometry);
+        assert!(rotation < 0.5, "seed {seed}: rotation {rotation} deg");
+    }
+}
+
+#[test]
+fn planar_scene_is_planar_with_its_pose() {
+    for (seed, calibrated) in [(7, true), (8, false)] {
+        let scene = generate(&SceneSpec { seed, kind: SceneKind::Planar, has_prior_focal_length: calibrated, ..Default::default() });
+        let geometry = verify(&scene, &with_pose());
+        assert_eq!(geometry.config, TwoViewConfig::Planar, "seed {seed}");
+        let (recall, precision) = inlier_quality(&scene, &geometry);
+        assert!(recall > 0.97 && precision > 0.97, "seed {seed}: recall {recall}, precision {precision}");
+        let (rotation, translation) = pose_errors(&scene, &geometry);
+        assert!(rotation < 0.5 && translation < 2.0, "seed {seed}: rotation {rotation} deg, translation {translation} deg");
+    }
+}
+
+#[test]
+fn planar_or_panoramic_without_the_pose() {
+    let scene = generate(&SceneSpec { seed: 9, kind: SceneKind::Planar, ..Default::default() });
+    let geometry = verify(&scene, &TwoViewGeometryOptions::default());
+    assert_eq!(geometry.config, TwoViewConfig::PlanarOrPanoramic);
+    assert!(geometry.cam2_from_cam1.is_none());
+}
+
+#[test]
+fn pure_rotation_is_panoramic() {
+    for (seed, calibrated) in [(10, true), (11, false)] {
+        let scene = generate(&SceneSpec { seed, kind: SceneKind::Rotation, noise_px: 0.5, has_prior_focal_length: calibrated, ..Default::default() });
+        let geometry = verify(&scene, &with_pose());
+        assert_eq!(geometry.config, TwoViewConfig::Panoramic, "seed {seed}");
+        let (rotation, _) = pose_errors(&scene, &geometry);
+        assert!(rotation < 0.1, "seed {seed}: rotation {rotation} deg");
+        assert_eq!(geometry.cam2_from_cam1.unwrap().translation.vector.norm(), 0.0);
+    }
+}
+
+#[test]
+fn identical_border_points_are_a_watermark() {
+    let camera = SimpleRadialCamera::pinhole(1000, 800, 900.0, true);
+    // A logo in the bottom-left corner, at the same pixels in both images.
+    let points: Vec<Vector2<f64>> = (0..200).map(|i| Vector2::new(20.0 + (i % 20) as f64 * 4.0, 730.0 + (i / 20) as f64 * 5.0)).collect();
+    let matches: Vec<[u32; 2]> = (0..200).map(|i| [i, i]).collect();
+    let geometry = estimate_two_view_geometry(&camera, &points, &camera, &points, &matches, &with_pose()).unwrap();
+    assert_eq!(geometry.config, TwoViewConfig::Watermark);
+    assert_eq!(geometry.inlier_matches.len(), 200);
+    let no_detection = TwoViewGeometryOptions { detect_watermark: false, ..Default::default() };
+    let geometry = estimate_two_view_geometry(&camera, &points, &camera, &points, &matches, &no_detection).unwrap();
+    assert_ne!(geometry.config, TwoViewConfig::Watermark);
+}
+
+#[test]
+fn too_few_or_random_matches_are_degenerate() {
+    let few = generate(&SceneSpec { seed: 12, num_inliers: 14, num_outliers: 0, ..Default::default() });
+    let geometry = verify(&few, &TwoViewGeometryOptions::default());
+    assert_eq!(geometry.config, TwoViewConfig::Degenerate);
+    assert!(geometry.inlier_matches.is_empty());
+
+    let random = generate(&SceneSpec { seed: 13, num_inliers: 0, num_outliers: 300, ..Default::default() });
+    for calibrated in [true, false] {
+        let mut scene = random.clone();
+        scene.camera1.has_prior_focal_length = calibrated;
+        scene.camera2.has_prior_focal_length = calibrated;
+        let geometry = verify(&scene, &TwoViewGeometryOptions::default());
+        // 300 random matches leave at most chance inliers, which COLMAP's rule
+        // (>= 15) may still accept; such geometries keep very few matches.
+        assert!(
+            geometry.config == TwoViewConfig::Degenerate || geometry.inlier_matches.len() < 60,
+            "calibrated {calibrated}: {:?} with {} inliers",
+            geometry.config,
+            geometry.inlier_matches.len()
+        );
+    }
+}
+
+#[test]
+fn out_of_range_match_is_an_error() {
+    let scene = generate(&SceneSpec { seed: 14, num_inliers: 30, num_outliers: 0, ..Default::default() });
+    let mut matches = scene.matches.clone();
+    matches[3] = [3, 999];
+    let result = estimate_two_view_geometry(&scene.camera1, &scene.points1, &scene.camera2, &scene.points2, &matches, &Default::default());
+    assert_eq!(result, Err(GeometryError::MatchOutOfRange { match_index: 3, image: 2, keypoint: 999, num_keypoints: 30 }));
+}
+
+#[test]
+fn seeded_estimation_is_reproducible() {
+    let scene = generate(&SceneSpec { seed: 15, ..Default::default() });
+    let options = with_pose();
+    assert_eq!(verify(&scene, &options), verify(&scene, &options));
+}
+
+#[test]
+fn multiple_models_collect_two_motions() {
+    // Two independent rigid motions in the same pair (say a car and the street).
+    let a = generate(&SceneSpec { seed: 16, num_inliers: 400, num_outliers: 0, ..Default::default() });
+    let b = generate(&SceneSpec { seed: 17, num_inliers: 300, num_outliers: 0, ..Default::default() });
+    let mut scene = a.clone();
+    scene.points1.extend(&b.points1);
+    scene.points2.extend(&b.points2);
+    scene.matches = (0..700).map(|i| [i, i]).collect();
+    let options = TwoViewGeometryOptions { multiple_models: true, ..Default::default() };
+    let geometry = verify(&scene, &options);
+    assert_eq!(geometry.config, TwoViewConfig::Multiple);
+    assert!(geometry.inlier_matches.len() > 650, "{} inliers", geometry.inlier_matches.len());
+}
