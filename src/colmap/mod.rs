@@ -1,9 +1,36 @@
 //! COLMAP database (both schema generations) and camera models.
+//!
+//! - [`Database`]: open or create a COLMAP database ([`SchemaGeneration`]),
+//!   write and read cameras, images (with rigs and frames in a modern
+//!   database), keypoints, descriptors, matches and two-view geometries,
+//!   in crash-safe transactions.
+//! - [`Camera`], [`CameraModel`]: COLMAP's camera models, their parameter
+//!   layouts, projection and unprojection.
+//! - [`ExifCamera`], [`CameraAssigner`]: cameras from EXIF and their sharing
+//!   between images, as COLMAP's feature extractor makes them.
 pub mod camera;
 pub mod camera_model;
+pub mod camera_sharing;
+pub mod database;
+mod database_features;
+mod database_images;
+mod database_matches;
 pub mod error;
+pub mod exif;
+pub mod pair_id;
 mod projection;
+pub mod schema;
+mod sensor_widths;
+pub mod two_view_geometry;
 
 pub use camera::{Camera, CameraId};
 pub use camera_model::CameraModel;
+pub use camera_sharing::{CameraAssigner, CameraChoice, CameraDecision, CameraOptions, CameraSharing};
+pub use database::{Database, DatabaseTransaction, BUSY_TIMEOUT};
+pub use database_features::{DescriptorFormat, Descriptors, RDD_DESCRIPTOR_TYPE};
+pub use database_images::{image_name, CameraRef, ImageId, ImageRow};
 pub use error::{ColmapError, Result};
+pub use exif::{ExifCamera, FocalLengthRule, DEFAULT_FOCAL_LENGTH_FACTOR};
+pub use pair_id::{image_ids_from_pair_id, pair_id, PairId};
+pub use schema::SchemaGeneration;
+pub use two_view_geometry::{Rigid3, TwoViewConfig, TwoViewGeometry};
