@@ -3,8 +3,11 @@ use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
+    #[error(transparent)]
+    Checkpoint(#[from] crate::model::checkpoint::CheckpointError),
+    /// The checkpoint's tensors do not fit the network (missing, extra, wrong shape).
     #[error("{path}: {reason}")]
-    Checkpoint { path: PathBuf, reason: String },
+    Weights { path: PathBuf, reason: String },
     #[error("model config: {0}")]
     Config(String),
     #[error("tensor `{name}`: {reason}")]

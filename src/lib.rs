@@ -12,3 +12,4 @@ pub mod images;
 pub mod matching;
 pub mod model;
 pub mod pairs;
+pub mod profile;

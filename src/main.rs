@@ -1,1 +1,18 @@
-fn main() {}
+//! `rdd-colmap`: RDD features into COLMAP. A thin layer over the library:
+//! argument parsing, progress, and error reporting with context.
+mod cli;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    match cli::run(args) {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(1)
+        }
+    }
+}

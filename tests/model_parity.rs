@@ -71,16 +71,22 @@ fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
-fn check_case(case: &str, weights: &str, yaml: Option<&str>) {
+/// The fixtures were made with top_k 512.
+const FIXTURE_TOP_K: usize = 512;
+
+/// `config_top_k`: what the resolved config must say (the reference
+/// default 4096 when neither a YAML nor an embedded config is given).
+fn check_case(case: &str, weights: &str, yaml: Option<&str>, config_top_k: usize) {
     let model_config = yaml.map(fixture);
     let (model, _) = Rdd::load(&fixture(weights), model_config.as_deref(), &Device::Cpu).expect("load checkpoint");
+    assert_eq!(model.arch.top_k, config_top_k, "{case}: top_k of the resolved config");
     let exp = expected(case);
     for image in ["a", "b"] {
         let get = |k: &str| exp.get(&format!("{image}.{k}")).unwrap_or_else(|| panic!("{case}: no {image}.{k} in the fixture"));
         let tag = format!("{case}/{image}");
         let input = load_image(&fixture(&format!("image_{image}.png")), 0, &Device::Cpu).expect("image");
         assert_map_close(&format!("{tag} preprocessed"), &resize_to_multiple_of_32(&input.tensor).unwrap(), get("preprocessed"));
-        let options = ExtractOptions { dense: Some(1000), ..ExtractOptions::new(model.arch.top_k) };
+        let options = ExtractOptions { dense: Some(1000), ..ExtractOptions::new(FIXTURE_TOP_K) };
         let (features, maps) = model.extract(&input.tensor, &options).expect("extract");
         for (l, map) in maps.descriptor.backbone.iter().enumerate() {
             assert_map_close(&format!("{tag} backbone.{l}"), map, get(&format!("backbone.{l}")));
@@ -97,20 +103,20 @@ fn check_case(case: &str, weights: &str, yaml: Option<&str>) {
 
 #[test]
 fn v2_mini_lightning_checkpoint_with_embedded_config() {
-    check_case("v2_mini", "v2_mini.ckpt.pth", None);
+    check_case("v2_mini", "v2_mini.ckpt.pth", None, 512);
 }
 
 #[test]
 fn cvpr_mini_resnet_bare_state_dict_with_yaml() {
-    check_case("cvpr_mini", "cvpr_mini.pth", Some("cvpr_mini.yaml"));
+    check_case("cvpr_mini", "cvpr_mini.pth", Some("cvpr_mini.yaml"), 512);
 }
 
 #[test]
 fn cvpr_mini_without_yaml_gives_the_same_result() {
-    check_case("cvpr_mini", "cvpr_mini.pth", None);
+    check_case("cvpr_mini", "cvpr_mini.pth", None, 4096);
 }
 
 #[test]
 fn v2_mini_shared_safetensors_with_yaml() {
-    check_case("v2_mini_shared", "v2_mini_shared.safetensors", Some("v2_mini_shared.yaml"));
+    check_case("v2_mini_shared", "v2_mini_shared.safetensors", Some("v2_mini_shared.yaml"), 512);
 }

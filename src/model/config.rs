@@ -8,7 +8,7 @@
 //! must agree with the shapes, a default never overrides them.
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use crate::error::{Error, Result};
@@ -32,7 +32,7 @@ impl std::fmt::Display for ConfigSource {
 }
 
 /// Feed-forward activation of the encoder layers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Activation {
     Relu,
@@ -40,7 +40,7 @@ pub enum Activation {
 }
 
 /// `RDD.DESCRIPTOR` of the reference config.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 pub struct DescriptorConfig {
     pub backbone: String,
     pub d_model: usize,
@@ -54,7 +54,7 @@ pub struct DescriptorConfig {
 }
 
 /// Keypoint branch type (`RDD.DETECTOR.TYPE`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DetectorType {
     Legacy,
@@ -62,7 +62,7 @@ pub enum DetectorType {
 }
 
 /// `RDD.DETECTOR` of the reference config.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 pub struct DetectorConfig {
     #[serde(rename = "type")]
     pub kind: DetectorType,
@@ -72,7 +72,7 @@ pub struct DetectorConfig {
 }
 
 /// `RDD` of the reference config.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 pub struct RddConfig {
     pub top_k: usize,
     pub detection_thr: f64,

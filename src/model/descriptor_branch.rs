@@ -10,6 +10,7 @@ use super::backbone::Backbone;
 use super::encoder::DeformableEncoder;
 use super::layers::{BatchNorm2d, Conv2d, GroupNorm};
 use super::position_encoding::sine_position_encoding;
+use crate::profile;
 
 /// Dense outputs of the descriptor branch for one image.
 pub struct DescriptorOutput {
@@ -118,7 +119,11 @@ impl DescriptorBranch {
     }
 
     pub fn forward(&self, image: &Tensor) -> Result<DescriptorOutput> {
-        let backbone = self.backbone.forward(image)?;
+        let backbone = profile::stage("backbone", || self.backbone.forward(image))?;
+        profile::stage("encoder, descriptor map, matchability", || self.encode(backbone))
+    }
+
+    fn encode(&self, backbone: Vec<Tensor>) -> Result<DescriptorOutput> {
         let levels = self.project(&backbone[4 - self.backbone_levels..])?;
         let positions = match &self.encoder {
             Some(_) => levels.iter().map(|s| sine_position_encoding(self.d_model, s.dim(2)?, s.dim(3)?, s.device())).collect::<Result<Vec<_>>>()?,

@@ -9,6 +9,7 @@ use super::dkd::{Dkd, ScoreMap};
 use super::kernels::cpu_f32;
 use super::kernels::point_sampling::{bicubic, image_to_map, ChannelsLast};
 use super::rdd::{Rdd, RddMaps};
+use crate::profile;
 
 /// What to extract.
 #[derive(Debug, Clone, Copy)]
@@ -72,9 +73,14 @@ impl Rdd {
     /// Features of an RGB image in [0, 1], `[1, 3, H, W]`; also returns the maps.
     pub fn extract(&self, image: &Tensor, options: &ExtractOptions) -> Result<(Features, RddMaps)> {
         let (h, w) = (image.dim(2)?, image.dim(3)?);
-        let x = resize_to_multiple_of_32(image)?;
+        let x = profile::stage("resize to /32", || resize_to_multiple_of_32(image))?;
         let (h32, w32) = (x.dim(2)?, x.dim(3)?);
         let maps = self.forward(&x)?;
+        profile::stage("DKD and descriptor sampling", || self.features_from_maps(maps, options, (w, h), (w32, h32)))
+    }
+
+    /// DKD on the score map, descriptors at the keypoints, dense points.
+    fn features_from_maps(&self, maps: RddMaps, options: &ExtractOptions, (w, h): (usize, usize), (w32, h32): (usize, usize)) -> Result<(Features, RddMaps)> {
         let sampler = DescriptorSampler::new(&maps.descriptor.descriptor_map, (w32, h32))?;
         let scale = [w as f32 / w32 as f32, h as f32 / h32 as f32];
 

@@ -4,6 +4,7 @@ use std::path::Path;
 use candle_core::Device;
 
 use super::architecture::Architecture;
+use super::checkpoint::Checkpoint;
 use super::config;
 use super::rdd::{LoadReport, Rdd};
 use super::weights::TrackedWeights;
@@ -13,12 +14,11 @@ impl Rdd {
     /// Load weights (any form the reference's `build()` reads) and resolve
     /// the config: `model_config` YAML > embedded > defaults.
     pub fn load(weights: &Path, model_config: Option<&Path>, device: &Device) -> Result<(Self, LoadReport)> {
-        let failed = |reason: String| Error::Checkpoint { path: weights.to_path_buf(), reason };
-        let tensors: std::collections::BTreeMap<_, _> = candle_core::safetensors::load(weights, &Device::Cpu)?.into_iter().collect();
-        let embedded: Option<serde_json::Value> = None;
-        let resolved = config::resolve(model_config, embedded.as_ref())?;
-        let arch = Architecture::infer(&tensors, &resolved)?;
-        let tracked = TrackedWeights::new(tensors);
+        let failed = |reason: String| Error::Weights { path: weights.to_path_buf(), reason };
+        let checkpoint = Checkpoint::load(weights)?;
+        let resolved = config::resolve(model_config, checkpoint.embedded_config.as_ref())?;
+        let arch = Architecture::infer(&checkpoint.tensors, &resolved)?;
+        let tracked = TrackedWeights::new(checkpoint.tensors);
         let model = Rdd::new(&tracked.var_builder(device), arch).map_err(|e| failed(e.to_string()))?;
         let unused = tracked.unused();
         if let Some(first) = unused.first() {

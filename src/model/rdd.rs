@@ -6,6 +6,7 @@ use candle_nn::VarBuilder;
 
 use super::architecture::Architecture;
 use super::config::ConfigSource;
+use crate::profile;
 use super::descriptor_branch::{DescriptorBranch, DescriptorOutput};
 use super::keypoint_branch::KeypointBranch;
 
@@ -48,12 +49,12 @@ impl Rdd {
         let (h, w) = (image.dim(2)?, image.dim(3)?);
         match &self.keypoint {
             KeypointBranch::Legacy(branch) => {
-                let scoremap = branch.forward(image)?;
+                let scoremap = profile::stage("keypoint branch", || branch.forward(image))?;
                 Ok(RddMaps { descriptor: self.descriptor.forward(image)?, scoremap })
             }
             KeypointBranch::SharedDescriptor(branch) => {
                 let descriptor = self.descriptor.forward(image)?;
-                let scoremap = branch.forward(&descriptor.descriptor_map, (h, w))?;
+                let scoremap = profile::stage("keypoint branch", || branch.forward(&descriptor.descriptor_map, (h, w)))?;
                 Ok(RddMaps { descriptor, scoremap })
             }
         }

@@ -1,0 +1,41 @@
+//! Subcommands of `rdd-colmap`.
+mod features;
+mod init_weights;
+mod model_info;
+mod weights;
+
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "rdd-colmap", version, about = "RDD features (CVPR 2025) for COLMAP")]
+pub struct Cli {
+    /// Worker threads (default: RAYON_NUM_THREADS, else all cores).
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// RDD features of one image, written as safetensors.
+    Features(features::Args),
+    /// What a checkpoint holds: backbone, sizes, heads, detector, parameters.
+    ModelInfo(model_info::Args),
+    /// Write seeded random weights of an RDD architecture (tests, benchmarks, training init).
+    InitWeights(init_weights::Args),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    if let Some(n) = cli.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("setting the thread count")?;
+    }
+    match cli.command {
+        Command::Features(a) => features::run(a),
+        Command::ModelInfo(a) => model_info::run(a),
+        Command::InitWeights(a) => init_weights::run(a),
+    }
+}
