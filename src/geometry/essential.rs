@@ -402,7 +402,8 @@ pub fn refine_essential(e: &Matrix3<f64>, x: &[CamPoint], y: &[CamPoint]) -> Opt
             pose_residuals(&r, &tt, x, y, &mut trial);
             let trial_cost: f64 = trial.iter().map(|v| v * v).sum();
             if trial_cost < cost {
-                let converged = cost - trial_cost < 1e-10 * cost;
+                // Ceres' default function tolerance.
+                let converged = cost - trial_cost < 1e-6 * cost;
                 (rotation, t, cost) = (r, tt, trial_cost);
                 std::mem::swap(&mut residuals, &mut trial);
                 lambda = (lambda / 10.0).max(1e-12);
