@@ -33,7 +33,10 @@ pub enum Value {
     /// Items in insertion order; when a key repeats, the later item wins (see [`Pickle::lookup`]).
     Dict(Vec<(NodeId, NodeId)>),
     /// A reference to a class or function (GLOBAL / STACK_GLOBAL), never resolved.
-    Global { module: String, name: String },
+    Global {
+        module: String,
+        name: String,
+    },
     /// The result of calling something (REDUCE / NEWOBJ), never executed.
     Object(Object),
     /// A persistent id (BINPERSID): in torch files, the record of a storage kept outside the pickle.
@@ -163,6 +166,61 @@ enum Slot {
     Node(NodeId),
 }
 
+/// The opcodes the VM understands, named as in CPython's `pickletools`.
+mod opcodes {
+    pub const MARK: u8 = b'(';
+    pub const STOP: u8 = b'.';
+    pub const POP: u8 = b'0';
+    pub const POP_MARK: u8 = b'1';
+    pub const DUP: u8 = b'2';
+    pub const BINBYTES: u8 = b'B';
+    pub const SHORT_BINBYTES: u8 = b'C';
+    pub const BINFLOAT: u8 = b'G';
+    pub const BININT: u8 = b'J';
+    pub const BININT1: u8 = b'K';
+    pub const BININT2: u8 = b'M';
+    pub const NONE: u8 = b'N';
+    pub const BINPERSID: u8 = b'Q';
+    pub const REDUCE: u8 = b'R';
+    pub const BINUNICODE: u8 = b'X';
+    pub const EMPTY_LIST: u8 = b']';
+    pub const APPEND: u8 = b'a';
+    pub const BUILD: u8 = b'b';
+    pub const GLOBAL: u8 = b'c';
+    pub const DICT: u8 = b'd';
+    pub const APPENDS: u8 = b'e';
+    pub const BINGET: u8 = b'h';
+    pub const LONG_BINGET: u8 = b'j';
+    pub const LIST: u8 = b'l';
+    pub const BINPUT: u8 = b'q';
+    pub const LONG_BINPUT: u8 = b'r';
+    pub const SETITEM: u8 = b's';
+    pub const TUPLE: u8 = b't';
+    pub const SETITEMS: u8 = b'u';
+    pub const EMPTY_DICT: u8 = b'}';
+    pub const EMPTY_TUPLE: u8 = b')';
+    pub const PROTO: u8 = 0x80;
+    pub const NEWOBJ: u8 = 0x81;
+    pub const TUPLE1: u8 = 0x85;
+    pub const TUPLE2: u8 = 0x86;
+    pub const TUPLE3: u8 = 0x87;
+    pub const NEWTRUE: u8 = 0x88;
+    pub const NEWFALSE: u8 = 0x89;
+    pub const LONG1: u8 = 0x8a;
+    pub const LONG4: u8 = 0x8b;
+    pub const SHORT_BINUNICODE: u8 = 0x8c;
+    pub const BINUNICODE8: u8 = 0x8d;
+    pub const BINBYTES8: u8 = 0x8e;
+    pub const EMPTY_SET: u8 = 0x8f;
+    pub const ADDITEMS: u8 = 0x90;
+    pub const FROZENSET: u8 = 0x91;
+    pub const NEWOBJ_EX: u8 = 0x92;
+    pub const STACK_GLOBAL: u8 = 0x93;
+    pub const MEMOIZE: u8 = 0x94;
+    pub const FRAME: u8 = 0x95;
+    pub const BYTEARRAY8: u8 = 0x96;
+}
+
 /// The pickle virtual machine: a byte cursor, a stack, a memo and the arena it fills.
 struct Machine<'a> {
     bytes: &'a [u8],
@@ -176,16 +234,26 @@ struct Machine<'a> {
 
 impl<'a> Machine<'a> {
     fn new(bytes: &'a [u8]) -> Self {
-        Machine { bytes, pos: 0, op_start: 0, stack: Vec::new(), memo: HashMap::new(), nodes: Vec::new() }
+        Machine {
+            bytes,
+            pos: 0,
+            op_start: 0,
+            stack: Vec::new(),
+            memo: HashMap::new(),
+            nodes: Vec::new(),
+        }
     }
 
     fn run(mut self) -> Result<Pickle, PickleError> {
         loop {
             self.op_start = self.pos;
             let opcode = self.u8()?;
-            if opcode == b'.' {
+            if opcode == opcodes::STOP {
                 let root = self.pop()?;
-                return Ok(Pickle { nodes: self.nodes, root });
+                return Ok(Pickle {
+                    nodes: self.nodes,
+                    root,
+                });
             }
             self.step(opcode)?;
         }
@@ -193,162 +261,162 @@ impl<'a> Machine<'a> {
 
     /// Executes one opcode (all the binary ones of protocols 2 to 5 except out-of-band buffers).
     fn step(&mut self, opcode: u8) -> Result<(), PickleError> {
+        use opcodes::*;
         match opcode {
-            0x80 => drop(self.u8()?),                   // PROTO
-            0x95 => drop(self.take(8)?),                // FRAME: a framing hint only
-            b'(' => self.stack.push(Slot::Mark),        // MARK
-            b'0' => drop(self.pop()?),                  // POP
-            b'1' => drop(self.pop_to_mark()?),          // POP_MARK
-            b'2' => {
-                let top = self.peek()?;                 // DUP
+            PROTO => drop(self.u8()?),
+            FRAME => drop(self.take(8)?), // a framing hint only
+            MARK => self.stack.push(Slot::Mark),
+            POP => drop(self.pop()?),
+            POP_MARK => drop(self.pop_to_mark()?),
+            DUP => {
+                let top = self.peek()?;
                 self.stack.push(Slot::Node(top));
             }
-            b'N' => self.push(Value::None),
-            0x88 => self.push(Value::Bool(true)),
-            0x89 => self.push(Value::Bool(false)),
-            b'J' => {
+            NONE => self.push(Value::None),
+            NEWTRUE => self.push(Value::Bool(true)),
+            NEWFALSE => self.push(Value::Bool(false)),
+            BININT => {
                 let v = i32::from_le_bytes(self.array()?);
                 self.push(Value::Int(v.into()))
             }
-            b'K' => {
+            BININT1 => {
                 let v = self.u8()?;
                 self.push(Value::Int(v.into()))
             }
-            b'M' => {
+            BININT2 => {
                 let v = u16::from_le_bytes(self.array()?);
                 self.push(Value::Int(v.into()))
             }
-            0x8a => {
-                let n = usize::from(self.u8()?);        // LONG1
+            LONG1 => {
+                let n = usize::from(self.u8()?);
                 self.long(n)?
             }
-            0x8b => {
-                let n = self.len32()?;                  // LONG4
+            LONG4 => {
+                let n = self.len32()?;
                 self.long(n)?
             }
-            // BINFLOAT is big-endian, unlike every integer opcode.
-            b'G' => {
+            // Big-endian, unlike every integer opcode.
+            BINFLOAT => {
                 let v = f64::from_be_bytes(self.array()?);
                 self.push(Value::Float(v))
             }
-            b'X' => {
-                let n = self.len32()?;                  // BINUNICODE
+            SHORT_BINUNICODE => {
+                let n = usize::from(self.u8()?);
                 self.string(n)?
             }
-            0x8c => {
-                let n = usize::from(self.u8()?);        // SHORT_BINUNICODE
+            BINUNICODE => {
+                let n = self.len32()?;
                 self.string(n)?
             }
-            0x8d => {
-                let n = self.len64()?;                  // BINUNICODE8
+            BINUNICODE8 => {
+                let n = self.len64()?;
                 self.string(n)?
             }
-            b'B' => {
-                let n = self.len32()?;                  // BINBYTES
+            SHORT_BINBYTES => {
+                let n = usize::from(self.u8()?);
                 self.bytes_value(n)?
             }
-            b'C' => {
-                let n = usize::from(self.u8()?);        // SHORT_BINBYTES
+            BINBYTES => {
+                let n = self.len32()?;
                 self.bytes_value(n)?
             }
-            0x8e | 0x96 => {
-                let n = self.len64()?;                  // BINBYTES8, BYTEARRAY8
+            BINBYTES8 | BYTEARRAY8 => {
+                let n = self.len64()?;
                 self.bytes_value(n)?
             }
-            b')' => self.push(Value::Tuple(Vec::new())),
-            b't' => {
+            EMPTY_TUPLE => self.push(Value::Tuple(Vec::new())),
+            TUPLE => {
                 let v = self.pop_to_mark()?;
                 self.push(Value::Tuple(v))
             }
-            0x85..=0x87 => {
-                let n = usize::from(opcode - 0x84);     // TUPLE1..TUPLE3
-                let v = self.pop_n(n)?;
+            TUPLE1 | TUPLE2 | TUPLE3 => {
+                let v = self.pop_n(usize::from(opcode - TUPLE1) + 1)?;
                 self.push(Value::Tuple(v))
             }
-            b']' => self.push(Value::List(Vec::new())),
-            b'l' => {
+            EMPTY_LIST | EMPTY_SET => self.push(Value::List(Vec::new())),
+            LIST | FROZENSET => {
                 let v = self.pop_to_mark()?;
                 self.push(Value::List(v))
             }
-            0x8f => self.push(Value::List(Vec::new())), // EMPTY_SET
-            0x91 => {
-                let v = self.pop_to_mark()?;            // FROZENSET
-                self.push(Value::List(v))
-            }
-            b'a' => {
+            APPEND => {
                 let v = self.pop()?;
                 self.append(vec![v])?
             }
-            b'e' | 0x90 => {
-                let v = self.pop_to_mark()?;            // APPENDS, ADDITEMS
+            APPENDS | ADDITEMS => {
+                let v = self.pop_to_mark()?;
                 self.append(v)?
             }
-            b'}' => self.push(Value::Dict(Vec::new())),
-            b'd' => {
+            EMPTY_DICT => self.push(Value::Dict(Vec::new())),
+            DICT => {
                 let v = self.pop_to_mark()?;
                 let items = self.pairs(v)?;
                 self.push(Value::Dict(items))
             }
-            b's' => {
+            SETITEM => {
                 let v = self.pop_n(2)?;
                 let items = self.pairs(v)?;
                 self.set_items(items)?
             }
-            b'u' => {
+            SETITEMS => {
                 let v = self.pop_to_mark()?;
                 let items = self.pairs(v)?;
                 self.set_items(items)?
             }
-            b'c' => {
-                let module = self.line()?;              // GLOBAL
+            GLOBAL => {
+                let module = self.line()?;
                 let name = self.line()?;
                 self.push(Value::Global { module, name })
             }
-            0x93 => {
-                let name = self.pop_str()?;             // STACK_GLOBAL
+            STACK_GLOBAL => {
+                let name = self.pop_str()?;
                 let module = self.pop_str()?;
                 self.push(Value::Global { module, name })
             }
-            b'R' | 0x81 => {
-                let args = self.pop()?;                 // REDUCE, NEWOBJ
+            REDUCE | NEWOBJ => {
+                let args = self.pop()?;
                 let class = self.pop()?;
                 self.push_object(class, args, None)
             }
-            0x92 => {
-                let kwargs = self.pop()?;               // NEWOBJ_EX
+            NEWOBJ_EX => {
+                let kwargs = self.pop()?;
                 let args = self.pop()?;
                 let class = self.pop()?;
                 self.push_object(class, args, Some(kwargs))
             }
-            b'b' => {
+            BUILD => {
                 let state = self.pop()?;
                 self.build(state)?
             }
-            b'Q' => {
-                let id = self.pop()?;                   // BINPERSID
+            BINPERSID => {
+                let id = self.pop()?;
                 self.push(Value::PersistentId(id))
             }
-            b'q' => {
+            BINPUT => {
                 let i = self.u8()?;
                 self.memo_put(i.into())?
             }
-            b'r' => {
+            LONG_BINPUT => {
                 let i = u32::from_le_bytes(self.array()?);
                 self.memo_put(i)?
             }
-            0x94 => {
+            MEMOIZE => {
                 let i = u32::try_from(self.memo.len()).map_err(|_| self.malformed("memo too large"))?;
-                self.memo_put(i)? // MEMOIZE
+                self.memo_put(i)?
             }
-            b'h' => {
+            BINGET => {
                 let i = self.u8()?;
                 self.memo_get(i.into())?
             }
-            b'j' => {
+            LONG_BINGET => {
                 let i = u32::from_le_bytes(self.array()?);
                 self.memo_get(i)?
             }
-            opcode => return Err(PickleError::UnknownOpcode { offset: self.op_start, opcode }),
+            opcode => {
+                return Err(PickleError::UnknownOpcode {
+                    offset: self.op_start,
+                    opcode,
+                })
+            }
         }
         Ok(())
     }
@@ -357,7 +425,9 @@ impl<'a> Machine<'a> {
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], PickleError> {
         let end = self.pos.checked_add(n).filter(|&end| end <= self.bytes.len());
-        let end = end.ok_or(PickleError::Truncated { offset: self.bytes.len() })?;
+        let end = end.ok_or(PickleError::Truncated {
+            offset: self.bytes.len(),
+        })?;
         let slice = &self.bytes[self.pos..end];
         self.pos = end;
         Ok(slice)
@@ -379,13 +449,17 @@ impl<'a> Machine<'a> {
 
     fn len64(&mut self) -> Result<usize, PickleError> {
         let n = u64::from_le_bytes(self.array()?);
-        usize::try_from(n).map_err(|_| PickleError::Truncated { offset: self.bytes.len() })
+        usize::try_from(n).map_err(|_| PickleError::Truncated {
+            offset: self.bytes.len(),
+        })
     }
 
     /// A newline-terminated ASCII line (the operands of GLOBAL).
     fn line(&mut self) -> Result<String, PickleError> {
         let rest = &self.bytes[self.pos..];
-        let n = rest.iter().position(|&b| b == b'\n').ok_or(PickleError::Truncated { offset: self.bytes.len() })?;
+        let n = rest.iter().position(|&b| b == b'\n').ok_or(PickleError::Truncated {
+            offset: self.bytes.len(),
+        })?;
         let line = self.take(n + 1)?;
         String::from_utf8(line[..n].to_vec()).map_err(|_| self.malformed("GLOBAL name is not UTF-8"))
     }
@@ -419,7 +493,10 @@ impl<'a> Machine<'a> {
     // ---- the stack and the memo ----
 
     fn malformed(&self, reason: &str) -> PickleError {
-        PickleError::Malformed { offset: self.op_start, reason: reason.to_owned() }
+        PickleError::Malformed {
+            offset: self.op_start,
+            reason: reason.to_owned(),
+        }
     }
 
     fn push(&mut self, value: Value) {
@@ -428,7 +505,14 @@ impl<'a> Machine<'a> {
     }
 
     fn push_object(&mut self, class: NodeId, args: NodeId, kwargs: Option<NodeId>) {
-        let object = Object { class, args, kwargs, state: None, items: Vec::new(), elements: Vec::new() };
+        let object = Object {
+            class,
+            args,
+            kwargs,
+            state: None,
+            items: Vec::new(),
+            elements: Vec::new(),
+        };
         self.push(Value::Object(object))
     }
 
@@ -457,7 +541,10 @@ impl<'a> Machine<'a> {
         let mark = mark.ok_or_else(|| self.malformed("no MARK on the stack"))?;
         let values = self.stack.split_off(mark + 1);
         self.stack.pop();
-        Ok(values.into_iter().filter_map(|s| if let Slot::Node(id) = s { Some(id) } else { None }).collect())
+        Ok(values
+            .into_iter()
+            .filter_map(|s| if let Slot::Node(id) = s { Some(id) } else { None })
+            .collect())
     }
 
     fn pop_str(&mut self) -> Result<String, PickleError> {
@@ -469,7 +556,7 @@ impl<'a> Machine<'a> {
     }
 
     fn pairs(&self, flat: Vec<NodeId>) -> Result<Vec<(NodeId, NodeId)>, PickleError> {
-        if flat.len() % 2 != 0 {
+        if !flat.len().is_multiple_of(2) {
             return Err(self.malformed("odd number of values for dict items"));
         }
         Ok(flat.chunks_exact(2).map(|kv| (kv[0], kv[1])).collect())
@@ -482,7 +569,10 @@ impl<'a> Machine<'a> {
     }
 
     fn memo_get(&mut self, index: u32) -> Result<(), PickleError> {
-        let id = *self.memo.get(&index).ok_or_else(|| self.malformed(&format!("memo entry {index} is missing")))?;
+        let id = *self
+            .memo
+            .get(&index)
+            .ok_or_else(|| self.malformed(&format!("memo entry {index} is missing")))?;
         self.stack.push(Slot::Node(id));
         Ok(())
     }
@@ -673,12 +763,12 @@ mod tests {
             assert!(Pickle::parse(&good[..cut]).is_err(), "prefix of {cut} bytes parsed");
         }
         let cases: [&[u8]; 6] = [
-            &[0x80, 2, b'.'],                      // STOP on an empty stack
-            &[0x80, 2, b't', b'.'],                // TUPLE without MARK
-            &[0x80, 2, b'h', 3, b'.'],             // missing memo entry
-            &[0x80, 2, b'N', b'N', b's', b'.'],    // SETITEM on None
+            &[0x80, 2, b'.'],                         // STOP on an empty stack
+            &[0x80, 2, b't', b'.'],                   // TUPLE without MARK
+            &[0x80, 2, b'h', 3, b'.'],                // missing memo entry
+            &[0x80, 2, b'N', b'N', b's', b'.'],       // SETITEM on None
             &[0x80, 2, b'X', 0xff, 0xff, 0xff, 0xff], // string longer than the stream
-            &[0x80, 2, b'I', b'1', b'\n', b'.'],   // protocol-0 INT: not supported
+            &[0x80, 2, b'I', b'1', b'\n', b'.'],      // protocol-0 INT: not supported
         ];
         for bytes in cases {
             assert!(Pickle::parse(bytes).is_err(), "{bytes:?} parsed");
