@@ -1,0 +1,132 @@
+//! Pairs by image retrieval, as hloc's `pairs_from_retrieval`: each image
+//! with its `K` most similar images by the dot product of global descriptors.
+//!
+//! As hloc, an image is never its own neighbour and neighbours with a
+//! negative similarity are dropped (`min_score=0`).
+
+use rayon::prelude::*;
+
+use super::{canonical, ImagePair, PairsError};
+use crate::matching::similarity::{scaled_dot_products, Descriptors};
+
+/// Queries whose similarities to the whole collection are held at once.
+const QUERY_BLOCK: usize = 256;
+
+/// One global descriptor (a row of `dim` values) per image.
+#[derive(Clone, Debug)]
+pub struct GlobalDescriptors {
+    data: Vec<f32>,
+    dim: usize,
+}
+
+impl GlobalDescriptors {
+    /// Rows of `dim` values, one an image.
+    pub fn new(data: Vec<f32>, dim: usize) -> Result<Self, PairsError> {
+        if dim == 0 || data.len() % dim != 0 {
+            return Err(PairsError::GlobalDescriptorShape {
+                len: data.len(),
+                dim,
+            });
+        }
+        Ok(Self { data, dim })
+    }
+
+    /// Number of images.
+    pub fn count(&self) -> usize {
+        self.data.len() / self.dim
+    }
+
+    /// Values a descriptor has.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// The descriptor of image `k`.
+    pub fn row(&self, k: usize) -> &[f32] {
+        &self.data[k * self.dim..(k + 1) * self.dim]
+    }
+
+    fn as_descriptors(&self) -> Descriptors<'_> {
+        Descriptors {
+            data: &self.data,
+            count: self.count(),
+            dim: self.dim,
+        }
+    }
+}
+
+/// Every image with its `num_neighbors` most similar images, canonical.
+pub fn retrieval_pairs(global: &GlobalDescriptors, num_neighbors: usize) -> Vec<ImagePair> {
+    let queries: Vec<usize> = (0..global.count()).collect();
+    canonical(top_neighbors(global, &queries, num_neighbors, |q, db| {
+        q == db
+    }))
+}
+
+/// `(query, neighbour)` for each of `queries` and each of its `k` most
+/// similar images that are not `excluded(query, image)` and have a
+/// similarity of at least 0; the most similar first, ties to the lower index.
+pub(crate) fn top_neighbors(
+    global: &GlobalDescriptors,
+    queries: &[usize],
+    k: usize,
+    excluded: impl Fn(usize, usize) -> bool + Sync,
+) -> Vec<(usize, usize)> {
+    let n = global.count();
+    let mut out = Vec::new();
+    let mut similarities = Vec::new();
+    for block in queries.chunks(QUERY_BLOCK) {
+        let rows: Vec<f32> = block
+            .iter()
+            .flat_map(|&q| global.row(q).iter().copied())
+            .collect();
+        let block_descriptors = Descriptors {
+            data: &rows,
+            count: block.len(),
+            dim: global.dim,
+        };
+        similarities.resize(block.len() * n, 0.0);
+        scaled_dot_products(
+            block_descriptors,
+            global.as_descriptors(),
+            1.0,
+            &mut similarities,
+        );
+        let neighbours: Vec<Vec<usize>> = similarities
+            .par_chunks(n)
+            .zip(block)
+            .map(|(scores, &q)| best_k(scores, k, |db| excluded(q, db)))
+            .collect();
+        for (&q, found) in block.iter().zip(neighbours) {
+            out.extend(found.into_iter().map(|db| (q, db)));
+        }
+    }
+    out
+}
+
+/// Indices of the `k` largest non-negative `scores` that are not excluded.
+fn best_k(scores: &[f32], k: usize, excluded: impl Fn(usize) -> bool) -> Vec<usize> {
+    let mut candidates: Vec<usize> = (0..scores.len())
+        .filter(|&j| scores[j] >= 0.0 && !excluded(j))
+        .collect();
+    let order = |a: &usize, b: &usize| scores[*b].total_cmp(&scores[*a]).then(a.cmp(b));
+    if candidates.len() > k && k > 0 {
+        candidates.select_nth_unstable_by(k - 1, order);
+    }
+    candidates.truncate(k);
+    candidates.sort_by(order);
+    candidates
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn best_k_takes_the_largest_allowed_scores() {
+        let scores = [0.5, 0.9, -0.1, 0.9, 0.2, 0.7];
+        assert_eq!(best_k(&scores, 3, |j| j == 5), vec![1, 3, 0]);
+        assert_eq!(best_k(&scores, 10, |_| false), vec![1, 3, 5, 0, 4]);
+        assert!(best_k(&scores, 0, |_| false).is_empty());
+    }
+}
