@@ -17,6 +17,7 @@ mod database_images;
 mod database_matches;
 pub mod error;
 pub mod exif;
+mod image_to_camera;
 pub mod pair_id;
 mod projection;
 pub mod schema;
