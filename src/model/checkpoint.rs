@@ -214,7 +214,7 @@ impl PthArchive {
             .filter(|name| *name == "data.pkl" || name.ends_with("/data.pkl"))
             .min_by_key(|name| name.matches('/').count())
             .ok_or_else(|| CheckpointError::MissingPickle { path: path.to_owned() })?;
-        let prefix = pickle_name.trim_end_matches("data.pkl").to_owned();
+        let prefix = pickle_name.strip_suffix("data.pkl").unwrap_or_default().to_owned();
         Ok(PthArchive {
             path: path.to_owned(),
             zip,
