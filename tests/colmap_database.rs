@@ -120,7 +120,7 @@ fn fixture_keypoints(i: usize) -> Vec<[f32; 2]> {
 }
 
 fn fixture_descriptors(i: usize, n: usize) -> Descriptors {
-    let dim = if i % 2 == 0 { 128 } else { 64 };
+    let dim = if i.is_multiple_of(2) { 128 } else { 64 };
     let mut data = Vec::with_capacity(n * dim);
     for k in 0..n {
         let row: Vec<f32> = (0..dim).map(|d| (((k * 31 + d * 17 + i) % 97) as f32 - 48.0) / 13.0).collect();

@@ -85,7 +85,7 @@ impl CameraAssigner {
     /// size `width` x `height` with EXIF `exif`. Fails where COLMAP fails:
     /// images of one shared camera must have one size.
     pub fn assign(&self, name: &str, width: u32, height: u32, exif: &ExifCamera) -> Result<CameraDecision> {
-        let folder = name.rsplit_once('/').map_or("", |(dir, _)| dir).to_string();
+        let folder = folder_of(name);
         let sharing = self.options.sharing;
         let same_folder = self.previous_folder.as_deref() == Some(folder.as_str());
         let mut previous = self.previous.map(|id| &self.cameras[&id]);
@@ -138,6 +138,26 @@ impl CameraAssigner {
         self.folders.insert(decision.folder.clone());
         self.previous_folder = Some(decision.folder);
     }
+
+    /// Record an image that is already in the database with camera
+    /// `camera` (a resumed or repeated run), so that the images after it
+    /// share cameras as they would have in one uninterrupted run.
+    pub fn adopt(&mut self, name: &str, camera: &Camera, exif: &ExifCamera) {
+        let id = camera.camera_id;
+        if let Some(key) = exif.camera_key(camera.width, camera.height) {
+            self.by_key.entry(key).or_insert(id);
+        }
+        self.cameras.entry(id).or_insert_with(|| camera.clone());
+        self.previous = Some(id);
+        let folder = folder_of(name);
+        self.folders.insert(folder.clone());
+        self.previous_folder = Some(folder);
+    }
+}
+
+/// The folder part of an image name (`""` for an image at the top).
+fn folder_of(name: &str) -> String {
+    name.rsplit_once('/').map_or("", |(dir, _)| dir).to_string()
 }
 
 fn size_error(name: &str, width: u32, height: u32, camera: &Camera) -> ColmapError {
@@ -201,6 +221,15 @@ mod tests {
         let first = assigner.assign("1.jpg", 100, 80, &exif("A")).unwrap();
         assigner.confirm(first, 1);
         assert!(assigner.assign("2.jpg", 80, 100, &exif("A")).is_err(), "one camera, two sizes");
+    }
+
+    #[test]
+    fn adopted_images_share_their_camera_with_later_ones() {
+        let mut assigner = CameraAssigner::new(options(CameraSharing::ByExif)).unwrap();
+        let kept = Camera { camera_id: 7, ..Camera::with_focal_length(CameraModel::SimpleRadial, 100.0, 100, 80) };
+        assigner.adopt("a/1.jpg", &kept, &exif("A"));
+        assert_eq!(assigner.assign("a/2.jpg", 100, 80, &exif("A")).unwrap().choice, CameraChoice::Existing(7));
+        assert!(matches!(assigner.assign("a/3.jpg", 100, 80, &exif("B")).unwrap().choice, CameraChoice::New(_)));
     }
 
     #[test]

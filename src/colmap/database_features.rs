@@ -54,7 +54,7 @@ impl Descriptors {
     /// Wrap `data` (row-major, `data.len()` a multiple of `dim`).
     pub fn new(dim: usize, data: Vec<f32>) -> Result<Self> {
         let invalid = |reason: String| ColmapError::Invalid { what: "descriptors".into(), reason };
-        if dim == 0 || data.len() % dim != 0 {
+        if dim == 0 || !data.len().is_multiple_of(dim) {
             return Err(invalid(format!("{} values do not make rows of {dim}", data.len())));
         }
         if dim * 4 == SIFT_COLS as usize {

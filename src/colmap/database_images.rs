@@ -291,5 +291,5 @@ pub(crate) fn f64_blob(values: &[f64]) -> Vec<u8> {
 }
 
 pub(crate) fn f64s_from_blob(blob: &[u8]) -> Option<Vec<f64>> {
-    (blob.len() % 8 == 0).then(|| blob.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect())
+    blob.len().is_multiple_of(8).then(|| blob.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect())
 }

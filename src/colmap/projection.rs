@@ -37,7 +37,7 @@ impl Intrinsics {
     fn to_image(&self, u: f64, v: f64) -> [f64; 2] {
         [self.fx * u + self.cx, self.fy * v + self.cy]
     }
-    fn from_image(&self, x: f64, y: f64) -> (f64, f64) {
+    fn normalised(&self, x: f64, y: f64) -> (f64, f64) {
         ((x - self.cx) / self.fx, (y - self.cy) / self.fy)
     }
 }
@@ -227,7 +227,7 @@ pub(crate) fn cam_from_img(model: CameraModel, params: &[f64], xy: [f64; 2]) -> 
         return equirectangular_cam_from_img(params, xy);
     }
     let k = &params[model.extra_params_idxs()];
-    let (u, v) = intrinsics(model, params).from_image(xy[0], xy[1]);
+    let (u, v) = intrinsics(model, params).normalised(xy[0], xy[1]);
     let (u, v) = match model {
         Fov => fov_undistortion(k[0], u, v),
         SimpleDivision | Division => {
