@@ -196,6 +196,20 @@ mod tests {
     }
 
     #[test]
+    fn agrees_with_the_definition_at_a_high_inverse_temperature() {
+        // 2 * 60 is beyond the common-shift range: the maxima-shifted sums.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (d0, d1) = (unit_rows(&mut rng, 120, 8), unit_rows(&mut rng, 90, 8));
+        let matcher = DualSoftmaxMatcher {
+            inv_temperature: 60.0,
+            ..Default::default()
+        };
+        let ours = matcher.match_descriptors(&d0, 120, &d1, 90, 8).unwrap();
+        assert_eq!(pairs(&ours), brute_force(&d0, &d1, 8, &matcher));
+        assert!(ours.len() >= 20, "only {} matches", ours.len());
+    }
+
+    #[test]
     fn blocked_path_equals_whole_path_bit_for_bit() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let dim = 64;

@@ -65,7 +65,7 @@ fn row_maxima_of_chunk(
     let mut maxima = Vec::new();
     let mut ties = Vec::new();
     for (r, row) in chunk.chunks_exact(n1).enumerate() {
-        let row_max = simd::log_dual_softmax(&mut log_p, row, row_lse[r], col_lse);
+        let row_max = simd::log_dual_softmax(&mut log_p, &mut col_max, row, row_lse[r], col_lse);
         ties.clear();
         simd::find_equal(&log_p, row_max, &mut ties);
         maxima.extend(ties.iter().map(|&j| MutualMaximum {
@@ -74,7 +74,6 @@ fn row_maxima_of_chunk(
             similarity: row[j],
             log_p: row_max,
         }));
-        simd::max_into(&mut col_max, &log_p);
     }
     (maxima, col_max)
 }

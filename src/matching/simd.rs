@@ -141,6 +141,29 @@ multiversion! {
 }
 
 multiversion! {
+    /// `acc_j += exp(row_j - shift)`; returns `sum_j exp(row_j - shift)`.
+    pub fn add_exp_into_row_sum(acc: &mut [f32], row: &[f32], shift: f32) -> f32 {
+        let mut lanes = [0.0f32; LANES];
+        let mut accs = acc.chunks_exact_mut(LANES);
+        let mut rows = row.chunks_exact(LANES);
+        for (a, r) in (&mut accs).zip(&mut rows) {
+            for k in 0..LANES {
+                let e = exp(r[k] - shift);
+                a[k] += e;
+                lanes[k] += e;
+            }
+        }
+        let mut tail_sum = 0.0f32;
+        for (a, &x) in accs.into_remainder().iter_mut().zip(rows.remainder()) {
+            let e = exp(x - shift);
+            *a += e;
+            tail_sum += e;
+        }
+        lanes.iter().sum::<f32>() + tail_sum
+    }
+}
+
+multiversion! {
     /// Merges partial log-sum-exps `(max_b, sum_b)` into `(max_a, sum_a)`, per
     /// column: both become relative to the larger maximum.
     pub fn merge_log_sum_exp(max_a: &mut [f32], sum_a: &mut [f32], max_b: &[f32], sum_b: &[f32]) {
@@ -154,21 +177,32 @@ multiversion! {
 
 multiversion! {
     /// `out_j = (row_j - row_lse) + (row_j - col_lse_j)`, the log of the dual
-    /// softmax probability; returns the row's maximum of it.
-    pub fn log_dual_softmax(out: &mut [f32], row: &[f32], row_lse: f32, col_lse: &[f32]) -> f32 {
+    /// softmax probability, and `col_max_j = max(col_max_j, out_j)`; returns
+    /// the row's maximum of `out`.
+    pub fn log_dual_softmax(
+        out: &mut [f32],
+        col_max: &mut [f32],
+        row: &[f32],
+        row_lse: f32,
+        col_lse: &[f32],
+    ) -> f32 {
         let mut lanes = [f32::NEG_INFINITY; LANES];
         let mut outs = out.chunks_exact_mut(LANES);
+        let mut maxs = col_max.chunks_exact_mut(LANES);
         let mut rows = row.chunks_exact(LANES);
         let mut cols = col_lse.chunks_exact(LANES);
-        for ((o, r), c) in (&mut outs).zip(&mut rows).zip(&mut cols) {
+        for (((o, m), r), c) in (&mut outs).zip(&mut maxs).zip(&mut rows).zip(&mut cols) {
             for k in 0..LANES {
                 o[k] = (r[k] - row_lse) + (r[k] - c[k]);
                 lanes[k] = max(lanes[k], o[k]);
+                m[k] = max(m[k], o[k]);
             }
         }
         let tail = outs.into_remainder();
-        for ((o, &s), &c) in tail.iter_mut().zip(rows.remainder()).zip(cols.remainder()) {
+        let tail_max = maxs.into_remainder();
+        for (((o, m), &s), &c) in tail.iter_mut().zip(tail_max).zip(rows.remainder()).zip(cols.remainder()) {
             *o = (s - row_lse) + (s - c);
+            *m = max(*m, *o);
         }
         reduce_max(lanes, tail)
     }
@@ -219,11 +253,20 @@ mod tests {
 
         let col_lse: Vec<f32> = (0..37).map(|k| k as f32 * 0.1).collect();
         let mut out = vec![0.0; 37];
-        let m = log_dual_softmax(&mut out, &row, 1.5, &col_lse);
-        for ((&o, &s), &c) in out.iter().zip(&row).zip(&col_lse) {
+        let mut col_max = vec![0.0; 37];
+        let m = log_dual_softmax(&mut out, &mut col_max, &row, 1.5, &col_lse);
+        for (((&o, &cm), &s), &c) in out.iter().zip(&col_max).zip(&row).zip(&col_lse) {
             assert_eq!(o, (s - 1.5) + (s - c));
+            assert_eq!(cm, o.max(0.0));
         }
         assert_eq!(m, out.iter().cloned().fold(f32::NEG_INFINITY, f32::max));
+
+        let mut acc = vec![1.0f32; 37];
+        let total = add_exp_into_row_sum(&mut acc, &row, 2.0);
+        assert!((total as f64 - expected).abs() < 1e-5 * expected);
+        for (&a, &x) in acc.iter().zip(&row) {
+            assert!((a - 1.0 - (x - 2.0).exp()).abs() < 1e-6 * a);
+        }
 
         let mut found = Vec::new();
         find_equal(&row, row[3], &mut found);

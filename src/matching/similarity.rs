@@ -68,54 +68,83 @@ pub fn scaled_dot_products(a: Descriptors, b: Descriptors, scale: f32, out: &mut
     }
 }
 
+thread_local! {
+    /// The buffer of `S` kept between the matches a thread runs: a fresh
+    /// allocation of tens of MiB costs a page fault every 4 KiB on first
+    /// touch, which is a sizeable part of a whole match.
+    static SCRATCH: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
 /// Hands out `S` by blocks of rows, computing it once or on every pass.
 pub struct SimilarityBlocks<'a> {
     d0: Descriptors<'a>,
     d1: Descriptors<'a>,
     scale: f32,
     block_rows: usize,
-    /// The whole of `S` when it fits the budget.
-    whole: Option<Vec<f32>>,
-    /// The reused buffer of one block otherwise.
-    block: Vec<f32>,
+    /// All of `S` when one block covers every row, else the current block.
+    buffer: Vec<f32>,
 }
 
 impl<'a> SimilarityBlocks<'a> {
-    /// Plans blocks of `block_rows` rows (all rows when `block_rows >= d0.count`).
+    /// Plans blocks of `block_rows` rows; with `block_rows >= d0.count`, `S`
+    /// is computed here, once.
     pub fn new(d0: Descriptors<'a>, d1: Descriptors<'a>, scale: f32, block_rows: usize) -> Self {
         let block_rows = block_rows.clamp(1, d0.count.max(1));
-        let whole = (block_rows >= d0.count).then(|| {
-            let mut s = vec![0.0; d0.count * d1.count];
-            scaled_dot_products(d0, d1, scale, &mut s);
-            s
-        });
-        Self {
+        let mut blocks = Self {
             d0,
             d1,
             scale,
             block_rows,
-            whole,
-            block: Vec::new(),
+            buffer: SCRATCH.take(),
+        };
+        if blocks.is_whole() {
+            blocks.compute_block(0, d0.count);
         }
+        blocks
+    }
+
+    /// A bound on `|S_ij|`: `|scale| max|d0_i| max|d1_j|` (Cauchy-Schwarz).
+    pub fn magnitude_bound(&self) -> f32 {
+        let max_norm = |d: &Descriptors| {
+            d.data
+                .chunks_exact(d.dim.max(1))
+                .map(|r| r.iter().map(|x| x * x).sum::<f32>())
+                .fold(0.0, f32::max)
+                .sqrt()
+        };
+        self.scale.abs() * max_norm(&self.d0) * max_norm(&self.d1)
+    }
+
+    fn is_whole(&self) -> bool {
+        self.block_rows >= self.d0.count
+    }
+
+    fn compute_block(&mut self, start: usize, rows: usize) {
+        self.buffer.resize(rows * self.d1.count, 0.0);
+        scaled_dot_products(
+            self.d0.rows(start, rows),
+            self.d1,
+            self.scale,
+            &mut self.buffer,
+        );
     }
 
     /// Calls `visit(first_row, rows_of_S)` for every block, in row order.
     pub fn for_each_block(&mut self, mut visit: impl FnMut(usize, &[f32])) {
-        let n1 = self.d1.count;
-        if let Some(s) = &self.whole {
-            visit(0, s);
+        if self.is_whole() {
+            visit(0, &self.buffer);
             return;
         }
         for start in (0..self.d0.count).step_by(self.block_rows) {
             let rows = self.block_rows.min(self.d0.count - start);
-            self.block.resize(rows * n1, 0.0);
-            scaled_dot_products(
-                self.d0.rows(start, rows),
-                self.d1,
-                self.scale,
-                &mut self.block,
-            );
-            visit(start, &self.block);
+            self.compute_block(start, rows);
+            visit(start, &self.buffer);
         }
+    }
+}
+
+impl Drop for SimilarityBlocks<'_> {
+    fn drop(&mut self) {
+        SCRATCH.set(std::mem::take(&mut self.buffer));
     }
 }
