@@ -9,6 +9,7 @@ pub mod colmap;
 pub mod error;
 pub mod geometry;
 pub mod images;
+pub mod match_pipeline;
 pub mod matching;
 pub mod model;
 pub mod pairs;

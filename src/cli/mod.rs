@@ -1,6 +1,7 @@
 //! Subcommands of `rdd-colmap`.
 mod features;
 mod init_weights;
+mod matching;
 mod model_info;
 mod weights;
 
@@ -27,6 +28,9 @@ enum Command {
     ModelInfo(model_info::Args),
     /// Write seeded random weights of an RDD architecture (tests, benchmarks, training init).
     InitWeights(init_weights::Args),
+    /// Match the RDD features of a COLMAP database and verify the pairs geometrically, as COLMAP's matchers do.
+    #[command(name = "match")]
+    Match(matching::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -37,5 +41,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Features(a) => features::run(a),
         Command::ModelInfo(a) => model_info::run(a),
         Command::InitWeights(a) => init_weights::run(a),
+        Command::Match(a) => matching::run(a),
     }
 }

@@ -1,0 +1,84 @@
+//! `rdd-colmap match`: from a database of RDD features to COLMAP's
+//! `matches` and `two_view_geometries`.
+//!
+//! The pipeline, in the order a pair goes through it:
+//! - [`collection`]: the images with RDD features, their cameras (a SIFT
+//!   database is refused);
+//! - [`schedule`]: the pairs of the strategy ([`crate::pairs`]) not yet in
+//!   the database, in an order that keeps the feature cache warm;
+//! - [`cache`]: features loaded on demand within a memory budget;
+//! - [`pair`]: dual-softmax matching ([`crate::matching`]) and COLMAP's
+//!   geometric verification ([`crate::geometry`]);
+//! - [`run`]: workers in parallel, one writer committing each pair's
+//!   matches and geometry together ([`match_database`]);
+//! - [`summary`]: the report of a run;
+//! - [`synthetic`]: a synthetic multi-view scene written into a database,
+//!   for tests and benchmarks that need no images;
+//! - [`error`]: [`MatchPipelineError`].
+pub mod cache;
+pub mod collection;
+pub mod error;
+pub mod pair;
+pub mod run;
+pub mod schedule;
+pub mod summary;
+pub mod synthetic;
+
+pub use error::MatchPipelineError;
+pub use run::{match_database, Progress};
+pub use summary::{config_name, MatchSummary};
+
+use crate::geometry::TwoViewGeometryOptions;
+use crate::matching::DualSoftmaxMatcher;
+use crate::pairs::PairStrategy;
+
+/// Default memory for cached image features: 2 GiB (about 250 images of
+/// 8192 keypoints with 256-d descriptors).
+pub const DEFAULT_CACHE_BUDGET_BYTES: usize = 2 << 30;
+
+/// Everything a `match` run needs to know.
+#[derive(Clone, Debug)]
+pub struct MatchOptions {
+    /// Which pairs to match.
+    pub strategy: PairStrategy,
+    /// The dual-softmax matcher (temperature, threshold).
+    pub matcher: DualSoftmaxMatcher,
+    /// COLMAP's verification options; `None` writes matches only.
+    pub verification: Option<TwoViewGeometryOptions>,
+    /// Redo pairs the database already has.
+    pub overwrite: bool,
+    /// Bytes of image features the cache may hold.
+    pub cache_budget_bytes: usize,
+}
+
+impl Default for MatchOptions {
+    /// The reference matcher, COLMAP's verification (with the relative pose,
+    /// which tells PLANAR from PANORAMIC and fills `qvec`/`tvec`), `auto` pairs.
+    fn default() -> Self {
+        MatchOptions {
+            strategy: PairStrategy::default(),
+            matcher: DualSoftmaxMatcher::default(),
+            verification: Some(TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() }),
+            overwrite: false,
+            cache_budget_bytes: DEFAULT_CACHE_BUDGET_BYTES,
+        }
+    }
+}
+
+impl MatchOptions {
+    /// Checks the options before any work.
+    pub fn check(&self) -> Result<(), MatchPipelineError> {
+        let threshold = self.matcher.threshold;
+        if !(0.0..=1.0).contains(&threshold) {
+            return Err(MatchPipelineError::InvalidOption { name: "min-confidence", reason: format!("{threshold} is not a probability in [0, 1]") });
+        }
+        let t = self.matcher.inv_temperature;
+        if !(t.is_finite() && t > 0.0) {
+            return Err(MatchPipelineError::InvalidOption { name: "inv-temperature", reason: format!("{t} is not a positive number") });
+        }
+        if let Some(verification) = &self.verification {
+            verification.check().map_err(|e| MatchPipelineError::InvalidOption { name: "verification", reason: e.to_string() })?;
+        }
+        Ok(())
+    }
+}

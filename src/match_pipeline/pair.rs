@@ -1,0 +1,68 @@
+//! One pair, start to finish in memory: dual-softmax matching, then
+//! COLMAP's geometric verification on the pair's cameras.
+use crate::colmap::{self, ImageId};
+use crate::geometry::{self, estimate_two_view_geometry, TwoViewGeometryOptions};
+use crate::matching::DualSoftmaxMatcher;
+use crate::pairs::ImagePair;
+
+use super::cache::FeatureCache;
+use super::collection::Collection;
+use super::error::MatchPipelineError;
+
+/// What one pair gives the database: its matches and, when verifying, its
+/// two-view geometry, both oriented from `id1` (the smaller id) to `id2`.
+pub struct PairResult {
+    pub id1: ImageId,
+    pub id2: ImageId,
+    pub matches: Vec<[u32; 2]>,
+    pub geometry: Option<colmap::TwoViewGeometry>,
+}
+
+/// Matches and verifies pairs of one collection.
+pub struct PairProcessor<'a> {
+    pub collection: &'a Collection,
+    pub cache: &'a FeatureCache<'a>,
+    pub matcher: DualSoftmaxMatcher,
+    /// `None`: matches only (`--no-verify`).
+    pub verification: Option<TwoViewGeometryOptions>,
+}
+
+impl PairProcessor<'_> {
+    /// Matches the images of `pair` (collection indices, smaller first) and
+    /// verifies the matches.
+    pub fn process(&self, (a, b): ImagePair) -> Result<PairResult, MatchPipelineError> {
+        let (image1, image2) = (&self.collection.images[a], &self.collection.images[b]);
+        let (f1, f2) = (self.cache.get(a)?, self.cache.get(b)?);
+        let dim = self.collection.dim;
+        let matches: Vec<[u32; 2]> = self
+            .matcher
+            .match_descriptors(&f1.descriptors, f1.points.len(), &f2.descriptors, f2.points.len(), dim)
+            .map_err(|source| MatchPipelineError::Match { image1: image1.name.clone(), image2: image2.name.clone(), source })?
+            .into_iter()
+            .map(|m| [m.i, m.j])
+            .collect();
+        let geometry = match &self.verification {
+            None => None,
+            Some(options) => {
+                let (camera1, camera2) = (self.collection.camera(a), self.collection.camera(b));
+                let verified = estimate_two_view_geometry(camera1, &f1.points, camera2, &f2.points, &matches, options)
+                    .map_err(|source| MatchPipelineError::Geometry { image1: image1.name.clone(), image2: image2.name.clone(), source })?;
+                Some(database_geometry(verified)?)
+            }
+        };
+        Ok(PairResult { id1: image1.image_id, id2: image2.image_id, matches, geometry })
+    }
+}
+
+/// The estimator's geometry in the database layer's types (the same
+/// COLMAP structure; the configuration codes are COLMAP's in both).
+fn database_geometry(g: geometry::TwoViewGeometry) -> Result<colmap::TwoViewGeometry, MatchPipelineError> {
+    Ok(colmap::TwoViewGeometry {
+        config: colmap::TwoViewConfig::from_id(g.config.code().into())?,
+        inlier_matches: g.inlier_matches,
+        f: g.f,
+        e: g.e,
+        h: g.h,
+        cam2_from_cam1: g.cam2_from_cam1.map(|pose| colmap::Rigid3 { rotation: pose.rotation, translation: pose.translation.vector }),
+    })
+}

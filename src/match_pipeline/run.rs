@@ -1,0 +1,166 @@
+//! The `match` run: read the collection, schedule the pairs, match and
+//! verify them in parallel, and write each pair from a single writer.
+//!
+//! Three actors: rayon workers match and verify pairs, reading features
+//! through the bounded [`FeatureCache`] (its own read connection); one
+//! writer thread owns the write connection and commits each pair (matches
+//! and geometry) in one transaction; a bounded channel between them keeps
+//! at most a few results in flight. A `kill -9` therefore loses only the
+//! pairs not yet committed, and the next run skips the committed ones.
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use crate::colmap::{pair_id, Database, SchemaGeneration};
+use crate::pairs::PairStrategy;
+
+use super::cache::FeatureCache;
+use super::collection::Collection;
+use super::error::MatchPipelineError;
+use super::pair::{PairProcessor, PairResult};
+use super::schedule::{tile_size, Schedule};
+use super::summary::MatchSummary;
+use super::MatchOptions;
+
+/// Hears of the run's progress (the CLI draws a progress bar).
+pub trait Progress: Sync {
+    /// Matching starts on `pairs` pairs.
+    fn start(&self, pairs: usize);
+    /// One more pair is committed.
+    fn advance(&self);
+}
+
+/// No progress reporting.
+impl Progress for () {
+    fn start(&self, _: usize) {}
+    fn advance(&self) {}
+}
+
+/// Matches (and verifies) the database at `path` under `options`.
+pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progress) -> Result<MatchSummary, MatchPipelineError> {
+    let start = Instant::now();
+    options.check()?;
+    if !path.is_file() {
+        return Err(MatchPipelineError::DatabaseMissing(path.to_path_buf()));
+    }
+    let writer = Database::open(path, SchemaGeneration::Legacy)?;
+    let collection = Collection::read(&writer)?;
+    let reader = Database::open(path, SchemaGeneration::Legacy)?;
+    let tile = tile_size(options.cache_budget_bytes, mean_image_bytes(&writer, &collection)?, collection.images.len());
+    let verify = options.verification.is_some();
+    let schedule = Schedule::new(&reader, &collection, &options.strategy, verify, options.overwrite, tile)?;
+    let mut summary = MatchSummary {
+        images: collection.images.len(),
+        images_without_features: collection.without_features,
+        strategy: describe(&options.strategy.resolve(collection.images.len())),
+        pairs_selected: schedule.selected,
+        pairs_already_done: schedule.already_done,
+        verification: verify,
+        ..Default::default()
+    };
+    progress.start(schedule.pairs.len());
+    let cache = FeatureCache::new(reader, &collection.images, collection.dim, options.cache_budget_bytes);
+    let processor = PairProcessor {
+        collection: &collection,
+        cache: &cache,
+        matcher: options.matcher.clone(),
+        verification: options.verification.clone(),
+    };
+    let (sender, receiver) = sync_channel::<PairResult>(IN_FLIGHT);
+    let counts = &mut summary;
+    let (written, processed) = std::thread::scope(|scope| {
+        let writing = scope.spawn(move || write_all(&writer, receiver, progress, counts));
+        let processed = process_all(&processor, &schedule, sender);
+        (writing.join().expect("the database writer panicked"), processed)
+    });
+    // The writer's error first: a failed write also stops the workers.
+    written?;
+    processed?;
+    summary.feature_loads = cache.loads();
+    summary.seconds = start.elapsed().as_secs_f64();
+    Ok(summary)
+}
+
+/// Results waiting for the writer at most.
+const IN_FLIGHT: usize = 64;
+
+/// Matches and verifies the scheduled pairs batch by batch (a batch is
+/// consecutive in the cache-friendly order), sending each result to the
+/// writer. Stops early when the writer has stopped.
+fn process_all(processor: &PairProcessor, schedule: &Schedule, sender: SyncSender<PairResult>) -> Result<(), MatchPipelineError> {
+    let batch = (8 * rayon::current_num_threads()).max(32);
+    let writer_gone = AtomicBool::new(false);
+    for pairs in schedule.pairs.chunks(batch) {
+        pairs.par_iter().try_for_each_with(sender.clone(), |sender, &pair| -> Result<(), MatchPipelineError> {
+            if writer_gone.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let result = processor.process(pair)?;
+            if sender.send(result).is_err() {
+                writer_gone.store(true, Ordering::Relaxed);
+            }
+            Ok(())
+        })?;
+        if writer_gone.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// The single writer: commits each pair in its own transaction, then
+/// counts and reports it.
+fn write_all(
+    db: &Database,
+    results: Receiver<PairResult>,
+    progress: &dyn Progress,
+    summary: &mut MatchSummary,
+) -> Result<(), MatchPipelineError> {
+    for result in results {
+        write_pair(db, &result)?;
+        summary.record(&result);
+        progress.advance();
+    }
+    Ok(())
+}
+
+/// One pair in one transaction: its matches and its geometry, or with
+/// `--no-verify` its matches and no (stale) geometry.
+fn write_pair(db: &Database, pair: &PairResult) -> Result<(), MatchPipelineError> {
+    match &pair.geometry {
+        Some(geometry) => db.write_pair(pair.id1, pair.id2, &pair.matches, geometry)?,
+        None => {
+            let tx = db.begin()?;
+            tx.write_matches(pair.id1, pair.id2, &pair.matches)?;
+            let id = pair_id(pair.id1, pair.id2)? as i64;
+            tx.conn
+                .execute("DELETE FROM two_view_geometries WHERE pair_id = ?1", [id])
+                .map_err(|e| tx.error(&format!("delete stale two-view geometry of images {}, {}", pair.id1, pair.id2), e))?;
+            tx.commit()?;
+        }
+    }
+    Ok(())
+}
+
+/// Average bytes of one image's cached features.
+fn mean_image_bytes(db: &Database, collection: &Collection) -> Result<usize, MatchPipelineError> {
+    let keypoints = db.num_keypoints()? / collection.images.len().max(1);
+    Ok(keypoints * (collection.dim * std::mem::size_of::<f32>() + 2 * std::mem::size_of::<f64>()))
+}
+
+/// The strategy in words, for the summary.
+fn describe(strategy: &PairStrategy) -> String {
+    match strategy {
+        PairStrategy::Exhaustive => "exhaustive".into(),
+        PairStrategy::Sequential(o) => match &o.loop_closure {
+            None => format!("sequential, overlap {}", o.overlap),
+            Some(l) => format!("sequential, overlap {}, loop closure every {} frames with {} neighbours", o.overlap, l.interval, l.num_neighbors),
+        },
+        PairStrategy::Retrieval { num_neighbors } => format!("retrieval, {num_neighbors} neighbours"),
+        PairStrategy::File(path) => format!("pairs file {}", path.display()),
+        PairStrategy::Auto { .. } => "auto".into(),
+    }
+}
