@@ -7,6 +7,7 @@
 //! - [`pairs`]: image pair selection, as hloc's `pairs_from_*`.
 pub mod colmap;
 pub mod error;
+pub mod extract;
 pub mod geometry;
 pub mod images;
 pub mod match_pipeline;

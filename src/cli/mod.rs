@@ -1,4 +1,5 @@
 //! Subcommands of `rdd-colmap`.
+mod extract;
 mod features;
 mod init_weights;
 mod matching;
@@ -22,6 +23,8 @@ pub struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// RDD features of an image folder, written into a COLMAP database (cameras, images, keypoints, descriptors).
+    Extract(extract::Args),
     /// RDD features of one image, written as safetensors.
     Features(features::Args),
     /// What a checkpoint holds: backbone, sizes, heads, detector, parameters.
@@ -38,6 +41,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("setting the thread count")?;
     }
     match cli.command {
+        Command::Extract(a) => extract::run(a),
         Command::Features(a) => features::run(a),
         Command::ModelInfo(a) => model_info::run(a),
         Command::InitWeights(a) => init_weights::run(a),

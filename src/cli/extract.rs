@@ -1,0 +1,177 @@
+//! `rdd-colmap extract`: RDD features of a whole image folder, written into
+//! a COLMAP database (the library's [`rdd_colmap::extract`]), with a
+//! progress bar and a summary.
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rdd_colmap::colmap::{CameraModel, CameraSharing, SchemaGeneration};
+use rdd_colmap::extract::{self as batch, BatchOptions, Outcome, Progress, Summary};
+
+use super::weights::WeightsArgs;
+
+/// Exit status when no image could be extracted (none found, all failed).
+const NO_IMAGE_EXTRACTED: u8 = 3;
+
+const EXIT_CODES: &str = "\
+Exit codes:
+  0  the database holds features for at least one image of the folder
+     (extracted now or complete already); unreadable files are listed, one line each
+  1  error: missing image folder, database unwritable, locked, not COLMAP's or holding
+     SIFT features, no or bad weights
+  2  bad command line
+  3  no image could be extracted (none found, or every file failed)";
+
+#[derive(clap::Args)]
+#[command(after_help = EXIT_CODES)]
+pub struct Args {
+    /// COLMAP database to write (created if missing; COLMAP's --database_path).
+    #[arg(long, visible_alias = "database_path", value_name = "PATH")]
+    database: PathBuf,
+    /// Image folder, searched recursively for jpg, jpeg, png, tif, tiff, bmp and webp files
+    /// (any case); image names are paths relative to it (COLMAP's --image_path).
+    #[arg(long, visible_alias = "image_path", value_name = "DIR")]
+    image_path: PathBuf,
+    /// Only the images named in this file, one name a line (COLMAP's --image_list_path).
+    #[arg(long, visible_alias = "image_list_path", value_name = "FILE")]
+    image_list: Option<PathBuf>,
+    #[command(flatten)]
+    weights: WeightsArgs,
+    /// Keypoints kept per image.
+    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u32).range(1..))]
+    max_keypoints: u32,
+    /// Downscale images whose longer side exceeds this before the network (area filter); 0 = no limit.
+    /// Keypoints are written in the file's pixels.
+    #[arg(long, default_value_t = 1024)]
+    max_image_size: usize,
+    /// COLMAP camera model of new cameras (SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, ...).
+    #[arg(long, default_value = "SIMPLE_RADIAL", value_parser = parse_camera_model)]
+    camera_model: CameraModel,
+    /// Parameters of new cameras in the model's order, comma-separated (e.g. f,cx,cy,k);
+    /// default: focal length from EXIF, else 1.2 * max(width, height), principal point at the centre.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_name = "P1,P2,...")]
+    camera_params: Option<Vec<f64>>,
+    /// All images share one camera (they must have one size).
+    #[arg(long, group = "camera_sharing")]
+    single_camera: bool,
+    /// The images of each folder share one camera.
+    #[arg(long, group = "camera_sharing")]
+    single_camera_per_folder: bool,
+    /// Every image gets its own camera (default: shared by EXIF make, model, focal length and size, as COLMAP).
+    #[arg(long, group = "camera_sharing")]
+    camera_per_image: bool,
+    /// Re-extract images that already have features (replacing them and their matches);
+    /// also replaces the features of a database that holds SIFT.
+    #[arg(long)]
+    overwrite: bool,
+    /// Schema of a new database: legacy (COLMAP <= 3.11, read by COLMAP 3.8 and 4.x) or
+    /// modern (COLMAP >= 3.12: rigs and frames). An existing database keeps its own.
+    #[arg(long, value_parser = parse_schema)]
+    schema: Option<SchemaGeneration>,
+    /// No progress bar and no summary (unreadable files are still listed).
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn parse_camera_model(name: &str) -> Result<CameraModel, String> {
+    CameraModel::from_name(name).map_err(|e| e.to_string())
+}
+
+fn parse_schema(name: &str) -> Result<SchemaGeneration, String> {
+    SchemaGeneration::from_name(name).ok_or_else(|| format!("`{name}` is not a schema: use legacy or modern"))
+}
+
+impl Args {
+    fn sharing(&self) -> CameraSharing {
+        match (self.single_camera, self.single_camera_per_folder, self.camera_per_image) {
+            (true, _, _) => CameraSharing::Single,
+            (_, true, _) => CameraSharing::PerFolder,
+            (_, _, true) => CameraSharing::PerImage,
+            _ => CameraSharing::ByExif,
+        }
+    }
+
+    fn batch_options(&self) -> BatchOptions {
+        BatchOptions {
+            image_list: self.image_list.clone(),
+            camera_model: self.camera_model,
+            camera_params: self.camera_params.clone(),
+            camera_sharing: self.sharing(),
+            max_keypoints: self.max_keypoints as usize,
+            max_image_size: self.max_image_size,
+            overwrite: self.overwrite,
+            ..BatchOptions::new(&self.image_path)
+        }
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    batch::check_folder(&args.image_path)?;
+    let (model, _) = args.weights.load()?;
+    let mut db = batch::open_database(&args.database, args.schema)
+        .with_context(|| format!("opening the COLMAP database {}", args.database.display()))?;
+    let mut report = Report::new(args.quiet);
+    let summary = batch::extract_batch(&mut db, &model, &args.batch_options(), &mut report)
+        .with_context(|| format!("extracting {} into {}", args.image_path.display(), args.database.display()))?;
+    report.bar.finish_and_clear();
+    if !args.quiet {
+        print_summary(&summary, &args);
+    }
+    Ok(if summary.extracted + summary.already_done > 0 { ExitCode::SUCCESS } else { ExitCode::from(NO_IMAGE_EXTRACTED) })
+}
+
+fn print_summary(s: &Summary, args: &Args) {
+    eprintln!(
+        "{}: extracted {} images, skipped {} (already complete), failed {}",
+        args.database.display(),
+        s.extracted,
+        s.already_done,
+        s.failed
+    );
+    eprintln!(
+        "mean {:.1} keypoints per extracted image, {:.2} s per image ({:.1} s in all)",
+        s.mean_keypoints(),
+        s.seconds_per_image(),
+        s.elapsed.as_secs_f64()
+    );
+    if s.extracted + s.already_done == 0 {
+        eprintln!("no image could be extracted from {}", args.image_path.display());
+    }
+}
+
+/// The progress bar (hidden when stderr is not a terminal, or `--quiet`)
+/// and one line per file that could not be extracted.
+struct Report {
+    bar: ProgressBar,
+}
+
+impl Report {
+    fn new(quiet: bool) -> Self {
+        let target = if quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() };
+        let bar = ProgressBar::with_draw_target(None, target);
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} images, {per_sec}, ETA {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        Report { bar }
+    }
+}
+
+impl Progress for Report {
+    fn start(&mut self, total: usize) {
+        self.bar.set_length(total as u64);
+    }
+
+    fn notice(&mut self, message: &str) {
+        self.bar.suspend(|| eprintln!("{message}"));
+    }
+
+    fn image(&mut self, outcome: &Outcome) {
+        if let Outcome::Failed(unusable) = outcome {
+            self.bar.suspend(|| eprintln!("{}: skipped: {}", unusable.path.display(), unusable.reason));
+        }
+        self.bar.inc(1);
+    }
+}

@@ -1,0 +1,40 @@
+//! Errors that stop a whole extraction batch. A problem with one image is
+//! not one of these: that image is reported and skipped
+//! ([`super::Outcome::Failed`]) and the batch goes on.
+use std::path::PathBuf;
+
+use crate::colmap::{ColmapError, SchemaGeneration};
+
+/// Why an extraction batch could not run (or had to stop).
+#[derive(Debug, thiserror::Error)]
+pub enum ExtractError {
+    /// `--image-path` is missing or not a folder.
+    #[error("image folder {path}: {reason}")]
+    ImageFolder { path: PathBuf, reason: String },
+    /// `--image-list` cannot be read.
+    #[error("image list {path}: {source}")]
+    ImageList {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The database holds descriptors that RDD's must not be mixed with
+    /// (COLMAP's SIFT, another extractor's, or RDD's of another dimension).
+    #[error("{path} already holds {found}; RDD features ({dim}-dimensional) must not be mixed with them: pass --overwrite to replace all features of the database, or use a new database")]
+    ForeignFeatures { path: PathBuf, found: String, dim: usize },
+    /// `--schema` asks for another generation than the existing database has.
+    #[error("{path} is an existing {have:?} COLMAP database; --schema {asked:?} applies to new databases only")]
+    SchemaMismatch { path: PathBuf, have: SchemaGeneration, asked: SchemaGeneration },
+    /// An option value that cannot work.
+    #[error("invalid option {option}: {reason}")]
+    InvalidOption { option: &'static str, reason: String },
+    /// The database (or camera setup) failed as a whole.
+    #[error(transparent)]
+    Colmap(#[from] ColmapError),
+    /// A pipeline thread died: a bug, not a user error.
+    #[error("internal error: the {stage} thread stopped unexpectedly")]
+    Internal { stage: &'static str },
+}
+
+/// Result with [`ExtractError`].
+pub type Result<T> = std::result::Result<T, ExtractError>;

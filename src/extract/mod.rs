@@ -1,0 +1,23 @@
+//! `extract`: RDD features of a whole image collection, straight into a
+//! COLMAP database, as COLMAP's own `feature_extractor` would have written
+//! them (cameras, images, keypoints, descriptors; rigs and frames in a
+//! modern database).
+//!
+//! - [`collection`]: the image files and their COLMAP names;
+//! - [`plan`]: resume and idempotence against what the database holds;
+//! - [`pipeline`]: decode ([`decode`]) -> network ([`network`]) -> one
+//!   writer ([`writer`]), bounded queues, one transaction per image;
+//! - [`outcome`]: per-image outcomes, progress, the summary.
+pub mod collection;
+pub mod decode;
+pub mod error;
+pub mod network;
+pub mod outcome;
+pub mod pipeline;
+pub mod plan;
+pub mod writer;
+
+pub use collection::{check_folder, collect_images, Collection, ImageFile, IMAGE_EXTENSIONS};
+pub use error::{ExtractError, Result};
+pub use outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
+pub use pipeline::{extract_batch, open_database, BatchOptions};

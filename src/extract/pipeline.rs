@@ -1,0 +1,175 @@
+//! The batch: three stages connected by bounded queues.
+//!
+//! ```text
+//! decode (rayon, a window of images at once) --1--> network (this thread) --4--> writer (one thread, the database)
+//! ```
+//!
+//! Every job flows through every stage in image name order (failures too),
+//! so the writer assigns cameras in COLMAP's order and reports each file
+//! once. The queues are bounded, so at most `decode_window + 2` decoded
+//! images exist at any time, whatever the collection's size. The writer
+//! commits one transaction per image.
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::thread;
+use std::time::{Duration, Instant};
+
+use super::collection::collect_images;
+use super::decode::{decode_stage, Prepared};
+use super::error::{ExtractError, Result};
+use super::network::colmap_features;
+use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
+use super::plan::{check_descriptors, plan, Job};
+use super::writer::{ToWrite, Writer};
+use crate::colmap::{CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, FocalLengthRule, SchemaGeneration};
+use crate::model::Rdd;
+
+/// Feature sets waiting for the writer (small: a few MB each).
+const WRITE_QUEUE: usize = 4;
+
+/// What to extract and how (the `extract` subcommand's options).
+#[derive(Clone, Debug)]
+pub struct BatchOptions {
+    /// The image folder (COLMAP's `--image_path`), searched recursively.
+    pub image_path: PathBuf,
+    /// Only the images named in this file (COLMAP's `--image_list_path`).
+    pub image_list: Option<PathBuf>,
+    pub camera_model: CameraModel,
+    /// Forced camera parameters in the model's order.
+    pub camera_params: Option<Vec<f64>>,
+    pub camera_sharing: CameraSharing,
+    pub max_keypoints: usize,
+    /// Longer side given to the network (0: full size).
+    pub max_image_size: usize,
+    /// Re-extract images that are complete already.
+    pub overwrite: bool,
+    /// Images decoded at once.
+    pub decode_window: usize,
+}
+
+impl BatchOptions {
+    /// COLMAP's defaults (SIMPLE_RADIAL cameras shared by EXIF) and ours
+    /// (4096 keypoints, 1024 px).
+    pub fn new(image_path: impl Into<PathBuf>) -> Self {
+        BatchOptions {
+            image_path: image_path.into(),
+            image_list: None,
+            camera_model: CameraModel::SimpleRadial,
+            camera_params: None,
+            camera_sharing: CameraSharing::ByExif,
+            max_keypoints: 4096,
+            max_image_size: 1024,
+            overwrite: false,
+            decode_window: rayon::current_num_threads().clamp(1, 4),
+        }
+    }
+}
+
+/// Open (or create) the database to extract into. `schema` is the
+/// generation of a new database (legacy when `None`); naming one that an
+/// existing database does not have is an error.
+pub fn open_database(path: &Path, schema: Option<SchemaGeneration>) -> Result<Database> {
+    let db = Database::open(path, schema.unwrap_or(SchemaGeneration::Legacy))?;
+    match schema {
+        Some(asked) if asked != db.schema() => Err(ExtractError::SchemaMismatch { path: path.to_path_buf(), have: db.schema(), asked }),
+        _ => Ok(db),
+    }
+}
+
+/// Extract RDD features of every image of `options.image_path` into `db`.
+/// Problems with single files are reported to `progress` and counted;
+/// an `Err` means the batch as a whole could not run or had to stop.
+pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, progress: &mut dyn Progress) -> Result<Summary> {
+    let start = Instant::now();
+    if options.max_keypoints == 0 {
+        return Err(ExtractError::InvalidOption { option: "--max-keypoints", reason: "must be at least 1".into() });
+    }
+    let collection = collect_images(&options.image_path, options.image_list.as_deref())?;
+    let cameras = CameraAssigner::new(CameraOptions {
+        model: options.camera_model,
+        params: options.camera_params.clone(),
+        sharing: options.camera_sharing,
+        focal_rule: FocalLengthRule::for_schema(db.schema()),
+    })?;
+    check_descriptors(db, model.arch.d_model, options.overwrite, progress)?;
+    let jobs = plan(db, collection.images, options.overwrite)?;
+
+    let mut summary = Summary::default();
+    progress.start(jobs.len() + collection.unusable.len());
+    for unusable in collection.unusable {
+        let outcome = Outcome::Failed(unusable);
+        summary.count(&outcome);
+        progress.image(&outcome);
+    }
+    let stages = run_stages(db, model, options, cameras, &jobs, &mut summary, progress)?;
+    summary.stages = stages;
+    summary.elapsed = start.elapsed();
+    Ok(summary)
+}
+
+/// The three stages on their threads; returns their times.
+fn run_stages(
+    db: &mut Database,
+    model: &Rdd,
+    options: &BatchOptions,
+    cameras: CameraAssigner,
+    jobs: &[Job],
+    summary: &mut Summary,
+    progress: &mut dyn Progress,
+) -> Result<StageTimes> {
+    let (decoded_tx, decoded_rx) = sync_channel::<Prepared>(1);
+    let (write_tx, write_rx) = sync_channel::<ToWrite>(WRITE_QUEUE);
+    thread::scope(|scope| {
+        let decoder = scope.spawn(move || decode_stage(jobs, options.max_image_size, options.decode_window, &decoded_tx));
+        let writer = scope.spawn(move || write_stage(Writer::new(&*db, cameras), write_rx, summary, progress));
+        let mut times = network_stage(model, options.max_keypoints, decoded_rx, write_tx);
+        let written = writer.join().map_err(|_| ExtractError::Internal { stage: "writer" })?;
+        decoder.join().map_err(|_| ExtractError::Internal { stage: "decoder" })?;
+        times.write = written?;
+        Ok(times)
+    })
+}
+
+/// Run the network on each decoded image, in order, and pass everything on
+/// to the writer. Ends when the decoder is done or the writer stopped.
+fn network_stage(model: &Rdd, max_keypoints: usize, input: Receiver<Prepared>, output: SyncSender<ToWrite>) -> StageTimes {
+    let mut times = StageTimes::default();
+    loop {
+        let waiting = Instant::now();
+        let Ok(item) = input.recv() else { break };
+        times.network_idle += waiting.elapsed();
+        let to_write = match item {
+            Prepared::Failed(unusable) => ToWrite::Failed(unusable),
+            Prepared::Kept { job, exif } => ToWrite::Kept { job, exif },
+            Prepared::Decoded { job, image, exif, elapsed } => {
+                times.decode += elapsed;
+                let started = Instant::now();
+                let features = colmap_features(model, &image, max_keypoints);
+                times.network += started.elapsed();
+                let (w, h) = image.original_size;
+                match features {
+                    Ok(features) => ToWrite::Features { job, size: (w as u32, h as u32), exif, features },
+                    Err(reason) => ToWrite::Failed(Unusable::new(job.file.path, reason)),
+                }
+            }
+        };
+        if output.send(to_write).is_err() {
+            break;
+        }
+    }
+    times
+}
+
+/// Write each item as it comes, count it and report it; returns the time
+/// spent writing. A database error stops the stage (and so the batch).
+fn write_stage(mut writer: Writer<'_>, input: Receiver<ToWrite>, summary: &mut Summary, progress: &mut dyn Progress) -> Result<Duration> {
+    let mut busy = Duration::ZERO;
+    for item in input {
+        let started = Instant::now();
+        let outcome = writer.write(item)?;
+        busy += started.elapsed();
+        summary.count(&outcome);
+        progress.image(&outcome);
+    }
+    Ok(busy)
+}
