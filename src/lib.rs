@@ -8,6 +8,7 @@
 pub mod colmap;
 pub mod error;
 pub mod extract;
+pub mod gemm;
 pub mod geometry;
 pub mod images;
 pub mod match_pipeline;
@@ -15,3 +16,4 @@ pub mod matching;
 pub mod model;
 pub mod pairs;
 pub mod profile;
+pub mod simd;

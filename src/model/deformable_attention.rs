@@ -6,6 +6,7 @@ use candle_nn::VarBuilder;
 
 use super::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use super::layers::Linear;
+use crate::profile;
 
 pub struct MsDeformAttn {
     sampling_offsets: Linear,
@@ -27,10 +28,10 @@ impl MsDeformAttn {
 
     /// `query`, `input`: `[tokens, d]`, tokens of all levels in order.
     pub fn forward(&self, query: &Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-        let value = self.value_proj.forward(input)?;
-        let offsets = self.sampling_offsets.forward(query)?;
-        let logits = self.attention_weights.forward(query)?;
-        let sampled = deformable_sampling(&value, &offsets, &logits, layout)?;
-        self.output_proj.forward(&sampled)
+        let (value, offsets, logits) = profile::stage("encoder > attention linears", || -> Result<_> {
+            Ok((self.value_proj.forward(input)?, self.sampling_offsets.forward(query)?, self.attention_weights.forward(query)?))
+        })?;
+        let sampled = profile::stage("encoder > deformable sampling", || deformable_sampling(&value, &offsets, &logits, layout))?;
+        profile::stage("encoder > attention linears", || self.output_proj.forward(&sampled))
     }
 }

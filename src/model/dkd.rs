@@ -143,11 +143,12 @@ mod tests {
         let (w, h) = (16, 12);
         let mut values = vec![0f32; w * h];
         values[6 * w + 7] = 1.0;
-        values[6 * w + 8] = 1.0; // equal neighbour: the soft-argmax lands halfway
+        values[6 * w + 8] = 1.0; // equal neighbour: the soft-argmax lands about halfway
         let d = Dkd { top_k: 1, ..Default::default() }.detect(&ScoreMap { values, height: h, width: w });
         assert_eq!(d.keypoints.len(), 1);
         let [x, y] = d.keypoints[0];
-        assert!((x - 7.5).abs() < 1e-4 && (y - 6.0).abs() < 1e-4, "{x} {y}");
+        // The 23 zeros of the window weigh exp(-10) each, pulling x slightly towards 7.
+        assert!((x - 7.5).abs() < 1e-3 && x < 7.5 && (y - 6.0).abs() < 1e-4, "{x} {y}");
         assert!((d.scores[0] - 1.0).abs() < 1e-4);
     }
 

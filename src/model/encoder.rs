@@ -8,7 +8,8 @@ use super::architecture::EncoderArch;
 use super::config::Activation;
 use super::deformable_attention::MsDeformAttn;
 use super::kernels::deformable_sampling::DeformableLayout;
-use super::layers::{LayerNorm, Linear};
+use super::layers::{Epilogue, LayerNorm, Linear};
+use crate::profile;
 
 const EPS: f32 = 1e-5;
 
@@ -35,13 +36,14 @@ impl EncoderLayer {
 
     fn forward(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
         let attended = self.self_attn.forward(&(src + pos)?, src, layout)?;
-        let src = self.norm1.forward(&(src + attended)?)?;
-        let hidden = self.linear1.forward(&src)?;
-        let hidden = match self.activation {
-            Activation::Relu => hidden.relu()?,
-            Activation::Gelu => hidden.gelu_erf()?,
+        let src = profile::stage("encoder > norms", || self.norm1.forward(&(src + attended)?))?;
+        let epilogue = match self.activation {
+            Activation::Relu => Epilogue::Relu,
+            Activation::Gelu => Epilogue::Gelu,
         };
-        self.norm2.forward(&(&src + self.linear2.forward(&hidden)?)?)
+        let hidden = profile::stage("encoder > ffn linear1 + activation", || self.linear1.forward_then(&src, epilogue))?;
+        let out = profile::stage("encoder > ffn linear2", || self.linear2.forward(&hidden))?;
+        profile::stage("encoder > norms", || self.norm2.forward(&(&src + out)?))
     }
 }
 

@@ -2,6 +2,10 @@
 use candle_core::{DType, Module, Result, Tensor, D};
 use candle_nn::{Conv2dConfig, VarBuilder};
 
+use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
+use super::kernels::with_cpu_slice;
+use crate::gemm::sgemm;
+
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
 #[derive(Debug, Clone)]
 pub struct Conv2d {
@@ -135,29 +139,60 @@ impl Module for LayerNorm {
     }
 }
 
-/// `nn.Linear`: `x @ W^T + b` over the last dimension.
+/// Activation applied to a linear layer's output (fused on CPU).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Epilogue {
+    None,
+    Relu,
+    Gelu,
+}
+
+/// `nn.Linear`: `x @ W^T + b` over the last dimension. On CPU one sgemm
+/// that starts from the bias, then the activation in place.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    weight_t: Tensor,
+    weight: Tensor,
     bias: Tensor,
 }
 
 impl Linear {
     pub fn new(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
-        let weight = vb.get((c_out, c_in), "weight")?;
-        Ok(Self { weight_t: weight.t()?.contiguous()?, bias: vb.get(c_out, "bias")? })
+        Ok(Self { weight: vb.get((c_out, c_in), "weight")?, bias: vb.get(c_out, "bias")? })
+    }
+
+    /// The layer followed by `epilogue`.
+    pub fn forward_then(&self, x: &Tensor, epilogue: Epilogue) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let (c_out, c_in) = self.weight.dims2()?;
+        let rows = x.elem_count() / c_in;
+        let mut out_dims = dims;
+        *out_dims.last_mut().expect("non-empty") = c_out;
+        if !x.device().is_cpu() {
+            let y = x.reshape((rows, c_in))?.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?;
+            let y = match epilogue {
+                Epilogue::None => y,
+                Epilogue::Relu => y.relu()?,
+                Epilogue::Gelu => y.gelu_erf()?,
+            };
+            return y.reshape(out_dims);
+        }
+        let bias = with_cpu_slice(&self.bias, |b| b.to_vec())?;
+        let mut out: Vec<f32> = bias.iter().copied().cycle().take(rows * c_out).collect();
+        with_cpu_slice(x, |xs| {
+            with_cpu_slice(&self.weight, |w| sgemm(rows, c_out, c_in, xs, w, true, &mut out, 1.0, 1.0))
+        })??;
+        match epilogue {
+            Epilogue::None => {}
+            Epilogue::Relu => relu_inplace(&mut out),
+            Epilogue::Gelu => gelu_erf_inplace(&mut out),
+        }
+        Tensor::from_vec(out, out_dims, x.device())
     }
 }
 
 impl Module for Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let dims = x.dims().to_vec();
-        let c_in = dims[dims.len() - 1];
-        let rows = x.elem_count() / c_in;
-        let y = x.reshape((rows, c_in))?.matmul(&self.weight_t)?.broadcast_add(&self.bias)?;
-        let mut out = dims;
-        *out.last_mut().expect("non-empty") = self.weight_t.dim(1)?;
-        y.reshape(out)
+        self.forward_then(x, Epilogue::None)
     }
 }
 

@@ -4,7 +4,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::model::kernels::depthwise_conv::depthwise_conv2d;
-use crate::model::layers::{Conv2d, LayerNorm, Linear};
+use crate::model::layers::{Conv2d, Epilogue, LayerNorm, Linear};
 
 const EPS: f32 = 1e-6;
 
@@ -34,7 +34,7 @@ impl Block {
         let y = depthwise_conv2d(x, &self.dw_weight, &self.dw_bias, 3)?;
         let y = y.permute((0, 2, 3, 1))?.contiguous()?; // channels last
         let y = self.norm.forward(&y)?;
-        let y = self.pwconv1.forward(&y)?.gelu_erf()?;
+        let y = self.pwconv1.forward_then(&y, Epilogue::Gelu)?;
         let y = self.pwconv2.forward(&y)?.broadcast_mul(&self.gamma)?;
         x + y.permute((0, 3, 1, 2))?
     }

@@ -12,7 +12,8 @@
 use candle_core::{DType, Device, Result, Tensor, D};
 use rayon::prelude::*;
 
-use super::cpu_f32;
+use super::with_cpu_slice;
+use crate::simd::{exp, multiversion};
 
 /// Sizes of one attention call.
 #[derive(Debug, Clone)]
@@ -57,68 +58,119 @@ pub fn deformable_sampling(value: &Tensor, offsets: &Tensor, logits: &Tensor, la
     }
 }
 
+/// Head by head (so that one head's value plane, tokens x head_dim, stays
+/// in cache), queries in parallel chunks; softmax, sampling locations and
+/// bilinear taps fused, with no allocation per query.
 fn deformable_sampling_cpu(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
     let (tokens, d) = value.dims2()?;
-    let value = cpu_f32(value)?;
-    let offsets = cpu_f32(offsets)?;
-    let logits = cpu_f32(logits)?;
+    let head_dim = d / layout.heads;
+    let planes = with_cpu_slice(value, |v| head_major(v, tokens, layout.heads, head_dim))?;
     let refs = layout.reference_points();
     let starts = layout.level_starts();
-    let lp = layout.levels() * layout.points;
     let mut out = vec![0f32; tokens * d];
-    out.par_chunks_mut(d).enumerate().for_each(|(q, dst)| {
-        let sampler = QuerySampler { layout, starts: &starts, value: &value, d };
-        for h in 0..layout.heads {
-            let row = (q * layout.heads + h) * lp;
-            let weights = softmax(&logits[row..row + lp]);
-            sampler.head(h, refs[q], &offsets[row * 2..(row + lp) * 2], &weights, &mut dst[h * d / layout.heads..(h + 1) * d / layout.heads]);
-        }
-    });
+    with_cpu_slice(offsets, |offsets| {
+        with_cpu_slice(logits, |logits| {
+            for (h, plane) in planes.chunks_exact(tokens * head_dim).enumerate() {
+                let head = HeadSampler { layout, starts: &starts, plane, head_dim, head: h };
+                out.par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
+                    sample_rows(&head, chunk * QUERY_CHUNK, rows, &refs, offsets, logits);
+                });
+            }
+        })
+    })??;
     Tensor::from_vec(out, (tokens, d), &Device::Cpu)
 }
 
-fn softmax(logits: &[f32]) -> Vec<f32> {
-    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let exps: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
-    let sum: f32 = exps.iter().sum();
-    exps.into_iter().map(|e| e / sum).collect()
+const QUERY_CHUNK: usize = 256;
+
+/// `[tokens, heads, head_dim]` to `[heads, tokens, head_dim]`.
+fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize) -> Vec<f32> {
+    let mut out = vec![0f32; v.len()];
+    out.par_chunks_mut(tokens * head_dim).enumerate().for_each(|(h, plane)| {
+        for t in 0..tokens {
+            let src = &v[(t * heads + h) * head_dim..][..head_dim];
+            plane[t * head_dim..(t + 1) * head_dim].copy_from_slice(src);
+        }
+    });
+    out
 }
 
-/// Reads the samples of one query.
-struct QuerySampler<'a> {
+/// Reads one head's samples for a range of queries.
+struct HeadSampler<'a> {
     layout: &'a DeformableLayout,
     starts: &'a [usize],
-    value: &'a [f32],
-    d: usize,
+    /// This head's values, `[tokens, head_dim]`.
+    plane: &'a [f32],
+    head_dim: usize,
+    head: usize,
 }
 
-impl QuerySampler<'_> {
-    /// Accumulate head `h`'s weighted samples into `dst` (head_dim values).
-    fn head(&self, h: usize, reference: [f32; 2], offsets: &[f32], weights: &[f32], dst: &mut [f32]) {
-        let head_dim = dst.len();
+multiversion! {
+    /// Fill one head's columns of the output rows of queries `first..`
+    /// (compiled per instruction set as a whole, so that the taps inline).
+    fn sample_rows(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
+        let d = head.head_dim * head.layout.heads;
+        let lp = head.layout.levels() * head.layout.points;
+        let mut weights = vec![0f32; lp];
+        for (i, row) in rows.chunks_exact_mut(d).enumerate() {
+            let q = first + i;
+            let at = (q * head.layout.heads + head.head) * lp;
+            softmax_into(&logits[at..at + lp], &mut weights);
+            let dst = &mut row[head.head * head.head_dim..(head.head + 1) * head.head_dim];
+            head.accumulate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, dst);
+        }
+    }
+}
+
+impl HeadSampler<'_> {
+    #[inline(always)]
+    fn accumulate(&self, reference: [f32; 2], offsets: &[f32], weights: &[f32], dst: &mut [f32]) {
         let points = self.layout.points;
         for (l, &(lh, lw)) in self.layout.shapes.iter().enumerate() {
+            let level = &self.plane[self.starts[l] * self.head_dim..(self.starts[l] + lh * lw) * self.head_dim];
             for p in 0..points {
                 let k = l * points + p;
-                let loc_x = reference[0] + offsets[2 * k] / lw as f32;
-                let loc_y = reference[1] + offsets[2 * k + 1] / lh as f32;
-                let (x, y) = (loc_x * lw as f32 - 0.5, loc_y * lh as f32 - 0.5);
-                let (x0, y0) = (x.floor(), y.floor());
-                let (tx, ty) = (x - x0, y - y0);
-                let corners = [(0, 0, (1.0 - tx) * (1.0 - ty)), (1, 0, tx * (1.0 - ty)), (0, 1, (1.0 - tx) * ty), (1, 1, tx * ty)];
-                for (dx, dy, cw) in corners {
-                    let (cx, cy) = (x0 as i64 + dx, y0 as i64 + dy);
-                    if cx < 0 || cy < 0 || cx >= lw as i64 || cy >= lh as i64 {
-                        continue;
-                    }
-                    let token = self.starts[l] + cy as usize * lw + cx as usize;
-                    let at = token * self.d + h * head_dim;
-                    let w = weights[k] * cw;
-                    dst.iter_mut().zip(&self.value[at..at + head_dim]).for_each(|(o, v)| *o += w * v);
-                }
+                let x = (reference[0] + offsets[2 * k] / lw as f32) * lw as f32 - 0.5;
+                let y = (reference[1] + offsets[2 * k + 1] / lh as f32) * lh as f32 - 0.5;
+                bilinear_tap(level, (lh, lw), self.head_dim, x, y, weights[k], dst);
             }
         }
     }
+}
+
+/// Add `weight` times the bilinear, zero-padded sample at pixel `(x, y)`.
+#[inline(always)]
+fn bilinear_tap(level: &[f32], (lh, lw): (usize, usize), head_dim: usize, x: f32, y: f32, weight: f32, dst: &mut [f32]) {
+    let (x0, y0) = (x.floor(), y.floor());
+    let (tx, ty) = (x - x0, y - y0);
+    let (cx, cy) = (x0 as i64, y0 as i64);
+    let corners = [(cx, cy, (1.0 - tx) * (1.0 - ty)), (cx + 1, cy, tx * (1.0 - ty)), (cx, cy + 1, (1.0 - tx) * ty), (cx + 1, cy + 1, tx * ty)];
+    for (px, py, cw) in corners {
+        if px < 0 || py < 0 || px >= lw as i64 || py >= lh as i64 {
+            continue;
+        }
+        let at = (py as usize * lw + px as usize) * head_dim;
+        axpy(weight * cw, &level[at..at + head_dim], dst);
+    }
+}
+
+/// `dst += a * x`.
+#[inline(always)]
+fn axpy(a: f32, x: &[f32], dst: &mut [f32]) {
+    for (d, v) in dst.iter_mut().zip(x) {
+        *d += a * v;
+    }
+}
+
+#[inline(always)]
+fn softmax_into(logits: &[f32], out: &mut [f32]) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0;
+    for (o, l) in out.iter_mut().zip(logits) {
+        *o = exp(l - max);
+        sum += *o;
+    }
+    out.iter_mut().for_each(|o| *o /= sum);
 }
 
 /// The same function from candle ops, in chunks of queries so that the

@@ -1,13 +1,28 @@
 //! CPU kernels for the operations where candle's generic op is the
 //! bottleneck. Each has a twin made of candle tensor ops (used on CUDA/Metal
 //! and for training), and a test that the two agree.
+pub mod activation;
 pub mod deformable_sampling;
 pub mod depthwise_conv;
 pub mod point_sampling;
 
-use candle_core::{Result, Tensor};
+use candle_core::{Result, Storage, Tensor};
 
-/// The contiguous f32 values of a CPU tensor, without a copy when possible.
+/// The contiguous f32 values of a CPU tensor, copied out.
 pub(crate) fn cpu_f32(t: &Tensor) -> Result<Vec<f32>> {
-    t.contiguous()?.flatten_all()?.to_vec1::<f32>()
+    with_cpu_slice(t, |s| s.to_vec())
+}
+
+/// Borrow the f32 values of a CPU tensor (no copy when it is contiguous).
+pub(crate) fn with_cpu_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        Storage::Cpu(cpu) => {
+            let values = cpu.as_slice::<f32>()?;
+            let start = layout.start_offset();
+            Ok(f(&values[start..start + t.elem_count()]))
+        }
+        _ => candle_core::bail!("expected a CPU tensor"),
+    }
 }

@@ -85,14 +85,22 @@ mod tests {
     }
 
     #[test]
-    fn bicubic_reproduces_linear_ramps_inside() {
-        // A linear ramp is reproduced exactly by cubic convolution.
+    fn cubic_weights_at_half_are_pytorchs() {
+        // A = -0.75: [-0.09375, 0.59375, 0.59375, -0.09375].
+        let w = cubic_weights(0.5);
+        for (got, want) in w.iter().zip([-0.09375f32, 0.59375, 0.59375, -0.09375]) {
+            assert!((got - want).abs() < 1e-6, "{w:?}");
+        }
+    }
+
+    #[test]
+    fn bicubic_at_a_pixel_centre_is_that_pixel() {
         let (h, w) = (6, 7);
-        let values: Vec<f32> = (0..h * w).map(|i| (i % w) as f32 * 2.0 + (i / w) as f32).collect();
+        let values: Vec<f32> = (0..h * w).map(|i| (i * 37 % 11) as f32).collect();
         let map = ChannelsLast { values: &values, height: h, width: w, channels: 1 };
         let mut out = [0f32];
-        bicubic(&map, 2.3, 2.6, &mut out);
-        assert!((out[0] - (2.3 * 2.0 + 2.6)).abs() < 1e-5, "{}", out[0]);
+        bicubic(&map, 3.0, 2.0, &mut out);
+        assert!((out[0] - values[2 * w + 3]).abs() < 1e-6);
     }
 
     #[test]

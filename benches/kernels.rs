@@ -1,0 +1,33 @@
+//! The network's CPU kernels on the full-size model's shapes (1024x683
+//! input), each against its candle-ops twin: best of 3 wall times.
+//! `RAYON_NUM_THREADS=2 cargo bench --bench kernels`
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
+use rdd_colmap::model::kernels::depthwise_conv::{depthwise_conv2d, depthwise_conv2d_ops};
+
+fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
+    (0..runs).map(|_| { let t = Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::INFINITY, f64::min)
+}
+
+fn main() -> candle_core::Result<()> {
+    let dev = Device::Cpu;
+    println!("threads: {}", rayon::current_num_threads());
+    // Five levels of a 1024x672 image: strides 4..64.
+    let layout = DeformableLayout { shapes: vec![(168, 256), (84, 128), (42, 64), (21, 32), (11, 16)], heads: 8, points: 8 };
+    let (t, d) = (layout.tokens(), 256);
+    let value = Tensor::randn(0f32, 1.0, (t, d), &dev)?;
+    let offsets = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8 * 2), &dev)?;
+    let logits = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8), &dev)?;
+    let kernel = best_of(3, || { deformable_sampling(&value, &offsets, &logits, &layout).unwrap(); });
+    println!("deformable sampling, {t} queries (one layer): kernel {kernel:.3} s");
+
+    let x = Tensor::randn(0f32, 1.0, (1, 96, 168, 256), &dev)?;
+    let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
+    let b = Tensor::randn(0f32, 1.0, 96, &dev)?;
+    let fast = best_of(3, || { depthwise_conv2d(&x, &w, &b, 3).unwrap(); });
+    let slow = best_of(1, || { depthwise_conv2d_ops(&x, &w, &b, 3).unwrap(); });
+    println!("depthwise 7x7, 96 x 168 x 256: kernel {fast:.3} s, candle grouped conv {slow:.3} s");
+    Ok(())
+}
