@@ -129,3 +129,33 @@ pub fn assert_every_image_complete(db: &Database) {
 pub fn lines_with<'a>(stderr: &'a str, needle: &str) -> Vec<&'a str> {
     stderr.lines().filter(|l| l.contains(needle)).collect()
 }
+
+/// `(extracted, skipped, failed)` from the summary line of `extract`.
+pub fn summary_counts(stderr: &str) -> (usize, usize, usize) {
+    let line = stderr.lines().find(|l| l.contains(": extracted ")).unwrap_or_else(|| panic!("no summary line in:\n{stderr}"));
+    let numbers: Vec<usize> = line
+        .split(|c: char| !c.is_ascii_digit())
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse().unwrap())
+        .collect();
+    let n = numbers.len();
+    assert!(n >= 3, "summary line without three counts: {line}");
+    (numbers[n - 3], numbers[n - 2], numbers[n - 1])
+}
+
+/// A folder of `n` textured PNG photos `img_0.png`..., `width` x `height`.
+pub fn noise_folder(dir: &Path, n: usize, width: u32, height: u32) -> PathBuf {
+    let images = dir.join("images");
+    for i in 0..n {
+        write_noise_image(&images.join(format!("img_{i}.png")), width, height, i as u64);
+    }
+    images
+}
+
+/// `(image_id, rows, data)` of every keypoints row, by image id.
+pub fn keypoint_rows(db: &Path) -> Vec<(i64, i64, Vec<u8>)> {
+    let conn = rusqlite::Connection::open(db).unwrap();
+    let mut stmt = conn.prepare("SELECT image_id, rows, data FROM keypoints ORDER BY image_id").unwrap();
+    let rows = stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?))).unwrap().collect::<rusqlite::Result<Vec<_>>>().unwrap();
+    rows
+}
