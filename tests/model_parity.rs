@@ -10,6 +10,9 @@ use rdd_colmap::images::load_image;
 use rdd_colmap::model::extract::resize_to_multiple_of_32;
 use rdd_colmap::model::{ExtractOptions, PointFeatures, Rdd};
 
+mod common;
+use common::{assert_map_close, assert_points_close, pairs, values, Reference};
+
 fn parity_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/parity")
 }
@@ -22,53 +25,6 @@ fn fixture(name: &str) -> PathBuf {
 
 fn expected(case: &str) -> HashMap<String, Tensor> {
     candle_core::safetensors::load(fixture(&format!("{case}.expected.safetensors")), &Device::Cpu).expect("expected outputs")
-}
-
-fn values(t: &Tensor) -> Vec<f32> {
-    t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
-}
-
-/// Max abs difference relative to the reference map's max abs value.
-fn assert_map_close(name: &str, ours: &Tensor, reference: &Tensor) {
-    assert_eq!(ours.dims(), reference.dims(), "{name}: shape");
-    let (a, b) = (values(ours), values(reference));
-    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-12);
-    let diff = a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
-    assert!(diff / scale <= 1e-4, "{name}: max abs difference {diff} is {:.2e} of the map's max {scale}", diff / scale);
-}
-
-/// Same count; >= 99% of the reference keypoints within 0.01 px of one of
-/// ours, and the descriptors of those with cosine >= 0.9999.
-fn assert_points_close(name: &str, ours: &PointFeatures, kps: &Tensor, descs: &Tensor, scores: Option<&Tensor>) {
-    let ref_kps = values(kps);
-    let ref_desc = values(descs);
-    let n = ref_kps.len() / 2;
-    let dim = ref_desc.len() / n.max(1);
-    assert_eq!(ours.len(), n, "{name}: keypoint count");
-    assert_eq!(ours.dim, dim, "{name}: descriptor size");
-    let ref_scores = scores.map(values);
-    let mut matched = 0;
-    for i in 0..n {
-        let r = [ref_kps[2 * i], ref_kps[2 * i + 1]];
-        let nearest = (0..ours.len())
-            .min_by(|&a, &b| dist(ours.keypoints[a], r).total_cmp(&dist(ours.keypoints[b], r)))
-            .expect("non-empty");
-        if dist(ours.keypoints[nearest], r) > 0.01 {
-            continue;
-        }
-        matched += 1;
-        let d = &ours.descriptors[nearest * dim..(nearest + 1) * dim];
-        let cos: f32 = d.iter().zip(&ref_desc[i * dim..(i + 1) * dim]).map(|(a, b)| a * b).sum();
-        assert!(cos >= 0.9999, "{name}: keypoint {i} descriptor cosine {cos}");
-        if let Some(s) = &ref_scores {
-            assert!((ours.scores[nearest] - s[i]).abs() <= 1e-4, "{name}: keypoint {i} score {} vs {}", ours.scores[nearest], s[i]);
-        }
-    }
-    assert!(matched * 100 >= n * 99, "{name}: only {matched} of {n} keypoints within 0.01 px");
-}
-
-fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
 /// The fixtures were made with top_k 512.
@@ -95,10 +51,15 @@ fn check_case(case: &str, weights: &str, yaml: Option<&str>, config_top_k: usize
         assert_map_close(&format!("{tag} descriptor_map"), &maps.descriptor.descriptor_map, get("descriptor_map"));
         assert_map_close(&format!("{tag} scoremap"), &maps.scoremap, get("scoremap"));
         assert_map_close(&format!("{tag} matchability"), &maps.descriptor.matchability, get("matchability"));
-        assert_points_close(&format!("{tag} sparse"), &features.sparse, get("keypoints"), get("descriptors"), Some(get("scores_at_keypoints")));
+        check_points(&format!("{tag} sparse"), &features.sparse, get("keypoints"), get("descriptors"), get("scores_at_keypoints"));
         let dense = features.dense.as_ref().expect("dense features");
-        assert_points_close(&format!("{tag} dense"), dense, get("keypoints_dense"), get("descriptors_dense"), Some(get("scores_dense")));
+        check_points(&format!("{tag} dense"), dense, get("keypoints_dense"), get("descriptors_dense"), get("scores_dense"));
     }
+}
+
+fn check_points(name: &str, ours: &PointFeatures, keypoints: &Tensor, descriptors: &Tensor, scores: &Tensor) {
+    let (k, d, s) = (pairs(&values(keypoints)), values(descriptors), values(scores));
+    assert_points_close(name, ours, &Reference { keypoints: &k, descriptors: &d, scores: Some(&s) });
 }
 
 #[test]

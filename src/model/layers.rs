@@ -3,7 +3,7 @@ use candle_core::{DType, Module, Result, Tensor, D};
 use candle_nn::{Conv2dConfig, VarBuilder};
 
 use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
-use super::kernels::with_cpu_slice;
+use super::kernels::{use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
@@ -167,7 +167,7 @@ impl Linear {
         let rows = x.elem_count() / c_in;
         let mut out_dims = dims;
         *out_dims.last_mut().expect("non-empty") = c_out;
-        if !x.device().is_cpu() {
+        if !use_cpu_kernels(x.device()) {
             let y = x.reshape((rows, c_in))?.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?;
             let y = match epilogue {
                 Epilogue::None => y,

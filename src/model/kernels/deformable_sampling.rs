@@ -12,7 +12,7 @@
 use candle_core::{DType, Device, Result, Tensor, D};
 use rayon::prelude::*;
 
-use super::with_cpu_slice;
+use super::{use_cpu_kernels, with_cpu_slice};
 use crate::simd::{exp, multiversion};
 
 /// Sizes of one attention call.
@@ -52,9 +52,10 @@ impl DeformableLayout {
 /// levels * points * 2]`, `logits`: `[tokens, heads * levels * points]`
 /// (before the softmax). Returns `[tokens, d]`.
 pub fn deformable_sampling(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-    match value.device() {
-        Device::Cpu => deformable_sampling_cpu(value, offsets, logits, layout),
-        _ => deformable_sampling_ops(value, offsets, logits, layout),
+    if use_cpu_kernels(value.device()) {
+        deformable_sampling_cpu(value, offsets, logits, layout)
+    } else {
+        deformable_sampling_ops(value, offsets, logits, layout)
     }
 }
 

@@ -6,14 +6,15 @@
 use candle_core::{Device, Result, Tensor};
 use rayon::prelude::*;
 
-use super::cpu_f32;
+use super::{cpu_f32, use_cpu_kernels};
 
 /// `x`: `[N, C, H, W]`, `weight`: `[C, 1, K, K]`, `bias`: `[C]`, stride 1,
 /// zero padding `pad`. Output `[N, C, H + 2 pad - K + 1, ...]`.
 pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
-    match x.device() {
-        Device::Cpu => depthwise_conv2d_cpu(x, weight, bias, pad),
-        _ => depthwise_conv2d_ops(x, weight, bias, pad),
+    if use_cpu_kernels(x.device()) {
+        depthwise_conv2d_cpu(x, weight, bias, pad)
+    } else {
+        depthwise_conv2d_ops(x, weight, bias, pad)
     }
 }
 

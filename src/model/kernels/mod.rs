@@ -6,7 +6,22 @@ pub mod deformable_sampling;
 pub mod depthwise_conv;
 pub mod point_sampling;
 
-use candle_core::{Result, Storage, Tensor};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use candle_core::{Device, Result, Storage, Tensor};
+
+static CANDLE_OPS_ONLY: AtomicBool = AtomicBool::new(false);
+
+/// Run the candle-ops twins even on CPU (tests and benchmarks compare the
+/// two paths; this is process-wide).
+pub fn use_candle_ops_on_cpu(on: bool) {
+    CANDLE_OPS_ONLY.store(on, Ordering::SeqCst);
+}
+
+/// Whether `device` gets the dedicated CPU kernels.
+pub(crate) fn use_cpu_kernels(device: &Device) -> bool {
+    device.is_cpu() && !CANDLE_OPS_ONLY.load(Ordering::SeqCst)
+}
 
 /// The contiguous f32 values of a CPU tensor, copied out.
 pub(crate) fn cpu_f32(t: &Tensor) -> Result<Vec<f32>> {
