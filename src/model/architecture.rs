@@ -83,7 +83,7 @@ impl Architecture {
         let backbone = infer_backbone(&shapes)?;
         let num_levels = shapes.count("descriptor.input_proj");
         let d_model = shapes.dim("descriptor.input_proj.0.0.weight", 0)?;
-        let encoder = infer_encoder(&shapes, cfg, num_levels, d_model)?;
+        let encoder = infer_encoder(&shapes, cfg)?;
         let keypoint = infer_keypoint(&shapes)?;
         let arch = Architecture {
             backbone_levels: backbone_levels(&backbone, num_levels),
@@ -96,6 +96,7 @@ impl Architecture {
             detection_threshold: cfg.detection_thr,
         };
         arch.check_against(resolved)?;
+        check_heads_and_points(&shapes, &arch)?;
         Ok(arch)
     }
 
@@ -252,26 +253,32 @@ fn infer_backbone(shapes: &Shapes) -> Result<BackboneArch> {
     )))
 }
 
-fn infer_encoder(shapes: &Shapes, cfg: &RddConfig, levels: usize, d_model: usize) -> Result<Option<EncoderArch>> {
+/// Heads and points cannot be read from shapes, only checked against them.
+fn check_heads_and_points(shapes: &Shapes, arch: &Architecture) -> Result<()> {
+    let Some(enc) = &arch.encoder else { return Ok(()) };
+    let (heads, points, levels) = (enc.heads, enc.points, arch.num_levels);
+    let offsets = "descriptor.transformer.encoder.layers.0.self_attn.sampling_offsets.weight";
+    let rows = shapes.dim(offsets, 0)?;
+    if rows != heads * levels * points * 2 || arch.d_model % heads != 0 {
+        return Err(Error::Config(format!(
+            "tensor `{offsets}` has {rows} rows, which {heads} heads x {levels} levels x {points} points x 2 \
+             (from the config) do not give: pass the checkpoint's --model-config"
+        )));
+    }
+    Ok(())
+}
+
+fn infer_encoder(shapes: &Shapes, cfg: &RddConfig) -> Result<Option<EncoderArch>> {
     let prefix = "descriptor.transformer.encoder.layers";
     let layers = shapes.count(prefix);
     if layers == 0 {
         return Ok(None);
     }
     let d = &cfg.descriptor;
-    let (heads, points) = (d.nheads, d.enc_n_points);
-    let offsets = format!("{prefix}.0.self_attn.sampling_offsets.weight");
-    let rows = shapes.dim(&offsets, 0)?;
-    if rows != heads * levels * points * 2 || d_model % heads != 0 {
-        return Err(Error::Config(format!(
-            "tensor `{offsets}` has {rows} rows, which {heads} heads x {levels} levels x {points} points x 2 \
-             (from the config) do not give: pass the checkpoint's --model-config"
-        )));
-    }
     Ok(Some(EncoderArch {
         layers,
-        heads,
-        points,
+        heads: d.nheads,
+        points: d.enc_n_points,
         ffn_dim: shapes.dim(&format!("{prefix}.0.linear1.weight"), 0)?,
         activation: d.activation,
     }))
