@@ -2,7 +2,7 @@
 //! COLMAP database: what tests and benchmarks of `match` use instead of
 //! photographs (no network, no model, known ground truth).
 //!
-//! 3D points fill a box; cameras stand on an arc around it, looking at its
+//! 3D points fill a box (or a plane); cameras stand on an arc around it, looking at its
 //! centre, each with its own calibrated camera (SIMPLE_RADIAL and PINHOLE
 //! alternately, prior focal length). Each camera sees each point with
 //! probability `visibility`; a seen point gives a keypoint at its projection
@@ -22,8 +22,13 @@ use crate::colmap::{self, Camera, CameraModel, CameraRef, Database, Descriptors,
 pub struct SceneSpec {
     pub num_cameras: usize,
     pub num_points: usize,
-    /// Probability that a camera sees a point.
+    /// Probability that a camera sees a point (within its window).
     pub visibility: f64,
+    /// Each point faces one direction of the arc and is seen only from
+    /// cameras within half this angle (degrees) of it; 360 for everywhere.
+    /// Narrow windows make neighbours on the arc overlap more than distant
+    /// cameras, as in a real collection (what retrieval needs).
+    pub visibility_window_degrees: f64,
     /// Fraction of each image's keypoints that are outliers.
     pub outlier_ratio: f64,
     /// Standard deviation of the keypoint noise, pixels.
@@ -36,6 +41,9 @@ pub struct SceneSpec {
     pub focal_length: f64,
     /// The angle (degrees) of the arc the cameras stand on.
     pub arc_degrees: f64,
+    /// Half the depth of the point box along the arc's axis: 0 makes the
+    /// scene a plane facing the cameras (PLANAR pairs).
+    pub half_depth: f64,
     /// Whether the cameras' focal lengths count as known (E, not F).
     pub prior_focal_length: bool,
     pub seed: u64,
@@ -47,6 +55,7 @@ impl Default for SceneSpec {
             num_cameras: 10,
             num_points: 1500,
             visibility: 0.85,
+            visibility_window_degrees: 360.0,
             outlier_ratio: 0.2,
             noise_px: 0.5,
             descriptor_noise: 0.3,
@@ -55,6 +64,7 @@ impl Default for SceneSpec {
             height: 768,
             focal_length: 1000.0,
             arc_degrees: 80.0,
+            half_depth: 1.5,
             prior_focal_length: true,
             seed: 0,
         }
@@ -88,11 +98,13 @@ impl SyntheticScene {
     pub fn generate(spec: &SceneSpec) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
         let points: Vec<Point3<f64>> = (0..spec.num_points)
-            .map(|_| Point3::new(rng.random_range(-1.5..1.5), rng.random_range(-1.0..1.0), rng.random_range(-1.5..1.5)))
+            .map(|_| Point3::new(rng.random_range(-1.5..1.5), rng.random_range(-1.0..1.0), spec.half_depth * rng.random_range(-1.0..1.0)))
             .collect();
         let point_descriptors: Vec<Vec<f32>> = (0..spec.num_points).map(|_| unit_gaussian(&mut rng, spec.dim)).collect();
+        let half_arc = spec.arc_degrees / 2.0;
+        let facing: Vec<f64> = (0..spec.num_points).map(|_| rng.random_range(-half_arc..=half_arc)).collect();
         let views = (0..spec.num_cameras)
-            .map(|k| view(spec, k, &points, &point_descriptors, &mut rng))
+            .map(|k| view(spec, k, &points, &point_descriptors, &facing, &mut rng))
             .collect();
         SyntheticScene { views, dim: spec.dim }
     }
@@ -113,9 +125,17 @@ impl SyntheticScene {
 
 /// Camera `k`: on the arc at distance 5 from the box centre, a little above
 /// or below it, looking at the centre.
-fn view(spec: &SceneSpec, k: usize, points: &[Point3<f64>], point_descriptors: &[Vec<f32>], rng: &mut ChaCha8Rng) -> SyntheticView {
+fn view(
+    spec: &SceneSpec,
+    k: usize,
+    points: &[Point3<f64>],
+    point_descriptors: &[Vec<f32>],
+    facing: &[f64],
+    rng: &mut ChaCha8Rng,
+) -> SyntheticView {
     let fraction = if spec.num_cameras > 1 { k as f64 / (spec.num_cameras - 1) as f64 - 0.5 } else { 0.0 };
-    let angle = (fraction * spec.arc_degrees).to_radians();
+    let angle_degrees = fraction * spec.arc_degrees;
+    let angle = angle_degrees.to_radians();
     let centre = Vector3::new(5.0 * angle.sin(), rng.random_range(-0.5..0.5), -5.0 * angle.cos());
     let world_from_cam = UnitQuaternion::face_towards(&-centre, &Vector3::y());
     let rotation = world_from_cam.inverse();
@@ -126,7 +146,7 @@ fn view(spec: &SceneSpec, k: usize, points: &[Point3<f64>], point_descriptors: &
     let mut descriptors = Vec::new();
     let mut point_ids = Vec::new();
     for (id, point) in points.iter().enumerate() {
-        if !rng.random_bool(spec.visibility) {
+        if !rng.random_bool(spec.visibility) || (facing[id] - angle_degrees).abs() > spec.visibility_window_degrees / 2.0 {
             continue;
         }
         let p = rotation * point.coords + cam_from_world.translation;
