@@ -5,6 +5,7 @@
 //! Memory stays bounded whatever the collection's size: the stage decodes
 //! one window of images at a time and blocks until the network takes them
 //! (see [`super::pipeline`]).
+use std::io::Cursor;
 use std::path::Path;
 use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant};
@@ -15,8 +16,9 @@ use rayon::prelude::*;
 use super::outcome::Unusable;
 use super::plan::Job;
 use crate::colmap::{ColmapError, ExifCamera};
-use crate::error::Error;
-use crate::images::{load_image, NetworkImage};
+use image::ImageFormat;
+
+use crate::images::{prepare, NetworkImage};
 
 /// The smallest side the network takes (after `--max-image-size`): its
 /// coarsest feature map is 1/32 of the input.
@@ -35,7 +37,7 @@ pub enum Prepared {
 /// them on in order. Stops early when the receiver is gone.
 pub fn decode_stage(jobs: &[Job], max_image_size: usize, window: usize, out: &SyncSender<Prepared>) {
     for chunk in jobs.chunks(window.max(1)) {
-        let prepared: Vec<Prepared> = chunk.par_iter().map(|job| prepare(job.clone(), max_image_size)).collect();
+        let prepared: Vec<Prepared> = chunk.par_iter().map(|job| prepare_job(job.clone(), max_image_size)).collect();
         for item in prepared {
             if out.send(item).is_err() {
                 return;
@@ -45,7 +47,7 @@ pub fn decode_stage(jobs: &[Job], max_image_size: usize, window: usize, out: &Sy
 }
 
 /// Decode one job's image (or, for a complete image, read only its EXIF).
-pub fn prepare(job: Job, max_image_size: usize) -> Prepared {
+pub fn prepare_job(job: Job, max_image_size: usize) -> Prepared {
     let start = Instant::now();
     let path = job.file.path.clone();
     let failed = |reason: String| Prepared::Failed(Unusable::new(path.clone(), reason));
@@ -69,14 +71,17 @@ pub fn prepare(job: Job, max_image_size: usize) -> Prepared {
 
 /// The image ready for the network, or why it cannot be.
 fn decode(path: &Path, max_image_size: usize) -> Result<NetworkImage, String> {
-    let bytes = std::fs::metadata(path).map_err(|e| format!("cannot read: {e}"))?.len();
-    if bytes == 0 {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    if bytes.is_empty() {
         return Err("empty file (0 bytes)".to_string());
     }
-    let image = load_image(path, max_image_size, &Device::Cpu).map_err(|e| match e {
-        Error::Image { reason, .. } => format!("cannot decode: {reason}"),
-        other => format!("cannot decode: {other}"),
-    })?;
+    let reader = image::ImageReader::new(Cursor::new(&bytes[..])).with_guessed_format().map_err(|e| format!("cannot read: {e}"))?;
+    if reader.format() == Some(ImageFormat::Jpeg) && is_truncated_jpeg(&bytes) {
+        // The JPEG decoder fills the missing rows with grey: features there would be made up.
+        return Err("cannot decode: truncated JPEG (no end-of-image marker after the image data)".to_string());
+    }
+    let decoded = reader.decode().map_err(|e| format!("cannot decode: {e}"))?;
+    let image = prepare(&decoded, max_image_size, &Device::Cpu).map_err(|e| format!("cannot prepare: {e}"))?;
     let (w, h) = image.size;
     if w.min(h) < MIN_NETWORK_SIZE {
         let (ow, oh) = image.original_size;
@@ -84,6 +89,19 @@ fn decode(path: &Path, max_image_size: usize) -> Result<NetworkImage, String> {
         return Err(format!("too small: {ow}x{oh} px{resized}; RDD needs at least {MIN_NETWORK_SIZE} px on each side"));
     }
     Ok(image)
+}
+
+/// Whether the JPEG in `bytes` lacks the end-of-image marker (FF D9) after
+/// its last start-of-scan marker (FF DA). Neither pair can occur inside the
+/// entropy-coded data (0xFF is stuffed there), and an EXIF thumbnail's
+/// markers all come before the main image's scan.
+fn is_truncated_jpeg(bytes: &[u8]) -> bool {
+    let last = |marker: u8| bytes.windows(2).rposition(|w| w == [0xFF, marker]);
+    match (last(0xDA), last(0xD9)) {
+        (Some(scan), Some(end)) => end < scan,
+        (Some(_), None) => true,
+        (None, _) => false, // no scan at all: the decoder says what is wrong
+    }
 }
 
 /// The EXIF fields COLMAP uses. EXIF cut short by the end of the file (a
@@ -94,5 +112,19 @@ fn read_exif(path: &Path) -> Result<ExifCamera, String> {
         Err(ColmapError::Io { source, .. }) if source.kind() == std::io::ErrorKind::UnexpectedEof => Ok(ExifCamera::default()),
         Err(ColmapError::Io { source, .. }) => Err(format!("cannot read: {source}")),
         Err(other) => Err(format!("cannot read EXIF: {other}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn truncated_jpegs_are_recognised() {
+        let whole = [0xFF, 0xD8, 0xFF, 0xDA, 1, 2, 0xFF, 0x00, 3, 0xFF, 0xD9];
+        assert!(!is_truncated_jpeg(&whole));
+        assert!(is_truncated_jpeg(&whole[..8]));
+        let thumbnail_then_cut = [0xFF, 0xD8, 0xFF, 0xDA, 1, 0xFF, 0xD9, 0xFF, 0xDA, 5, 6];
+        assert!(is_truncated_jpeg(&thumbnail_then_cut));
     }
 }

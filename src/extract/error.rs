@@ -23,7 +23,7 @@ pub enum ExtractError {
     #[error("{path} already holds {found}; RDD features ({dim}-dimensional) must not be mixed with them: pass --overwrite to replace all features of the database, or use a new database")]
     ForeignFeatures { path: PathBuf, found: String, dim: usize },
     /// `--schema` asks for another generation than the existing database has.
-    #[error("{path} is an existing {have:?} COLMAP database; --schema {asked:?} applies to new databases only")]
+    #[error("{path} is an existing {} COLMAP database; --schema {} applies to new databases only", schema_name(*have), schema_name(*asked))]
     SchemaMismatch { path: PathBuf, have: SchemaGeneration, asked: SchemaGeneration },
     /// An option value that cannot work.
     #[error("invalid option {option}: {reason}")]
@@ -38,3 +38,11 @@ pub enum ExtractError {
 
 /// Result with [`ExtractError`].
 pub type Result<T> = std::result::Result<T, ExtractError>;
+
+/// The `--schema` spelling of a generation.
+fn schema_name(schema: SchemaGeneration) -> &'static str {
+    match schema {
+        SchemaGeneration::Legacy => "legacy",
+        SchemaGeneration::Modern => "modern",
+    }
+}
