@@ -110,30 +110,52 @@ multiversion! {
     /// Fill one head's columns of the output rows of queries `first..`
     /// (compiled per instruction set as a whole, so that the taps inline).
     fn sample_rows(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
-        let d = head.head_dim * head.layout.heads;
-        let lp = head.layout.levels() * head.layout.points;
-        let mut weights = vec![0f32; lp];
-        for (i, row) in rows.chunks_exact_mut(d).enumerate() {
-            let q = first + i;
-            let at = (q * head.layout.heads + head.head) * lp;
-            softmax_into(&logits[at..at + lp], &mut weights);
-            let dst = &mut row[head.head * head.head_dim..(head.head + 1) * head.head_dim];
-            head.accumulate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, dst);
+        match head.head_dim {
+            8 => sample_rows_with::<8>(head, first, rows, refs, offsets, logits),
+            16 => sample_rows_with::<16>(head, first, rows, refs, offsets, logits),
+            32 => sample_rows_with::<32>(head, first, rows, refs, offsets, logits),
+            64 => sample_rows_with::<64>(head, first, rows, refs, offsets, logits),
+            _ => sample_rows_with::<0>(head, first, rows, refs, offsets, logits),
+        }
+    }
+}
+
+/// `HD` is the head dimension when it is one of the common sizes (the
+/// accumulator then lives in registers), 0 for any other size.
+#[inline(always)]
+fn sample_rows_with<const HD: usize>(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
+    let d = head.head_dim * head.layout.heads;
+    let lp = head.layout.levels() * head.layout.points;
+    let mut weights = vec![0f32; lp];
+    let mut acc = vec![0f32; head.head_dim];
+    for (i, row) in rows.chunks_exact_mut(d).enumerate() {
+        let q = first + i;
+        let at = (q * head.layout.heads + head.head) * lp;
+        softmax_into(&logits[at..at + lp], &mut weights);
+        let dst = &mut row[head.head * head.head_dim..(head.head + 1) * head.head_dim];
+        if HD == 0 {
+            acc.fill(0.0);
+            head.accumulate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, &mut acc);
+            dst.copy_from_slice(&acc);
+        } else {
+            let mut fixed = [0f32; HD];
+            head.accumulate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, &mut fixed);
+            dst.copy_from_slice(&fixed);
         }
     }
 }
 
 impl HeadSampler<'_> {
     #[inline(always)]
-    fn accumulate(&self, reference: [f32; 2], offsets: &[f32], weights: &[f32], dst: &mut [f32]) {
+    fn accumulate(&self, reference: [f32; 2], offsets: &[f32], weights: &[f32], acc: &mut [f32]) {
         let points = self.layout.points;
         for (l, &(lh, lw)) in self.layout.shapes.iter().enumerate() {
             let level = &self.plane[self.starts[l] * self.head_dim..(self.starts[l] + lh * lw) * self.head_dim];
+            // (ref + offset / W) * W - 0.5, without the division.
+            let (bx, by) = (reference[0] * lw as f32 - 0.5, reference[1] * lh as f32 - 0.5);
             for p in 0..points {
                 let k = l * points + p;
-                let x = (reference[0] + offsets[2 * k] / lw as f32) * lw as f32 - 0.5;
-                let y = (reference[1] + offsets[2 * k + 1] / lh as f32) * lh as f32 - 0.5;
-                bilinear_tap(level, (lh, lw), self.head_dim, x, y, weights[k], dst);
+                bilinear_tap(level, (lh, lw), bx + offsets[2 * k], by + offsets[2 * k + 1], weights[k], acc);
             }
         }
     }
@@ -141,7 +163,8 @@ impl HeadSampler<'_> {
 
 /// Add `weight` times the bilinear, zero-padded sample at pixel `(x, y)`.
 #[inline(always)]
-fn bilinear_tap(level: &[f32], (lh, lw): (usize, usize), head_dim: usize, x: f32, y: f32, weight: f32, dst: &mut [f32]) {
+fn bilinear_tap(level: &[f32], (lh, lw): (usize, usize), x: f32, y: f32, weight: f32, acc: &mut [f32]) {
+    let hd = acc.len();
     let (x0, y0) = (x.floor(), y.floor());
     let (tx, ty) = (x - x0, y - y0);
     let (cx, cy) = (x0 as i64, y0 as i64);
@@ -150,22 +173,17 @@ fn bilinear_tap(level: &[f32], (lh, lw): (usize, usize), head_dim: usize, x: f32
         if px < 0 || py < 0 || px >= lw as i64 || py >= lh as i64 {
             continue;
         }
-        let at = (py as usize * lw + px as usize) * head_dim;
-        axpy(weight * cw, &level[at..at + head_dim], dst);
-    }
-}
-
-/// `dst += a * x`.
-#[inline(always)]
-fn axpy(a: f32, x: &[f32], dst: &mut [f32]) {
-    for (d, v) in dst.iter_mut().zip(x) {
-        *d += a * v;
+        let at = (py as usize * lw + px as usize) * hd;
+        let w = weight * cw;
+        for (a, v) in acc.iter_mut().zip(&level[at..at + hd]) {
+            *a = w.mul_add(*v, *a);
+        }
     }
 }
 
 #[inline(always)]
 fn softmax_into(logits: &[f32], out: &mut [f32]) {
-    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, |m, l| if l > m { l } else { m });
     let mut sum = 0.0;
     for (o, l) in out.iter_mut().zip(logits) {
         *o = exp(l - max);

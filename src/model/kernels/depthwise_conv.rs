@@ -3,7 +3,7 @@
 //! candle lowers a grouped convolution to one small GEMM per group, which
 //! runs at well under 1 GFLOP/s; here every plane is a sum of shifted,
 //! scaled input rows (a vectorisable axpy), one plane per rayon task.
-use candle_core::{Device, Result, Tensor};
+use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
 use super::{cpu_f32, use_cpu_kernels};
@@ -72,6 +72,8 @@ fn convolve_plane(src: &[f32], (h, w): (usize, usize), taps: &[f32], k: usize, p
 
 #[cfg(test)]
 mod tests {
+    use candle_core::Device;
+
     use super::*;
 
     #[test]
