@@ -32,7 +32,9 @@ pub struct DualSoftmaxMatcher {
     pub inv_temperature: f32,
     /// Smallest probability a match may have (reference: 0.01).
     pub threshold: f32,
-    /// Bytes the similarity matrix may take; larger problems go by row blocks.
+    /// Bytes the similarity matrix may take; larger problems go by row
+    /// blocks. Each thread that matches keeps a buffer of up to this size
+    /// between calls.
     pub memory_budget_bytes: usize,
 }
 

@@ -8,71 +8,15 @@
 //! may not reorder) and an exponential built from plain arithmetic instead of
 //! a libm call.
 //!
-//! The default x86-64 target only promises SSE2, so each kernel is compiled a
-//! second and third time with AVX-512 and AVX2 enabled and picked at run time.
-//! Every variant performs the same operations in the same order per lane, so
-//! all of them return bit-identical results: the matches do not depend on the
-//! CPU the program runs on.
+//! Each kernel is compiled for AVX-512 and AVX2 as well and picked at run
+//! time (`crate::simd::multiversion!`). Every variant performs the same operations in
+//! the same order per lane, so all of them return bit-identical results: the
+//! matches do not depend on the CPU the program runs on.
+
+use crate::simd::{exp, multiversion};
 
 /// Lanes of every reduction: one AVX-512 register of f32.
 const LANES: usize = 16;
-
-/// Compiles `$name` for the portable target and, on x86-64, for AVX-512 and
-/// AVX2, and dispatches to the best one the CPU supports.
-macro_rules! multiversion {
-    ($(#[$doc:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
-        $(#[$doc])*
-        pub fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[inline(always)]
-            fn portable($($arg: $ty),*) $(-> $ret)? $body
-
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f")]
-                fn avx512($($arg: $ty),*) $(-> $ret)? { portable($($arg),*) }
-                #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) $(-> $ret)? { portable($($arg),*) }
-
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports the features the variant was compiled for.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: as above.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            portable($($arg),*)
-        }
-    };
-}
-
-/// `exp(x)` with a relative error of a few ulp, for `x <= 88`.
-///
-/// Cephes' single-precision scheme: `x = n ln2 + r` with `|r| <= ln2 / 2`, a
-/// degree-6 polynomial for `exp(r)`, and `2^n` assembled in the exponent bits.
-/// Arguments below -87.3 return `exp(-87.3)` (about 1e-38) instead of a
-/// denormal: the kernels only add such terms to sums of at least 1.
-#[inline(always)]
-pub fn exp(x: f32) -> f32 {
-    // Adding 1.5 * 2^23 rounds to an integer and leaves it in the low mantissa bits.
-    const ROUND: f32 = 12_582_912.0;
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    let x = if x < -87.3 { -87.3 } else { x };
-    let shifted = x * std::f32::consts::LOG2_E + ROUND;
-    let n = shifted - ROUND;
-    let r = x - n * LN2_HI - n * LN2_LO;
-    let mut p = 1.987_569_1e-4;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
-    let exp_r = p * r * r + r + 1.0;
-    let n_int = shifted.to_bits() as i32 - ROUND.to_bits() as i32;
-    exp_r * f32::from_bits(((n_int + 127) << 23) as u32)
-}
 
 #[inline(always)]
 fn max(a: f32, b: f32) -> f32 {
@@ -225,20 +169,6 @@ multiversion! {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn exp_is_accurate_over_the_range_the_softmax_uses() {
-        let mut worst = 0.0f64;
-        for k in 0..=200_000 {
-            let x = -87.0 + 87.0 * k as f32 / 200_000.0;
-            let rel = ((exp(x) as f64 - (x as f64).exp()) / (x as f64).exp()).abs();
-            worst = worst.max(rel);
-        }
-        assert!(
-            worst < 4.0 * f32::EPSILON as f64,
-            "worst relative error {worst}"
-        );
-    }
 
     #[test]
     fn kernels_agree_with_scalar_definitions() {
