@@ -17,3 +17,4 @@ pub mod model;
 pub mod pairs;
 pub mod profile;
 pub mod simd;
+pub mod train;

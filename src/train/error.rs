@@ -1,0 +1,24 @@
+//! Errors of the training module.
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("no training images (.jpg, .jpeg, .png) under {}", .0.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))]
+    NoImages(Vec<PathBuf>),
+    #[error("image folder {}: {reason}", .path.display())]
+    Folder { path: PathBuf, reason: String },
+    #[error("training image {}: {reason}", .path.display())]
+    Image { path: PathBuf, reason: String },
+    #[error("`--resolution` {0} must be a positive multiple of 32")]
+    Resolution(usize),
+    #[error("no homography with enough overlap after {0} tries")]
+    NoOverlap(usize),
+    #[error("checkpoint {}: {reason}", .path.display())]
+    Checkpoint { path: PathBuf, reason: String },
+    #[error("loss log {}: {reason}", .path.display())]
+    LossLog { path: PathBuf, reason: String },
+    #[error("model config: {0}")]
+    Config(String),
+    #[error("tensor computation: {0}")]
+    Tensor(#[from] candle_core::Error),
+}
