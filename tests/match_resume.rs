@@ -85,6 +85,12 @@ fn a_complete_database_is_left_alone_and_overwrite_redoes_every_pair() {
     assert_eq!(summary_count(&redone, "already in the database"), 0, "{redone}");
     assert_eq!(summary_count(&redone, "matched"), 28, "{redone}");
     assert_eq!(pair_table(&db), before, "matching and seeded verification are deterministic");
+    assert_eq!(summary_count(&redone, "(images loaded"), 8, "a cache that holds them all reads each image once: {redone}");
+
+    // A cache of 1 MiB holds about two of these images: it reloads, with the same results.
+    let tight = run_match_ok(&db, &["--pairs", "exhaustive", "--overwrite", "--cache-mb", "1"]);
+    assert!(summary_count(&tight, "(images loaded") > 8, "{tight}");
+    assert_eq!(pair_table(&db), before, "a small cache changes nothing but the reads");
 
     // A hotter softmax (lower inverse temperature), overwriting: flatter probabilities, so the 0.01
     // threshold keeps fewer matches in every pair.

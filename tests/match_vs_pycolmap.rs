@@ -3,7 +3,8 @@
 //! `estimate_two_view_geometry` runs on the same cameras, keypoints and
 //! matches (all read back from the database by pycolmap itself). The same
 //! configuration on >= 90 % of the pairs and a median inlier-count
-//! difference within 5 %, over calibrated, uncalibrated and planar scenes.
+//! difference within 5 %, over calibrated, uncalibrated and planar scenes,
+//! some with wrong matches from repeated texture and 2 px noise.
 mod match_common;
 
 use std::collections::BTreeMap;
@@ -50,6 +51,9 @@ fn geometries_of_the_pipeline_agree_with_pycolmap() {
         ("uncalibrated", SceneSpec { num_cameras: 8, prior_focal_length: false, outlier_ratio: 0.4, noise_px: 1.0, seed: 12, ..Default::default() }),
         ("planar", SceneSpec { num_cameras: 8, half_depth: 0.0, seed: 13, ..Default::default() }),
         ("wide", SceneSpec { num_cameras: 8, arc_degrees: 150.0, visibility: 0.5, num_points: 800, seed: 14, ..Default::default() }),
+        // Wrong matches from repeated texture, noise near the 4 px threshold.
+        ("repeated", SceneSpec { num_cameras: 8, outlier_ratio: 0.5, repeated_ratio: 0.8, noise_px: 2.0, seed: 15, ..Default::default() }),
+        ("repeated, uncalibrated", SceneSpec { num_cameras: 8, prior_focal_length: false, outlier_ratio: 0.5, repeated_ratio: 0.8, noise_px: 2.0, seed: 16, ..Default::default() }),
     ];
     let mut rows = Vec::new();
     for (name, spec) in &scenes {
@@ -68,6 +72,8 @@ fn geometries_of_the_pipeline_agree_with_pycolmap() {
         .iter()
         .map(|(_, v)| (v[1] - v[3]).abs() as f64 / v[3].max(v[1]).max(1) as f64)
         .collect();
+    let wrong: i64 = rows.iter().map(|(_, v)| v[4] - v[3]).sum();
+    eprintln!("{wrong} matches rejected by pycolmap over {total} pairs");
     let mut histogram: BTreeMap<(i64, i64), usize> = BTreeMap::new();
     for (_, v) in &rows {
         *histogram.entry((v[0], v[2])).or_default() += 1;

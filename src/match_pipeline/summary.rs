@@ -105,6 +105,7 @@ impl fmt::Display for MatchSummary {
         } else {
             writeln!(f, "verified:        not verified (--no-verify)")?;
         }
+        writeln!(f, "feature reads:   {} (images loaded into the bounded cache)", self.feature_loads)?;
         write!(f, "time:            {:.2} s ({:.1} pairs/s)", self.seconds, self.pairs_per_second())
     }
 }

@@ -31,6 +31,10 @@ pub struct SceneSpec {
     pub visibility_window_degrees: f64,
     /// Fraction of each image's keypoints that are outliers.
     pub outlier_ratio: f64,
+    /// Fraction of the outliers that carry (a noisy copy of) the descriptor
+    /// of a random 3D point, as repeated texture does: they make wrong
+    /// matches that only geometric verification removes.
+    pub repeated_ratio: f64,
     /// Standard deviation of the keypoint noise, pixels.
     pub noise_px: f64,
     /// Norm (in expectation) of the noise added to a point's descriptor.
@@ -57,6 +61,7 @@ impl Default for SceneSpec {
             visibility: 0.85,
             visibility_window_degrees: 360.0,
             outlier_ratio: 0.2,
+            repeated_ratio: 0.0,
             noise_px: 0.5,
             descriptor_noise: 0.3,
             dim: 256,
@@ -162,7 +167,13 @@ fn view(
     let outliers = (keypoints.len() as f64 * spec.outlier_ratio / (1.0 - spec.outlier_ratio)).round() as usize;
     for _ in 0..outliers {
         keypoints.push([rng.random_range(0.0..spec.width as f32), rng.random_range(0.0..spec.height as f32)]);
-        descriptors.push(unit_gaussian(rng, spec.dim));
+        let repeated = spec.repeated_ratio > 0.0 && rng.random_bool(spec.repeated_ratio);
+        descriptors.push(if repeated {
+            let copied = rng.random_range(0..points.len());
+            noisy(rng, &point_descriptors[copied], spec.descriptor_noise)
+        } else {
+            unit_gaussian(rng, spec.dim)
+        });
         point_ids.push(None);
     }
     let mut order: Vec<usize> = (0..keypoints.len()).collect();
