@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
-use rdd_colmap::model::kernels::depthwise_conv::{depthwise_conv2d, depthwise_conv2d_ops};
+use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
     (0..runs).map(|_| { let t = Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::INFINITY, f64::min)
@@ -23,11 +23,11 @@ fn main() -> candle_core::Result<()> {
     let kernel = best_of(3, || { deformable_sampling(&value, &offsets, &logits, &layout).unwrap(); });
     println!("deformable sampling, {t} queries (one layer): kernel {kernel:.3} s");
 
-    let x = Tensor::randn(0f32, 1.0, (1, 96, 168, 256), &dev)?;
+    let x = Tensor::randn(0f32, 1.0, (1, 168, 256, 96), &dev)?;
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
     let b = Tensor::randn(0f32, 1.0, 96, &dev)?;
-    let fast = best_of(3, || { depthwise_conv2d(&x, &w, &b, 3).unwrap(); });
-    let slow = best_of(1, || { depthwise_conv2d_ops(&x, &w, &b, 3).unwrap(); });
-    println!("depthwise 7x7, 96 x 168 x 256: kernel {fast:.3} s, candle grouped conv {slow:.3} s");
+    let fast = best_of(3, || { depthwise_conv_nhwc(&x, &w, &b, 3).unwrap(); });
+    let slow = best_of(1, || { depthwise_conv_nhwc_ops(&x, &w, &b, 3).unwrap(); });
+    println!("depthwise 7x7, 168 x 256 x 96 (NHWC): kernel {fast:.3} s, candle grouped conv {slow:.3} s");
     Ok(())
 }

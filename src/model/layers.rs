@@ -135,8 +135,47 @@ impl LayerNorm {
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, self.eps)
+        if use_cpu_kernels(x.device()) {
+            candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, self.eps)
+        } else {
+            // The fused op has no backward pass in candle 0.11 (it silently
+            // cuts the gradient); the composed one is differentiable (training).
+            candle_nn::ops::layer_norm_slow(&x.contiguous()?, &self.weight, &self.bias, self.eps)
+        }
     }
+}
+
+/// Bilinear resize of NCHW to `(h, w)`, as `upsample_bilinear2d`. candle 0.11
+/// has no backward pass for that op, so off the CPU kernels (training) it is
+/// two matrix products with the interpolation weights, which are differentiable.
+pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
+    if use_cpu_kernels(x.device()) {
+        return x.upsample_bilinear2d(h, w, align_corners);
+    }
+    let (_, _, h_in, w_in) = x.dims4()?;
+    let rows = interpolation_matrix(h_in, h, align_corners, x.device())?; // [h, h_in]
+    let cols = interpolation_matrix(w_in, w, align_corners, x.device())?; // [w, w_in]
+    let y = x.contiguous()?.broadcast_matmul(&cols.t()?)?; // [n, c, h_in, w]
+    rows.broadcast_matmul(&y) // [n, c, h, w]
+}
+
+/// `[size_out, size_in]` weights of 1-D linear interpolation, PyTorch's
+/// source-index rule (half-pixel centres clamped at 0, or aligned corners).
+fn interpolation_matrix(size_in: usize, size_out: usize, align_corners: bool, device: &candle_core::Device) -> Result<Tensor> {
+    let mut m = vec![0f32; size_out * size_in];
+    for o in 0..size_out {
+        let src = if align_corners {
+            if size_out > 1 { o as f32 * (size_in - 1) as f32 / (size_out - 1) as f32 } else { 0.0 }
+        } else {
+            ((o as f32 + 0.5) * size_in as f32 / size_out as f32 - 0.5).max(0.0)
+        };
+        let i0 = (src.floor() as usize).min(size_in - 1);
+        let i1 = (i0 + 1).min(size_in - 1);
+        let t = src - i0 as f32;
+        m[o * size_in + i0] += 1.0 - t;
+        m[o * size_in + i1] += t;
+    }
+    Tensor::from_vec(m, (size_out, size_in), device)
 }
 
 /// Activation applied to a linear layer's output (fused on CPU).

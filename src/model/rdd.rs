@@ -44,6 +44,12 @@ impl Rdd {
         &self.device
     }
 
+    /// The descriptor branch alone (descriptor map and matchability): what
+    /// stage-1 training supervises, without the cost of the score map.
+    pub fn forward_descriptor(&self, image: &Tensor) -> CResult<DescriptorOutput> {
+        self.descriptor.forward(image)
+    }
+
     /// Dense maps of an RGB image in [0, 1], `[1, 3, H, W]`, H and W multiples of 32.
     pub fn forward(&self, image: &Tensor) -> CResult<RddMaps> {
         let (h, w) = (image.dim(2)?, image.dim(3)?);

@@ -1,10 +1,12 @@
 //! ConvNeXt (Liu et al. 2022) as the reference uses it: stem, three
-//! downsampling layers, four stages of blocks; no head.
+//! downsampling layers, four stages of blocks; no head. Computed
+//! channels-last (`[1, H, W, C]`) throughout, as the blocks' per-pixel
+//! linear layers want; each stage's output is handed on as NCHW.
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::model::kernels::depthwise_conv::depthwise_conv2d;
-use crate::model::layers::{Conv2d, Epilogue, LayerNorm, Linear};
+use crate::model::kernels::channels_last::{depthwise_conv_nhwc, patch_conv_nhwc};
+use crate::model::layers::{Epilogue, LayerNorm, Linear};
 
 const EPS: f32 = 1e-6;
 
@@ -30,29 +32,43 @@ impl Block {
         })
     }
 
+    /// `x`: `[1, H, W, C]`.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = depthwise_conv2d(x, &self.dw_weight, &self.dw_bias, 3)?;
-        let y = y.permute((0, 2, 3, 1))?.contiguous()?; // channels last
+        let y = depthwise_conv_nhwc(x, &self.dw_weight, &self.dw_bias, 3)?;
         let y = self.norm.forward(&y)?;
         let y = self.pwconv1.forward_then(&y, Epilogue::Gelu)?;
         let y = self.pwconv2.forward(&y)?.broadcast_mul(&self.gamma)?;
-        x + y.permute((0, 3, 1, 2))?
+        x + y
     }
 }
 
 /// Stem (conv 4x4/4 + LayerNorm) or downsampling layer (LayerNorm + conv 2x2/2).
 struct Downsample {
     norm: LayerNorm,
-    conv: Conv2d,
+    weight: Tensor,
+    bias: Tensor,
+    kernel: usize,
     norm_first: bool,
 }
 
 impl Downsample {
+    fn new(vb: VarBuilder, c_in: usize, c_out: usize, kernel: usize, norm_first: bool) -> Result<Self> {
+        let (conv, norm, norm_dim) = if norm_first { ("1", "0", c_in) } else { ("0", "1", c_out) };
+        Ok(Self {
+            norm: LayerNorm::new(vb.pp(norm), norm_dim, EPS)?,
+            weight: vb.get((c_out, c_in, kernel, kernel), &format!("{conv}.weight"))?,
+            bias: vb.get(c_out, &format!("{conv}.bias"))?,
+            kernel,
+            norm_first,
+        })
+    }
+
+    /// `x`: `[1, H, W, C]` (LayerNorm over C is ConvNeXt's channels_first norm).
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if self.norm_first {
-            self.conv.forward(&self.norm.forward_channels_first(x)?)
+            patch_conv_nhwc(&self.norm.forward(x)?, &self.weight, &self.bias, self.kernel)
         } else {
-            self.norm.forward_channels_first(&self.conv.forward(x)?)
+            self.norm.forward(&patch_conv_nhwc(x, &self.weight, &self.bias, self.kernel)?)
         }
     }
 }
@@ -65,17 +81,9 @@ pub struct ConvNeXt {
 impl ConvNeXt {
     pub fn new(vb: VarBuilder, dims: &[usize; 4], depths: &[usize; 4]) -> Result<Self> {
         let ds = vb.pp("downsample_layers");
-        let mut downsample = vec![Downsample {
-            conv: Conv2d::new(ds.pp("0.0"), 3, dims[0], 4, 4, 0, true)?,
-            norm: LayerNorm::new(ds.pp("0.1"), dims[0], EPS)?,
-            norm_first: false,
-        }];
+        let mut downsample = vec![Downsample::new(ds.pp(0), 3, dims[0], 4, false)?];
         for i in 1..4 {
-            downsample.push(Downsample {
-                norm: LayerNorm::new(ds.pp(format!("{i}.0")), dims[i - 1], EPS)?,
-                conv: Conv2d::new(ds.pp(format!("{i}.1")), dims[i - 1], dims[i], 2, 2, 0, true)?,
-                norm_first: true,
-            });
+            downsample.push(Downsample::new(ds.pp(i), dims[i - 1], dims[i], 2, true)?);
         }
         let stages = (0..4)
             .map(|s| (0..depths[s]).map(|b| Block::new(vb.pp(format!("stages.{s}.{b}")), dims[s])).collect())
@@ -83,15 +91,16 @@ impl ConvNeXt {
         Ok(Self { downsample, stages })
     }
 
+    /// `x`: normalised RGB `[1, 3, H, W]`; the four stage outputs as NCHW.
     pub fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>> {
-        let mut feat = x.clone();
+        let mut feat = x.permute((0, 2, 3, 1))?.contiguous()?;
         let mut outs = Vec::with_capacity(4);
         for (down, blocks) in self.downsample.iter().zip(&self.stages) {
             feat = down.forward(&feat)?;
             for block in blocks {
                 feat = block.forward(&feat)?;
             }
-            outs.push(feat.clone());
+            outs.push(feat.permute((0, 3, 1, 2))?.contiguous()?);
         }
         Ok(outs)
     }

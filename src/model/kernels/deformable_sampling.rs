@@ -201,7 +201,9 @@ pub fn deformable_sampling_ops(value: &Tensor, offsets: &Tensor, logits: &Tensor
     let refs: Vec<f32> = layout.reference_points().into_iter().flatten().collect();
     let refs = Tensor::from_vec(refs, (tokens, 1, 1, 1, 2), dev)?;
     let offsets = offsets.reshape((tokens, heads, levels, points, 2))?;
-    let weights = candle_nn::ops::softmax_last_dim(&logits.reshape((tokens, heads, levels * points))?)?
+    // `softmax` (not the fused `softmax_last_dim`, which has no backward pass
+    // in candle 0.11 and silently cuts the gradient) so that training works.
+    let weights = candle_nn::ops::softmax(&logits.reshape((tokens, heads, levels * points))?, D::Minus1)?
         .reshape((tokens, heads, levels, points))?;
     let chunk = 4096;
     let mut outs = Vec::new();

@@ -2,8 +2,8 @@
 //! bottleneck. Each has a twin made of candle tensor ops (used on CUDA/Metal
 //! and for training), and a test that the two agree.
 pub mod activation;
+pub mod channels_last;
 pub mod deformable_sampling;
-pub mod depthwise_conv;
 pub mod point_sampling;
 
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,0 +1,149 @@
+//! Channels-last (NHWC) convolutions for ConvNeXt, whose blocks are
+//! per-pixel linear layers: keeping `[1, H, W, C]` end to end avoids a
+//! transpose around every block. A `k x k` stride-`k` convolution (stem,
+//! downsampling) is a patch gather plus one GEMM; the depthwise 7x7 runs
+//! over contiguous channel vectors.
+use candle_core::{Result, Tensor};
+use rayon::prelude::*;
+
+use super::{use_cpu_kernels, with_cpu_slice};
+use crate::gemm::sgemm;
+use crate::simd::multiversion;
+
+/// `x`: `[1, H, W, C]`; `weight`: `[O, C, k, k]`, `bias`: `[O]`; stride `k`,
+/// no padding. Returns `[1, H/k, W/k, O]`.
+pub fn patch_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+    if use_cpu_kernels(x.device()) {
+        patch_conv_nhwc_cpu(x, weight, bias, k)
+    } else {
+        patch_conv_nhwc_ops(x, weight, bias, k)
+    }
+}
+
+/// The same from candle ops (any device, differentiable).
+pub fn patch_conv_nhwc_ops(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+    let y = x.permute((0, 3, 1, 2))?.conv2d(weight, 0, k, 1, 1)?;
+    y.broadcast_add(&bias.reshape((1, (), 1, 1))?)?.permute((0, 2, 3, 1))?.contiguous()
+}
+
+fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+    let (_, h, w, c) = x.dims4()?;
+    let o = weight.dim(0)?;
+    let (oh, ow) = (h / k, w / k);
+    let patches = with_cpu_slice(x, |xs| gather_patches(xs, (h, w, c), k))?;
+    let mut out: Vec<f32> = with_cpu_slice(bias, |b| b.iter().copied().cycle().take(oh * ow * o).collect())?;
+    // Patch order (c, ky, kx) matches the weight's [O, C, k, k] layout.
+    with_cpu_slice(weight, |wt| sgemm(oh * ow, o, c * k * k, &patches, wt, true, &mut out, 1.0, 1.0))?;
+    Tensor::from_vec(out, (1, oh, ow, o), x.device())
+}
+
+/// Rows of `(c, ky, kx)` values, one per output pixel.
+fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec<f32> {
+    let (oh, ow) = (h / k, w / k);
+    let len = c * k * k;
+    let mut patches = vec![0f32; oh * ow * len];
+    patches.par_chunks_mut(ow * len).enumerate().for_each(|(oy, row)| {
+        for ox in 0..ow {
+            let patch = &mut row[ox * len..(ox + 1) * len];
+            for ky in 0..k {
+                for kx in 0..k {
+                    let px = &xs[((oy * k + ky) * w + ox * k + kx) * c..][..c];
+                    for (ch, v) in px.iter().enumerate() {
+                        patch[ch * k * k + ky * k + kx] = *v;
+                    }
+                }
+            }
+        }
+    });
+    patches
+}
+
+/// Depthwise `K x K` convolution, stride 1, zero padding `pad`, on `[1, H,
+/// W, C]`; `weight` `[C, 1, K, K]`, `bias` `[C]`.
+pub fn depthwise_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
+    if use_cpu_kernels(x.device()) {
+        depthwise_conv_nhwc_cpu(x, weight, bias, pad)
+    } else {
+        depthwise_conv_nhwc_ops(x, weight, bias, pad)
+    }
+}
+
+/// The same from candle ops (a grouped convolution; any device, differentiable).
+pub fn depthwise_conv_nhwc_ops(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
+    let c = x.dim(3)?;
+    let y = x.permute((0, 3, 1, 2))?.conv2d(weight, pad, 1, 1, c)?;
+    y.broadcast_add(&bias.reshape((1, c, 1, 1))?)?.permute((0, 2, 3, 1))?.contiguous()
+}
+
+/// Candle lowers a grouped convolution to one small GEMM per group (well
+/// under 1 GFLOP/s); here each output pixel sums 49 scaled channel vectors.
+fn depthwise_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
+    let (_, h, w, c) = x.dims4()?;
+    let k = weight.dim(3)?;
+    // Taps as [ky][kx][c], so that each tap is a contiguous channel vector.
+    let taps = with_cpu_slice(weight, |wt| {
+        let mut t = vec![0f32; k * k * c];
+        for ch in 0..c {
+            for i in 0..k * k {
+                t[i * c + ch] = wt[ch * k * k + i];
+            }
+        }
+        t
+    })?;
+    let biases = with_cpu_slice(bias, |b| b.to_vec())?;
+    let mut out = vec![0f32; h * w * c];
+    with_cpu_slice(x, |xs| {
+        out.par_chunks_mut(w * c).enumerate().for_each(|(y, row)| {
+            depthwise_row(xs, (h, w, c), &taps, k, pad, &biases, y, row);
+        })
+    })?;
+    Tensor::from_vec(out, (1, h, w, c), x.device())
+}
+
+multiversion! {
+    /// One output row of the depthwise convolution.
+    #[allow(clippy::too_many_arguments)]
+    fn depthwise_row(xs: &[f32], dims: (usize, usize, usize), taps: &[f32], k: usize, pad: usize, biases: &[f32], y: usize, row: &mut [f32]) {
+        let (h, w, c) = dims;
+        for (x, px) in row.chunks_exact_mut(c).enumerate() {
+            px.copy_from_slice(biases);
+            for ky in 0..k {
+                let Some(iy) = (y + ky).checked_sub(pad).filter(|&iy| iy < h) else { continue };
+                for kx in 0..k {
+                    let Some(ix) = (x + kx).checked_sub(pad).filter(|&ix| ix < w) else { continue };
+                    let input = &xs[(iy * w + ix) * c..][..c];
+                    let tap = &taps[(ky * k + kx) * c..][..c];
+                    for ((o, v), t) in px.iter_mut().zip(input).zip(tap) {
+                        *o = t.mul_add(*v, *o);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::Device;
+
+    use super::*;
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    #[test]
+    fn kernels_match_candle_convolutions() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Tensor::randn(0f32, 1.0, (1, 12, 8, 5), &dev)?;
+        let w = Tensor::randn(0f32, 1.0, (7, 5, 2, 2), &dev)?;
+        let b = Tensor::randn(0f32, 1.0, 7, &dev)?;
+        let dw = Tensor::randn(0f32, 1.0, (5, 1, 7, 7), &dev)?;
+        let db = Tensor::randn(0f32, 1.0, 5, &dev)?;
+        let fast = (patch_conv_nhwc_cpu(&x, &w, &b, 2)?, depthwise_conv_nhwc_cpu(&x, &dw, &db, 3)?);
+        let slow = (patch_conv_nhwc_ops(&x, &w, &b, 2)?, depthwise_conv_nhwc_ops(&x, &dw, &db, 3)?);
+        assert!(max_diff(&fast.0, &slow.0) < 1e-4);
+        assert!(max_diff(&fast.1, &slow.1) < 1e-4);
+        Ok(())
+    }
+}
