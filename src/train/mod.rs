@@ -12,7 +12,7 @@
 //! - [`trainer`]: the training loop, checkpoints, loss log.
 // pub mod adamw;
 pub mod correspondences;
-// pub mod data;
+pub mod data;
 pub mod error;
 pub mod homography;
 // pub mod losses;
