@@ -10,12 +10,12 @@
 //!   the matchability loss;
 //! - [`adamw`]: AdamW whose moments can be saved (resume);
 //! - [`trainer`]: the training loop, checkpoints, loss log.
-// pub mod adamw;
+pub mod adamw;
 pub mod correspondences;
 pub mod data;
 pub mod error;
 pub mod homography;
-// pub mod losses;
+pub mod losses;
 pub mod photometric;
 // pub mod trainer;
 pub mod warp;
