@@ -5,7 +5,7 @@
 //! - [`softmax`]: pass 1, the normalisers of the row and column softmaxes;
 //! - [`mutual`]: pass 2, the mutual maxima of the dual softmax;
 //! - [`simd`]: the vectorised row kernels of both passes;
-//! - [`error`]: [`MatchError`].
+//! - [`error`] holds [`MatchError`].
 pub mod error;
 pub mod matcher;
 pub mod mutual;

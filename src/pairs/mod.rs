@@ -13,7 +13,7 @@
 //! - [`vlad`] and [`kmeans`]: the global descriptor, VLAD over the RDD
 //!   descriptors themselves with a codebook learned from the collection;
 //! - [`strategy`]: the choice between them, including `auto`;
-//! - [`error`]: [`PairsError`].
+//! - [`error`] holds [`PairsError`].
 pub mod error;
 pub mod exhaustive;
 pub mod file;

@@ -22,7 +22,7 @@ pub struct GlobalDescriptors {
 impl GlobalDescriptors {
     /// Rows of `dim` values, one an image.
     pub fn new(data: Vec<f32>, dim: usize) -> Result<Self, PairsError> {
-        if dim == 0 || data.len() % dim != 0 {
+        if dim == 0 || !data.len().is_multiple_of(dim) {
             return Err(PairsError::GlobalDescriptorShape {
                 len: data.len(),
                 dim,

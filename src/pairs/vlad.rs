@@ -63,7 +63,7 @@ impl Vlad {
     }
 
     /// Values of an encoding: one block of `dim` a word.
-    pub fn len(&self) -> usize {
+    pub fn encoding_len(&self) -> usize {
         self.codebook.words() * self.codebook.dim()
     }
 
@@ -82,7 +82,7 @@ impl Vlad {
     /// `sum (x - c_k)` over the descriptors `x` whose nearest word is `c_k`.
     fn residual_sums(&self, descriptors: &[f32]) -> Vec<f32> {
         let dim = self.codebook.dim();
-        let mut sums = vec![0.0f32; self.len()];
+        let mut sums = vec![0.0f32; self.encoding_len()];
         for (x, k) in descriptors
             .chunks_exact(dim)
             .zip(self.codebook.assign(descriptors))
@@ -129,16 +129,16 @@ pub fn collection_vlad<E: From<PairsError>>(
         }
     }
     let vlad = Vlad::train(&training, dim, options)?;
-    let mut encodings = Vec::with_capacity(count * vlad.len());
+    let mut encodings = Vec::with_capacity(count * vlad.encoding_len());
     for image in 0..count {
         encodings.extend(vlad.encode(&rows_of(image, local(image)?, dim)?));
     }
-    Ok(GlobalDescriptors::new(encodings, vlad.len())?)
+    Ok(GlobalDescriptors::new(encodings, vlad.encoding_len())?)
 }
 
 /// Checks that image `image`'s buffer holds whole rows of `dim` values.
 fn rows_of(image: usize, data: Vec<f32>, dim: usize) -> Result<Vec<f32>, PairsError> {
-    if dim == 0 || data.len() % dim != 0 {
+    if dim == 0 || !data.len().is_multiple_of(dim) {
         return Err(PairsError::DescriptorShape {
             image,
             len: data.len(),
