@@ -8,7 +8,7 @@ use candle_nn::VarBuilder;
 use super::architecture::Architecture;
 use super::backbone::Backbone;
 use super::encoder::DeformableEncoder;
-use super::layers::{resize_bilinear, BatchNorm2d, Conv2d, GroupNorm};
+use super::layers::{resize_bilinear, BatchNormKind, Conv2d, GroupNorm};
 use super::position_encoding::sine_position_encoding;
 use crate::profile;
 
@@ -40,19 +40,18 @@ impl InputProjection {
     }
 }
 
-/// Conv1x1 (no bias) -> BatchNorm (affine=False) -> ReLU.
+/// Conv1x1 (no bias) -> BatchNorm (affine=False) -> ReLU; conv and norm folded.
 struct BasicLayer {
     conv: Conv2d,
-    bn: BatchNorm2d,
 }
 
 impl BasicLayer {
     fn new(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
-        Ok(Self { conv: Conv2d::new(vb.pp("layer.0"), c_in, c_out, 1, 1, 0, false)?, bn: BatchNorm2d::new(vb.pp("layer.1"), c_out, 1e-5, false)? })
+        Ok(Self { conv: Conv2d::with_batch_norm(vb.pp("layer.0"), vb.pp("layer.1"), c_in, c_out, 1, 1, BatchNormKind::NotAffine)? })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.bn.forward(&self.conv.forward(x)?)?.relu()
+        self.conv.forward(x)?.relu()
     }
 }
 

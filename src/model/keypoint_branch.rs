@@ -7,39 +7,27 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::architecture::KeypointArch;
-use super::layers::{normalize_rgb, BatchNorm2d, Conv2d};
+use super::layers::{normalize_rgb, BatchNormKind, Conv2d};
 
 const MEAN: [f32; 3] = [0.430, 0.411, 0.296];
 const STD: [f32; 3] = [0.213, 0.156, 0.143];
-const BN_EPS: f64 = 1e-5;
 
-/// conv3x3 (no bias) + BatchNorm.
-struct ConvBn {
-    conv: Conv2d,
-    bn: BatchNorm2d,
-}
-
-impl ConvBn {
-    fn new(vb: &VarBuilder, conv: &str, bn: &str, c_in: usize, c_out: usize) -> Result<Self> {
-        Ok(Self { conv: Conv2d::new(vb.pp(conv), c_in, c_out, 3, 1, 1, false)?, bn: BatchNorm2d::new(vb.pp(bn), c_out, BN_EPS, true)? })
-    }
-
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.bn.forward(&self.conv.forward(x)?)
-    }
+/// conv3x3 (no bias) + BatchNorm, folded.
+fn conv_bn(vb: &VarBuilder, conv: &str, bn: &str, c_in: usize, c_out: usize) -> Result<Conv2d> {
+    Conv2d::with_batch_norm(vb.pp(conv), vb.pp(bn), c_in, c_out, 3, 1, BatchNormKind::Affine)
 }
 
 /// Two conv-BN-ReLU; with `skip` (a 1x1 conv with bias) a residual block.
 struct Block {
-    first: ConvBn,
-    second: ConvBn,
+    first: Conv2d,
+    second: Conv2d,
     skip: Option<Conv2d>,
 }
 
 impl Block {
     fn new(vb: VarBuilder, c_in: usize, c_out: usize, residual: bool) -> Result<Self> {
         let skip = if residual { Some(Conv2d::new(vb.pp("downsample"), c_in, c_out, 1, 1, 0, true)?) } else { None };
-        Ok(Self { first: ConvBn::new(&vb, "conv1", "bn1", c_in, c_out)?, second: ConvBn::new(&vb, "conv2", "bn2", c_out, c_out)?, skip })
+        Ok(Self { first: conv_bn(&vb, "conv1", "bn1", c_in, c_out)?, second: conv_bn(&vb, "conv2", "bn2", c_out, c_out)?, skip })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -91,7 +79,7 @@ impl LegacyKeypointBranch {
 }
 
 pub struct SharedDescriptorKeypointBranch {
-    blocks: Vec<(Conv2d, BatchNorm2d)>,
+    blocks: Vec<Conv2d>,
     head: Conv2d,
 }
 
@@ -101,7 +89,7 @@ impl SharedDescriptorKeypointBranch {
         let mut blocks = Vec::with_capacity(upsample_dims.len());
         for (i, &c) in upsample_dims.iter().enumerate() {
             let b = vb.pp(format!("blocks.{i}"));
-            blocks.push((Conv2d::new(b.pp("0"), c_in, c, 3, 1, 1, false)?, BatchNorm2d::new(b.pp("1"), c, BN_EPS, true)?));
+            blocks.push(Conv2d::with_batch_norm(b.pp("0"), b.pp("1"), c_in, c, 3, 1, BatchNormKind::Affine)?);
             c_in = c;
         }
         Ok(Self { blocks, head: Conv2d::new(vb.pp("score_head"), c_in, 1, 1, 1, 0, true)? })
@@ -110,8 +98,8 @@ impl SharedDescriptorKeypointBranch {
     /// From the descriptor map to an `(h, w)` score map.
     pub fn forward(&self, descriptor_map: &Tensor, (h, w): (usize, usize)) -> Result<Tensor> {
         let mut x = descriptor_map.clone();
-        for (conv, bn) in &self.blocks {
-            x = bn.forward(&conv.forward(&x)?)?.relu()?;
+        for conv in &self.blocks {
+            x = conv.forward(&x)?.relu()?;
             x = x.upsample_bilinear2d(x.dim(2)? * 2, x.dim(3)? * 2, false)?;
         }
         let x = self.head.forward(&x)?;

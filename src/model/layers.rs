@@ -22,8 +22,13 @@ impl Conv2d {
         Ok(Self { weight, bias, stride, padding })
     }
 
-    pub fn out_channels(&self) -> usize {
-        self.weight.dim(0).unwrap_or(0)
+    /// A convolution without bias followed by an eval-mode BatchNorm
+    /// (`vb_bn`), folded into one convolution with bias.
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_batch_norm(vb: VarBuilder, vb_bn: VarBuilder, c_in: usize, c_out: usize, k: usize, stride: usize, bn: BatchNormKind) -> Result<Self> {
+        let conv = Conv2d::new(vb, c_in, c_out, k, stride, k / 2, false)?;
+        let (scale, shift) = batch_norm_scale_shift(vb_bn, c_out, bn)?;
+        Ok(Self { weight: conv.weight.broadcast_mul(&scale.reshape((c_out, 1, 1, 1))?)?, bias: Some(shift), ..conv })
     }
 }
 
@@ -52,37 +57,30 @@ fn conv1x1(x: &Tensor, weight: &Tensor) -> Result<Tensor> {
     w2.broadcast_left(n)?.matmul(&x2)?.reshape((n, c_out, h, w))
 }
 
-/// BatchNorm in eval mode (running statistics), optionally affine; also
-/// torchvision's FrozenBatchNorm2d. Folded into one scale and shift.
-#[derive(Debug, Clone)]
-pub struct BatchNorm2d {
-    scale: Tensor,
-    shift: Tensor,
+/// Which BatchNorm follows a convolution (all in eval mode, running statistics).
+#[derive(Debug, Clone, Copy)]
+pub enum BatchNormKind {
+    /// `nn.BatchNorm2d` (eps 1e-5) or torchvision's FrozenBatchNorm2d.
+    Affine,
+    /// `nn.BatchNorm2d(affine=False)`: no weight or bias.
+    NotAffine,
 }
 
-impl BatchNorm2d {
-    pub fn new(vb: VarBuilder, c: usize, eps: f64, affine: bool) -> Result<Self> {
-        let mean = vb.get(c, "running_mean")?;
-        let var = vb.get(c, "running_var")?;
-        let inv_std = (var + eps)?.sqrt()?.recip()?;
-        let (scale, shift) = if affine {
-            let w = vb.get(c, "weight")?;
-            let b = vb.get(c, "bias")?;
-            let scale = (w * &inv_std)?;
-            let shift = (b - (&mean * &scale)?)?;
-            (scale, shift)
-        } else {
-            let shift = (&mean * &inv_std)?.neg()?;
-            (inv_std, shift)
-        };
-        Ok(Self { scale: scale.reshape((1, c, 1, 1))?, shift: shift.reshape((1, c, 1, 1))? })
-    }
-}
-
-impl Module for BatchNorm2d {
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.broadcast_mul(&self.scale)?.broadcast_add(&self.shift)
-    }
+/// `y = x * scale + shift` per channel, from the running statistics.
+fn batch_norm_scale_shift(vb: VarBuilder, c: usize, kind: BatchNormKind) -> Result<(Tensor, Tensor)> {
+    const EPS: f64 = 1e-5;
+    let mean = vb.get(c, "running_mean")?;
+    let inv_std = (vb.get(c, "running_var")? + EPS)?.sqrt()?.recip()?;
+    let (scale, beta) = match kind {
+        BatchNormKind::Affine => ((vb.get(c, "weight")? * &inv_std)?, Some(vb.get(c, "bias")?)),
+        BatchNormKind::NotAffine => (inv_std, None),
+    };
+    let shift = (&mean * &scale)?.neg()?;
+    let shift = match beta {
+        Some(b) => (b + shift)?,
+        None => shift,
+    };
+    Ok((scale, shift))
 }
 
 /// `nn.GroupNorm(groups, c)` with eps 1e-5, on NCHW.

@@ -3,48 +3,32 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::model::layers::{BatchNorm2d, Conv2d};
+use crate::model::layers::{BatchNormKind, Conv2d};
 
-const EPS: f64 = 1e-5;
-
-/// Conv (no bias) followed by FrozenBatchNorm.
-struct ConvBn {
-    conv: Conv2d,
-    bn: BatchNorm2d,
-}
-
-impl ConvBn {
-    fn new(vb: &VarBuilder, conv: &str, bn: &str, c_in: usize, c_out: usize, k: usize, stride: usize) -> Result<Self> {
-        Ok(Self {
-            conv: Conv2d::new(vb.pp(conv), c_in, c_out, k, stride, k / 2, false)?,
-            bn: BatchNorm2d::new(vb.pp(bn), c_out, EPS, true)?,
-        })
-    }
-
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.bn.forward(&self.conv.forward(x)?)
-    }
+/// Conv (no bias) followed by FrozenBatchNorm, folded.
+fn conv_bn(vb: &VarBuilder, conv: &str, bn: &str, c_in: usize, c_out: usize, k: usize, stride: usize) -> Result<Conv2d> {
+    Conv2d::with_batch_norm(vb.pp(conv), vb.pp(bn), c_in, c_out, k, stride, BatchNormKind::Affine)
 }
 
 /// 1x1 -> 3x3 (stride) -> 1x1, with a projected skip on the first block.
 struct Bottleneck {
-    reduce: ConvBn,
-    spatial: ConvBn,
-    expand: ConvBn,
-    skip: Option<ConvBn>,
+    reduce: Conv2d,
+    spatial: Conv2d,
+    expand: Conv2d,
+    skip: Option<Conv2d>,
 }
 
 impl Bottleneck {
     fn new(vb: VarBuilder, c_in: usize, width: usize, c_out: usize, stride: usize) -> Result<Self> {
         let skip = if c_in != c_out || stride != 1 {
-            Some(ConvBn::new(&vb, "downsample.0", "downsample.1", c_in, c_out, 1, stride)?)
+            Some(conv_bn(&vb, "downsample.0", "downsample.1", c_in, c_out, 1, stride)?)
         } else {
             None
         };
         Ok(Self {
-            reduce: ConvBn::new(&vb, "conv1", "bn1", c_in, width, 1, 1)?,
-            spatial: ConvBn::new(&vb, "conv2", "bn2", width, width, 3, stride)?,
-            expand: ConvBn::new(&vb, "conv3", "bn3", width, c_out, 1, 1)?,
+            reduce: conv_bn(&vb, "conv1", "bn1", c_in, width, 1, 1)?,
+            spatial: conv_bn(&vb, "conv2", "bn2", width, width, 3, stride)?,
+            expand: conv_bn(&vb, "conv3", "bn3", width, c_out, 1, 1)?,
             skip,
         })
     }
@@ -62,13 +46,13 @@ impl Bottleneck {
 }
 
 pub struct ResNet {
-    stem: ConvBn,
+    stem: Conv2d,
     layers: Vec<Vec<Bottleneck>>,
 }
 
 impl ResNet {
     pub fn new(vb: VarBuilder, depths: &[usize; 4], widths: &[usize; 4], outputs: &[usize; 4]) -> Result<Self> {
-        let stem = ConvBn::new(&vb, "conv1", "bn1", 3, 64, 7, 2)?;
+        let stem = conv_bn(&vb, "conv1", "bn1", 3, 64, 7, 2)?;
         let mut c_in = 64;
         let mut layers = Vec::with_capacity(4);
         for s in 0..4 {
