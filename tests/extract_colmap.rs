@@ -206,7 +206,7 @@ fn database_keypoints_are_the_networks_plus_half_a_pixel() {
     let db_path = dir.path().join("one.db");
     extract_ok(&db_path, &photos, &[&FAST[..], &["--image-list", list.to_str().unwrap()]].concat());
     let db = open(&db_path);
-    assert_eq!(image_names(&db), [name.clone()], "--image-list restricts the batch");
+    assert_eq!(image_names(&db), [name.as_str()], "--image-list restricts the batch");
     let image = db.image_by_name(&name).unwrap().unwrap();
     let ours = db.keypoints(image.image_id).unwrap().unwrap();
     let ours_desc = db.descriptors(image.image_id).unwrap().unwrap();

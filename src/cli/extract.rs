@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use rdd_colmap::colmap::{CameraModel, CameraSharing, SchemaGeneration};
 use rdd_colmap::extract::{self as batch, BatchOptions, Outcome, Progress, Summary};
 
@@ -151,8 +151,11 @@ impl Report {
         let target = if quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() };
         let bar = ProgressBar::with_draw_target(None, target);
         bar.set_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} images, {per_sec}, ETA {eta}")
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} images, {rate}, ETA {eta}")
                 .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .with_key("rate", |state: &ProgressState, w: &mut dyn std::fmt::Write| {
+                    let _ = write!(w, "{:.2} images/s", state.per_sec());
+                })
                 .progress_chars("=> "),
         );
         Report { bar }

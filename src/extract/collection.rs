@@ -8,7 +8,7 @@ use walkdir::WalkDir;
 
 use super::error::{ExtractError, Result};
 use super::outcome::Unusable;
-use crate::colmap::image_name;
+use crate::colmap::{image_name, ColmapError};
 
 /// Extensions (any case) of the files taken as images.
 pub const IMAGE_EXTENSIONS: [&str; 7] = ["jpg", "jpeg", "png", "tif", "tiff", "bmp", "webp"];
@@ -39,6 +39,7 @@ pub fn collect_images(root: &Path, image_list: Option<&Path>) -> Result<Collecti
         Ok(name) => {
             by_name.insert(name.clone(), ImageFile { path, name });
         }
+        Err(ColmapError::Invalid { reason, .. }) => collection.unusable.push(Unusable::new(path, reason)),
         Err(e) => collection.unusable.push(Unusable::new(path, e.to_string())),
     };
     match image_list {
