@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Translation3, UnitQuaternion};
 use rdd_colmap::colmap::*;
+use rdd_colmap::geometry::{Rigid3, TwoViewConfig, TwoViewGeometry};
 use serde_json::Value;
 
 // ---------------------------------------------------------------- tools
@@ -154,7 +155,7 @@ fn write_fixture(path: &Path, schema: SchemaGeneration) -> Fixture {
         keypoints.push(kps);
         descriptors.push(desc);
     }
-    let pose = Rigid3 { rotation: UnitQuaternion::from_euler_angles(0.01, -0.2, 0.05), translation: Vector3::new(0.9, -0.1, 0.2) };
+    let pose = Rigid3::from_parts(Translation3::new(0.9, -0.1, 0.2), UnitQuaternion::from_euler_angles(0.01, -0.2, 0.05));
     let calibrated = TwoViewGeometry {
         config: TwoViewConfig::Calibrated,
         inlier_matches: fixture_matches(20, 1)[..18].to_vec(),
@@ -285,7 +286,7 @@ fn assert_pycolmap_reads_fixture(db_path: &Path, fixture: &Fixture, schema: Sche
     for (got, (id1, id2, matches, geometry)) in got_pairs.iter().zip(&fixture.pairs) {
         let what = format!("pair ({id1}, {id2})");
         assert_eq!(u32_pairs(&got["matches"]), *matches, "{what} matches");
-        assert_eq!(got["config"].as_i64().unwrap(), geometry.config.id(), "{what} config");
+        assert_eq!(got["config"].as_i64().unwrap(), i64::from(geometry.config.code()), "{what} config");
         assert_eq!(u32_pairs(&got["inliers"]), geometry.inlier_matches, "{what} inliers");
         assert_matrix(&got["F"], &geometry.f, &format!("{what} F"));
         assert_matrix(&got["E"], &geometry.e, &format!("{what} E"));
@@ -301,7 +302,7 @@ fn assert_pycolmap_reads_fixture(db_path: &Path, fixture: &Fixture, schema: Sche
                     assert!((q[k] - want_q[k]).abs() < 1e-12, "{what} rotation {q:?} vs {want_q:?}");
                 }
                 for k in 0..3 {
-                    assert!((t[k] - pose.translation[k]).abs() < 1e-12, "{what} translation");
+                    assert!((t[k] - pose.translation.vector[k]).abs() < 1e-12, "{what} translation");
                 }
             }
         }

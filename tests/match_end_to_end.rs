@@ -10,7 +10,8 @@ use std::path::Path;
 
 use match_common::*;
 use nalgebra::{Quaternion, UnitQuaternion};
-use rdd_colmap::colmap::{Database, SchemaGeneration, TwoViewConfig};
+use rdd_colmap::colmap::{Database, SchemaGeneration};
+use rdd_colmap::geometry::TwoViewConfig;
 use rdd_colmap::match_pipeline::synthetic::{SceneSpec, SyntheticScene};
 
 const MAX_ROTATION_ERROR_DEG: f64 = 0.1;

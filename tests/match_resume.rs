@@ -31,7 +31,7 @@ fn pair_table(db: &Path) -> Vec<((u32, u32), usize, i64, usize)> {
         .map(|(a, b)| {
             let matches = db.matches(a, b).unwrap().unwrap().len();
             let g = db.two_view_geometry(a, b).unwrap();
-            let (config, inliers) = g.map_or((-1, 0), |g| (g.config.id(), g.inlier_matches.len()));
+            let (config, inliers) = g.map_or((-1, 0), |g| (i64::from(g.config.code()), g.inlier_matches.len()));
             ((a, b), matches, config, inliers)
         })
         .collect()

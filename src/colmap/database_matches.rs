@@ -9,14 +9,14 @@
 //! float64 row-major, `qvec` is (w, x, y, z) and `tvec` (x, y, z), float64;
 //! a model that was not estimated is NULL (COLMAP 4's convention; COLMAP 3.8
 //! reads NULL as zeros).
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Quaternion, Translation3, UnitQuaternion};
 use rusqlite::{params, OptionalExtension};
 
 use super::database::Database;
 use super::database_images::{f64_blob, f64s_from_blob, ImageId};
 use super::error::Result;
 use super::pair_id::{image_ids_from_pair_id, pair_id, should_swap, PairId};
-use super::two_view_geometry::{Rigid3, TwoViewConfig, TwoViewGeometry};
+use crate::geometry::{Rigid3, TwoViewConfig, TwoViewGeometry};
 
 impl Database {
     /// Write the matches of images `id1` and `id2` (keypoint index in `id1`,
@@ -54,9 +54,9 @@ impl Database {
         let matrix = |m: Option<Matrix3<f64>>| m.map(|m| f64_blob(&row_major(&m)));
         let pose = g.cam2_from_cam1;
         let qvec = pose.map(|p| f64_blob(&[p.rotation.w, p.rotation.i, p.rotation.j, p.rotation.k]));
-        let tvec = pose.map(|p| f64_blob(p.translation.as_slice()));
+        let tvec = pose.map(|p| f64_blob(p.translation.vector.as_slice()));
         let pair = pair_id(id1, id2)? as i64;
-        let base = params![pair, g.inlier_matches.len() as i64, u32_blob(&g.inlier_matches), g.config.id(), matrix(g.f), matrix(g.e), matrix(g.h)];
+        let base = params![pair, g.inlier_matches.len() as i64, u32_blob(&g.inlier_matches), i64::from(g.config.code()), matrix(g.f), matrix(g.e), matrix(g.h)];
         let written = if self.geometries_have_pose {
             let mut values: Vec<&dyn rusqlite::ToSql> = base.to_vec();
             values.extend([&qvec as &dyn rusqlite::ToSql, &tvec]);
@@ -91,7 +91,10 @@ impl Database {
         let Some((rows, cols, data, config, [f, e, h, qvec, tvec])) = row else { return Ok(None) };
         let what = format!("two-view geometry of images {id1}, {id2}");
         let inlier_matches = self.match_matrix(&what, rows, cols, data.unwrap_or_default())?;
-        let config = TwoViewConfig::from_id(config).map_err(|e| self.bad_row(&what, e.to_string()))?;
+        let config = i32::try_from(config)
+            .ok()
+            .and_then(TwoViewConfig::from_code)
+            .ok_or_else(|| self.bad_row(&what, format!("two-view configuration {config} is not one of COLMAP's 0..=9")))?;
         let stored = TwoViewGeometry {
             config,
             inlier_matches,
@@ -159,7 +162,7 @@ impl Database {
             // COLMAP 3.x wrote a zero quaternion for "no pose".
             return Ok(None);
         }
-        Ok(Some(Rigid3 { rotation: UnitQuaternion::from_quaternion(quaternion), translation: Vector3::new(t[0], t[1], t[2]) }))
+        Ok(Some(Rigid3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_quaternion(quaternion))))
     }
 
     /// `count` float64 values from a blob; `None` for NULL or empty.

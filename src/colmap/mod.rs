@@ -3,7 +3,8 @@
 //! - [`Database`]: open or create a COLMAP database ([`SchemaGeneration`]),
 //!   write and read cameras, images (with rigs and frames in a modern
 //!   database), keypoints, descriptors, matches and two-view geometries,
-//!   in crash-safe transactions.
+//!   in crash-safe transactions. Two-view geometries are the verifier's own
+//!   [`crate::geometry::TwoViewGeometry`].
 //! - [`Camera`], [`CameraModel`]: COLMAP's camera models, their parameter
 //!   layouts, projection and unprojection.
 //! - [`ExifCamera`], [`CameraAssigner`]: cameras from EXIF and their sharing
@@ -22,7 +23,6 @@ pub mod pair_id;
 mod projection;
 pub mod schema;
 mod sensor_widths;
-pub mod two_view_geometry;
 
 pub use camera::{Camera, CameraId};
 pub use camera_model::CameraModel;
@@ -34,4 +34,3 @@ pub use error::{ColmapError, Result};
 pub use exif::{ExifCamera, FocalLengthRule, DEFAULT_FOCAL_LENGTH_FACTOR};
 pub use pair_id::{image_ids_from_pair_id, pair_id, PairId};
 pub use schema::SchemaGeneration;
-pub use two_view_geometry::{Rigid3, TwoViewConfig, TwoViewGeometry};

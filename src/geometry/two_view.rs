@@ -39,6 +39,9 @@ pub enum TwoViewConfig {
     Watermark = 7,
     /// Several models (see `multiple_models`).
     Multiple = 8,
+    /// Calibrated camera rig (COLMAP's rig verification writes it; this
+    /// estimator never returns it, but a database may hold it).
+    CalibratedRig = 9,
 }
 
 impl TwoViewConfig {
@@ -50,7 +53,7 @@ impl TwoViewConfig {
     /// The configuration of a stored integer, if it is one.
     pub fn from_code(code: i32) -> Option<Self> {
         use TwoViewConfig::*;
-        [Undefined, Degenerate, Calibrated, Uncalibrated, Planar, Panoramic, PlanarOrPanoramic, Watermark, Multiple]
+        [Undefined, Degenerate, Calibrated, Uncalibrated, Planar, Panoramic, PlanarOrPanoramic, Watermark, Multiple, CalibratedRig]
             .into_iter()
             .find(|c| c.code() == code)
     }
@@ -169,8 +172,23 @@ pub struct TwoViewGeometry {
 }
 
 impl TwoViewGeometry {
-    fn with_config(config: TwoViewConfig) -> Self {
+    /// A geometry with only a configuration (e.g. `Degenerate`) and no models.
+    pub fn without_models(config: TwoViewConfig) -> Self {
         Self { config, inlier_matches: Vec::new(), f: None, e: None, h: None, cam2_from_cam1: None }
+    }
+
+    /// The same geometry seen from (image 2, image 1), as COLMAP's
+    /// `TwoViewGeometry::Invert`: F and E transposed, H inverted, the pose
+    /// inverted, match columns swapped.
+    pub fn inverted(&self) -> TwoViewGeometry {
+        TwoViewGeometry {
+            config: self.config,
+            inlier_matches: self.inlier_matches.iter().map(|&[a, b]| [b, a]).collect(),
+            f: self.f.map(|f| f.transpose()),
+            e: self.e.map(|e| e.transpose()),
+            h: self.h.and_then(|h| h.try_inverse()),
+            cam2_from_cam1: self.cam2_from_cam1.map(|p| p.inverse()),
+        }
     }
 }
 
@@ -213,7 +231,7 @@ fn estimate_single(
     options: &TwoViewGeometryOptions,
 ) -> TwoViewGeometry {
     if matches.len() < options.min_num_inliers {
-        return TwoViewGeometry::with_config(TwoViewConfig::Degenerate);
+        return TwoViewGeometry::without_models(TwoViewConfig::Degenerate);
     }
     let pair = MatchedPoints::new(points1, points2, matches);
     let mut geometry = if camera1.has_prior_focal_length() && camera2.has_prior_focal_length() {
@@ -315,7 +333,7 @@ fn estimate_calibrated(camera1: &impl ImageToCamera, camera2: &impl ImageToCamer
     let f_report = estimate_fundamental(pair, &ransac);
     let competitor = e_report.support.num_inliers.min(f_report.support.num_inliers);
     let h_report = estimate_homography(pair, &ransac, options.max_h_inlier_ratio, competitor);
-    let mut geometry = TwoViewGeometry::with_config(TwoViewConfig::Undefined);
+    let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);
     geometry.e = e_report.model;
     geometry.f = f_report.model;
     geometry.h = h_report.model;
@@ -360,7 +378,7 @@ fn estimate_calibrated(camera1: &impl ImageToCamera, camera2: &impl ImageToCamer
 fn estimate_uncalibrated(pair: &MatchedPoints, options: &TwoViewGeometryOptions) -> Decided {
     let f_report = estimate_fundamental(pair, &options.ransac);
     let h_report = estimate_homography(pair, &options.ransac, options.max_h_inlier_ratio, f_report.support.num_inliers);
-    let mut geometry = TwoViewGeometry::with_config(TwoViewConfig::Undefined);
+    let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);
     geometry.f = f_report.model;
     geometry.h = h_report.model;
     let min = options.min_num_inliers;
@@ -453,12 +471,48 @@ fn estimate_multiple(
         }
     }
     match geometries.len() {
-        0 => TwoViewGeometry::with_config(TwoViewConfig::Degenerate),
+        0 => TwoViewGeometry::without_models(TwoViewConfig::Degenerate),
         1 => geometries.remove(0),
         _ => {
-            let mut multiple = TwoViewGeometry::with_config(TwoViewConfig::Multiple);
+            let mut multiple = TwoViewGeometry::without_models(TwoViewConfig::Multiple);
             multiple.inlier_matches = geometries.into_iter().flat_map(|g| g.inlier_matches).collect();
             multiple
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    use super::*;
+
+    #[test]
+    fn inverting_twice_is_identity() {
+        let g = TwoViewGeometry {
+            config: TwoViewConfig::Calibrated,
+            inlier_matches: vec![[1, 2], [3, 4]],
+            f: Some(Matrix3::new(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)),
+            e: None,
+            h: Some(Matrix3::new(2.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0, 1.0)),
+            cam2_from_cam1: Some(Rigid3::from_parts(
+                Translation3::new(1.0, 2.0, 3.0),
+                UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
+            )),
+        };
+        let inv = g.inverted();
+        assert_eq!(inv.inlier_matches, vec![[2, 1], [4, 3]]);
+        let back = inv.inverted();
+        assert!((back.h.unwrap() - g.h.unwrap()).norm() < 1e-12);
+        let pose = back.cam2_from_cam1.unwrap();
+        assert!((pose.translation.vector - Vector3::new(1.0, 2.0, 3.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn configurations_are_colmaps_codes() {
+        assert_eq!(TwoViewConfig::from_code(9), Some(TwoViewConfig::CalibratedRig));
+        assert_eq!(TwoViewConfig::from_code(8), Some(TwoViewConfig::Multiple));
+        assert_eq!(TwoViewConfig::from_code(10), None);
+        assert_eq!(TwoViewConfig::from_code(-1), None);
     }
 }

@@ -1,7 +1,7 @@
 //! One pair, start to finish in memory: dual-softmax matching, then
 //! COLMAP's geometric verification on the pair's cameras.
-use crate::colmap::{self, ImageId};
-use crate::geometry::{self, estimate_two_view_geometry, TwoViewGeometryOptions};
+use crate::colmap::ImageId;
+use crate::geometry::{estimate_two_view_geometry, TwoViewGeometry, TwoViewGeometryOptions};
 use crate::matching::DualSoftmaxMatcher;
 use crate::pairs::ImagePair;
 
@@ -15,7 +15,7 @@ pub struct PairResult {
     pub id1: ImageId,
     pub id2: ImageId,
     pub matches: Vec<[u32; 2]>,
-    pub geometry: Option<colmap::TwoViewGeometry>,
+    pub geometry: Option<TwoViewGeometry>,
 }
 
 /// Matches and verifies pairs of one collection.
@@ -47,22 +47,9 @@ impl PairProcessor<'_> {
                 let (camera1, camera2) = (self.collection.camera(a), self.collection.camera(b));
                 let verified = estimate_two_view_geometry(camera1, &f1.points, camera2, &f2.points, &matches, options)
                     .map_err(|source| MatchPipelineError::Geometry { image1: image1.name.clone(), image2: image2.name.clone(), source })?;
-                Some(database_geometry(verified)?)
+                Some(verified)
             }
         };
         Ok(PairResult { id1: image1.image_id, id2: image2.image_id, matches, geometry })
     }
-}
-
-/// The estimator's geometry in the database layer's types (the same
-/// COLMAP structure; the configuration codes are COLMAP's in both).
-fn database_geometry(g: geometry::TwoViewGeometry) -> Result<colmap::TwoViewGeometry, MatchPipelineError> {
-    Ok(colmap::TwoViewGeometry {
-        config: colmap::TwoViewConfig::from_id(g.config.code().into())?,
-        inlier_matches: g.inlier_matches,
-        f: g.f,
-        e: g.e,
-        h: g.h,
-        cam2_from_cam1: g.cam2_from_cam1.map(|pose| colmap::Rigid3 { rotation: pose.rotation, translation: pose.translation.vector }),
-    })
 }

@@ -2,7 +2,7 @@
 use std::collections::BTreeMap;
 use std::fmt;
 
-use crate::colmap::TwoViewConfig;
+use crate::geometry::TwoViewConfig;
 
 use super::pair::PairResult;
 
@@ -31,7 +31,7 @@ pub struct MatchSummary {
     /// Sum of the inliers of the verified pairs.
     pub total_inliers: u64,
     /// Matched pairs by COLMAP configuration id.
-    pub configs: BTreeMap<i64, usize>,
+    pub configs: BTreeMap<i32, usize>,
     /// Images read from the database into the feature cache.
     pub feature_loads: usize,
     /// Wall time of the run.
@@ -44,7 +44,7 @@ impl MatchSummary {
         self.pairs_matched += 1;
         self.total_matches += pair.matches.len() as u64;
         if let Some(geometry) = &pair.geometry {
-            *self.configs.entry(geometry.config.id()).or_default() += 1;
+            *self.configs.entry(geometry.config.code()).or_default() += 1;
             if !matches!(geometry.config, TwoViewConfig::Degenerate | TwoViewConfig::Undefined) {
                 self.pairs_verified += 1;
                 self.total_inliers += geometry.inlier_matches.len() as u64;
@@ -99,7 +99,7 @@ impl fmt::Display for MatchSummary {
             let histogram: Vec<String> = self
                 .configs
                 .iter()
-                .filter_map(|(&id, count)| TwoViewConfig::from_id(id).ok().map(|c| format!("{} {count}", config_name(c))))
+                .filter_map(|(&id, count)| TwoViewConfig::from_code(id).map(|c| format!("{} {count}", config_name(c))))
                 .collect();
             writeln!(f, "configurations:  {}", if histogram.is_empty() { "-".to_string() } else { histogram.join(", ") })?;
         } else {

@@ -15,7 +15,8 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::colmap::{self, Camera, CameraModel, CameraRef, Database, Descriptors, ImageId, Rigid3};
+use crate::colmap::{self, Camera, CameraModel, CameraRef, Database, Descriptors, ImageId};
+use crate::geometry::Rigid3;
 
 /// The shape of a synthetic scene.
 #[derive(Clone, Debug)]
@@ -144,7 +145,7 @@ fn view(
     let centre = Vector3::new(5.0 * angle.sin(), rng.random_range(-0.5..0.5), -5.0 * angle.cos());
     let world_from_cam = UnitQuaternion::face_towards(&-centre, &Vector3::y());
     let rotation = world_from_cam.inverse();
-    let cam_from_world = Rigid3 { rotation, translation: -(rotation * centre) };
+    let cam_from_world = Rigid3::from_parts((-(rotation * centre)).into(), rotation);
     let camera = camera(spec, k);
 
     let mut keypoints = Vec::new();
@@ -154,7 +155,7 @@ fn view(
         if !rng.random_bool(spec.visibility) || (facing[id] - angle_degrees).abs() > spec.visibility_window_degrees / 2.0 {
             continue;
         }
-        let p = rotation * point.coords + cam_from_world.translation;
+        let p = rotation * point.coords + cam_from_world.translation.vector;
         let Some([x, y]) = camera.img_from_cam([p.x, p.y, p.z]) else { continue };
         let (x, y) = (x + spec.noise_px * gaussian(rng), y + spec.noise_px * gaussian(rng));
         if !(0.0..spec.width as f64).contains(&x) || !(0.0..spec.height as f64).contains(&y) {
@@ -240,7 +241,7 @@ mod tests {
             assert!((outliers / view.keypoints.len() as f64 - 0.2).abs() < 0.01);
             assert_eq!(view.descriptors.len(), view.keypoints.len() * 256);
             // The camera looks at the box: the centre projects to the image centre.
-            let c = view.cam_from_world.translation;
+            let c = view.cam_from_world.translation.vector;
             let [x, y] = view.camera.img_from_cam([c.x, c.y, c.z]).unwrap();
             assert!((x - 512.0).abs() < 1e-6 && (y - 384.0).abs() < 1e-6, "{x} {y}");
         }
