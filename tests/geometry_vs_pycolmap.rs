@@ -5,9 +5,12 @@
 //! Needs the virtual environment `.venv-colmap` (created by `.ci/install-colmap.sh`,
 //! or `python3 -m venv .venv-colmap && .venv-colmap/bin/pip install pycolmap==4.2.1 numpy`).
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::Command;
 
+use common::median;
 use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec, TwoViewScene};
 use rdd_colmap::geometry::{estimate_two_view_geometry, TwoViewConfig, TwoViewGeometryOptions};
 use serde_json::{json, Value};
@@ -106,12 +109,6 @@ fn run_pycolmap(scenes: &[TwoViewScene]) -> Vec<(i32, usize)> {
     let results: Vec<(i32, usize)> = serde_json::from_str(&std::fs::read_to_string(&output).unwrap()).unwrap();
     assert_eq!(results.len(), scenes.len());
     results
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) }
 }
 
 #[test]

@@ -5,10 +5,12 @@
 //! configuration on >= 90 % of the pairs and a median inlier-count
 //! difference within 5 %, over calibrated, uncalibrated and planar scenes,
 //! some with wrong matches from repeated texture and 2 px noise.
+mod common;
 mod match_common;
 
 use std::collections::BTreeMap;
 
+use common::median;
 use match_common::*;
 use rdd_colmap::colmap::SchemaGeneration;
 use rdd_colmap::match_pipeline::synthetic::SceneSpec;
@@ -36,12 +38,6 @@ for pair_id, ours in zip(pair_ids, geometries):
 db.close()
 print(json.dumps(rows))
 "#;
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) }
-}
 
 #[test]
 fn geometries_of_the_pipeline_agree_with_pycolmap() {

@@ -52,3 +52,11 @@ fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
 pub fn pairs(v: &[f32]) -> Vec<[f32; 2]> {
     v.chunks_exact(2).map(|p| [p[0], p[1]]).collect()
 }
+
+/// The median of `values` (the mean of the two middle ones for an even
+/// count), as the pycolmap comparisons report inlier-count differences.
+pub fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) }
+}
