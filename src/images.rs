@@ -5,6 +5,7 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use image::DynamicImage;
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
@@ -39,9 +40,12 @@ pub fn load_image(path: &Path, max_size: usize, device: &Device) -> Result<Netwo
 }
 
 /// RGB in [0, 1], downscaled with an area filter when larger than `max_size`.
+///
+/// 8-bit images are read from their own bytes (value / 255, as the
+/// reference reads a PNG) and others through f32 RGB; the downscaling reads
+/// the interleaved pixels directly, so no full-size float copy is made.
 pub fn prepare(img: &DynamicImage, max_size: usize, device: &Device) -> candle_core::Result<NetworkImage> {
-    let rgb = img.to_rgb32f();
-    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let (w, h) = (img.width() as usize, img.height() as usize);
     let longer = w.max(h);
     let (nw, nh) = if max_size > 0 && longer > max_size {
         let s = max_size as f64 / longer as f64;
@@ -49,41 +53,52 @@ pub fn prepare(img: &DynamicImage, max_size: usize, device: &Device) -> candle_c
     } else {
         (w, h)
     };
-    let planar = to_planar(rgb.as_raw(), w, h);
-    let planar = if (nw, nh) == (w, h) { planar } else { area_resize(&planar, (w, h), (nw, nh)) };
+    let eight_bit = img.color().bytes_per_pixel() == img.color().channel_count();
+    let planar = if !eight_bit {
+        let rgb = img.to_rgb32f();
+        to_planar(rgb.as_raw(), (w, h), (nw, nh), |v| v)
+    } else {
+        let converted;
+        let rgb = match img.as_rgb8() {
+            Some(rgb) => rgb,
+            None => {
+                converted = img.to_rgb8();
+                &converted
+            }
+        };
+        to_planar(rgb.as_raw(), (w, h), (nw, nh), |v| v as f32 / 255.0)
+    };
     let tensor = Tensor::from_vec(planar, (1, 3, nh, nw), device)?;
     Ok(NetworkImage { tensor, original_size: (w, h), size: (nw, nh) })
 }
 
-/// Interleaved RGB to three planes, quantised as the reference reads a PNG
-/// (8-bit value / 255).
-fn to_planar(rgb: &[f32], w: usize, h: usize) -> Vec<f32> {
-    let mut out = vec![0f32; 3 * w * h];
-    for (i, px) in rgb.chunks_exact(3).enumerate() {
-        for c in 0..3 {
-            out[c * w * h + i] = px[c];
-        }
-    }
-    out
-}
-
-/// Area-weighted downscaling of each plane, separable (rows, then columns).
-fn area_resize(planes: &[f32], (w, h): (usize, usize), (nw, nh): (usize, usize)) -> Vec<f32> {
-    let wx = area_weights(w, nw);
-    let wy = area_weights(h, nh);
+/// Interleaved RGB to three planes of `(nw, nh)`, area-weighted when that
+/// is smaller (separable: rows, then columns).
+fn to_planar<T: Copy + Sync>(rgb: &[T], (w, h): (usize, usize), (nw, nh): (usize, usize), value: impl Fn(T) -> f32 + Sync) -> Vec<f32> {
     let mut out = vec![0f32; 3 * nw * nh];
-    let mut tmp = vec![0f32; nw * h];
-    for c in 0..3 {
-        let src = &planes[c * w * h..(c + 1) * w * h];
-        for y in 0..h {
-            for (ox, taps) in wx.iter().enumerate() {
-                tmp[y * nw + ox] = taps.iter().map(|&(i, a)| a * src[y * w + i]).sum();
+    if (nw, nh) == (w, h) {
+        for (i, px) in rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                out[c * w * h + i] = value(px[c]);
             }
         }
+        return out;
+    }
+    let wx = area_weights(w, nw);
+    let wy = area_weights(h, nh);
+    let mut rows = vec![0f32; 3 * nw * h];
+    rows.par_chunks_mut(3 * nw).enumerate().for_each(|(y, row)| {
+        for (ox, taps) in wx.iter().enumerate() {
+            for c in 0..3 {
+                row[c * nw + ox] = taps.iter().map(|&(i, a)| a * value(rgb[(y * w + i) * 3 + c])).sum();
+            }
+        }
+    });
+    for c in 0..3 {
         let dst = &mut out[c * nw * nh..(c + 1) * nw * nh];
         for (oy, taps) in wy.iter().enumerate() {
             for ox in 0..nw {
-                dst[oy * nw + ox] = taps.iter().map(|&(i, a)| a * tmp[i * nw + ox]).sum();
+                dst[oy * nw + ox] = taps.iter().map(|&(i, a)| a * rows[i * 3 * nw + c * nw + ox]).sum();
             }
         }
     }
