@@ -4,6 +4,7 @@ mod features;
 mod init_weights;
 mod matching;
 mod model_info;
+mod train;
 mod weights;
 
 use std::process::ExitCode;
@@ -34,6 +35,8 @@ enum Command {
     /// Match the RDD features of a COLMAP database and verify the pairs geometrically, as COLMAP's matchers do.
     #[command(name = "match")]
     Match(matching::Args),
+    /// Train RDD's descriptor branch (stage 1) on random-homography pairs of a photo collection.
+    Train(train::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -46,5 +49,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::ModelInfo(a) => model_info::run(a),
         Command::InitWeights(a) => init_weights::run(a),
         Command::Match(a) => matching::run(a),
+        Command::Train(a) => train::run(a),
     }
 }

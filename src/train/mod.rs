@@ -17,7 +17,7 @@ pub mod error;
 pub mod homography;
 pub mod losses;
 pub mod photometric;
-// pub mod trainer;
+pub mod trainer;
 pub mod warp;
 
 pub use error::TrainError;

@@ -1,0 +1,95 @@
+//! `rdd-colmap train`: stage-1 training (descriptor branch) of an RDD network
+//! on random-homography pairs of the photos in `--images` (see `rdd_colmap::train`).
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
+use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Folders of training photos (.jpg, .jpeg, .png; searched recursively).
+    #[arg(long, num_args = 1.., required = true)]
+    images: Vec<PathBuf>,
+    /// The model file (.safetensors) written at every checkpoint; also
+    /// `<stem>.train-state.safetensors` (optimizer) and `<stem>.loss.csv`.
+    #[arg(long, short)]
+    output: PathBuf,
+    /// Total training steps (a resumed run continues up to this count).
+    #[arg(long, default_value_t = 1000)]
+    steps: usize,
+    /// Image pairs per step.
+    #[arg(long, default_value_t = 2)]
+    batch: usize,
+    /// Side of the square training crops (a multiple of 32).
+    #[arg(long, default_value_t = 256)]
+    resolution: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Continue from `--output` and its optimizer state if they exist.
+    #[arg(long)]
+    resume: bool,
+    /// Architecture in the reference's yacs YAML (the named backbone's real
+    /// sizes); default: a small RDD (ConvNeXt [32, 64, 128, 256] x [1, 1, 2, 1], d_model 64).
+    #[arg(long)]
+    model_config: Option<PathBuf>,
+    /// Steps between checkpoints.
+    #[arg(long, default_value_t = 50)]
+    checkpoint_every: usize,
+    /// Base learning rate (AdamW).
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Step at which the learning rate starts halving (the paper: 20000).
+    #[arg(long, default_value_t = 20_000)]
+    lr_decay_start: usize,
+    /// Steps between halvings after that (the paper: 2000).
+    #[arg(long, default_value_t = 2_000)]
+    lr_decay_every: usize,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 0.01)]
+    weight_decay: f64,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let options = TrainOptions {
+        images: args.images,
+        output: args.output,
+        steps: args.steps,
+        batch: args.batch.max(1),
+        resolution: args.resolution,
+        seed: args.seed,
+        resume: args.resume,
+        model_config: args.model_config,
+        checkpoint_every: args.checkpoint_every,
+        schedule: StepDecay { base: args.lr, start: args.lr_decay_start, every: args.lr_decay_every, gamma: 0.5 },
+        weight_decay: args.weight_decay,
+    };
+    let mut trainer = Trainer::new(options)?;
+    let bar = progress_bar(args.quiet, trainer.options.steps as u64, trainer.step_count() as u64);
+    eprintln!("training on {} photos from step {}", trainer.photos(), trainer.step_count());
+    trainer.run(|r| {
+        bar.set_position(r.step as u64);
+        bar.set_message(format!("loss {:.4} (descriptor {:.4}, matchability {:.4})", r.loss, r.descriptor, r.matchability));
+    })?;
+    bar.finish();
+    eprintln!("{}: {} steps", trainer.options.output.display(), trainer.step_count());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn progress_bar(quiet: bool, steps: u64, done: u64) -> ProgressBar {
+    let target = if quiet { ProgressDrawTarget::hidden() } else { ProgressDrawTarget::stderr() };
+    let bar = ProgressBar::with_draw_target(Some(steps), target);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps, {rate}, {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .with_key("rate", |state: &ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{:.2} steps/s", state.per_sec());
+            }),
+    );
+    bar.set_position(done);
+    bar.reset_eta();
+    bar
+}

@@ -1,0 +1,384 @@
+//! The stage-1 training loop: batches of homography pairs, the descriptor
+//! branch on both views, `L_D = L_focal + L_matchability`, AdamW with the
+//! paper's step decay, periodic checkpoints, a CSV loss log and resume.
+//!
+//! Files of a run with `--output M.safetensors`:
+//! - `M.safetensors`: the model (state_dict names, the config embedded under
+//!   [`CONFIG_METADATA_KEY`], the step under [`STEP_METADATA_KEY`]); `--weights` loads it;
+//! - `M.train-state.safetensors`: AdamW's moments and step;
+//! - `M.loss.csv`: one row per step.
+//!
+//! Resume restores the weights, the moments and the step; the data of step
+//! `k` is a pure function of the seed and `k` ([`PairGenerator::batch`]), so
+//! a resumed run sees the batches an uninterrupted one would have seen.
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{Device, Tensor, Var};
+
+use super::adamw::{AdamW, ParamsAdamW};
+use super::data::{collect_images, PairGenerator};
+use super::error::TrainError;
+use super::losses::{stage1_loss, Stage1Loss};
+use crate::model::architecture::{Architecture, BackboneArch};
+use crate::model::checkpoint::{save_safetensors, Checkpoint, CONFIG_METADATA_KEY};
+use crate::model::config::{self, RddConfig};
+use crate::model::weights::{RandomWeights, TrackedWeights};
+use crate::model::Rdd;
+
+/// Metadata key of the training step in checkpoints and optimizer states.
+pub const STEP_METADATA_KEY: &str = "rdd_train_step";
+/// Correspondences per pair in the dual-softmax (`N x N`).
+pub const MAX_MATCHES: usize = 1024;
+
+/// The paper's schedule: the base rate, halved every `every` steps once `start` is reached.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepDecay {
+    pub base: f64,
+    pub start: usize,
+    pub every: usize,
+    pub gamma: f64,
+}
+
+impl Default for StepDecay {
+    /// Base 1e-4, x0.5 every 2000 steps after 20000 (section 3.4).
+    fn default() -> Self {
+        Self { base: 1e-4, start: 20_000, every: 2_000, gamma: 0.5 }
+    }
+}
+
+impl StepDecay {
+    /// Learning rate of (0-based) step `step`.
+    pub fn rate(&self, step: usize) -> f64 {
+        if step < self.start {
+            return self.base;
+        }
+        let decays = (step - self.start) / self.every.max(1) + 1;
+        self.base * self.gamma.powi(decays as i32)
+    }
+}
+
+/// What a run does.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub images: Vec<PathBuf>,
+    pub output: PathBuf,
+    /// Total steps (a resumed run continues up to this count).
+    pub steps: usize,
+    pub batch: usize,
+    pub resolution: usize,
+    pub seed: u64,
+    pub resume: bool,
+    /// Architecture YAML (the reference's sizes of the named backbone);
+    /// `None`: [`small_model`].
+    pub model_config: Option<PathBuf>,
+    pub checkpoint_every: usize,
+    pub schedule: StepDecay,
+    pub weight_decay: f64,
+}
+
+/// The default architecture: the parity fixtures' `v2_mini` sizes (ConvNeXt
+/// dims [32, 64, 128, 256], depths [1, 1, 2, 1], d_model 64, 5 levels, 2
+/// encoder layers of 8 heads and 4 points, ffn 128, legacy detector
+/// [8, 16, 32, 64]): small enough to train on a 2-core CPU.
+pub fn small_model() -> Result<(Architecture, RddConfig), TrainError> {
+    let json = serde_json::json!({
+        "top_k": 4096,
+        "descriptor": {"backbone": "convnext_tiny", "d_model": 64, "num_encoder_layers": 2, "nheads": 8,
+                       "dim_feedforward": 128, "num_feature_levels": 5, "enc_n_points": 4, "activation": "gelu"},
+        "detector": {"type": "legacy", "block_dims": [8, 16, 32, 64]}
+    });
+    let resolved = config::resolve(None, Some(&json)).map_err(|e| TrainError::Config(e.to_string()))?;
+    let mut arch = Architecture::from_config(&resolved.config).map_err(|e| TrainError::Config(e.to_string()))?;
+    arch.backbone = BackboneArch::ConvNeXt { dims: [32, 64, 128, 256], depths: [1, 1, 2, 1] };
+    Ok((arch, resolved.config))
+}
+
+/// Buffers the reference keeps in the state_dict but does not train.
+fn is_buffer(name: &str) -> bool {
+    name.ends_with("running_mean") || name.ends_with("running_var") || name.ends_with("num_batches_tracked")
+}
+
+/// The network's tensors: trainable ones as `Var`s (stage 1: the descriptor
+/// branch), the rest (buffers, the keypoint branch) fixed.
+pub struct Parameters {
+    pub trainable: BTreeMap<String, Var>,
+    pub fixed: BTreeMap<String, Tensor>,
+}
+
+impl Parameters {
+    fn from_tensors(tensors: BTreeMap<String, Tensor>) -> Result<Self, TrainError> {
+        let mut trainable = BTreeMap::new();
+        let mut fixed = BTreeMap::new();
+        for (name, t) in tensors {
+            if name.starts_with("descriptor.") && !is_buffer(&name) {
+                trainable.insert(name, Var::from_tensor(&t)?);
+            } else {
+                fixed.insert(name, t);
+            }
+        }
+        Ok(Self { trainable, fixed })
+    }
+
+    /// All tensors by name (a state_dict).
+    pub fn tensors(&self) -> BTreeMap<String, Tensor> {
+        let mut all = self.fixed.clone();
+        all.extend(self.trainable.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())));
+        all
+    }
+
+    /// The network on the current values. Rebuilt every step: some layers
+    /// fold tensors at construction (BatchNorm into the convolution), so a
+    /// network built once would not see the updates.
+    pub fn network(&self, arch: &Architecture, device: &Device) -> Result<Rdd, TrainError> {
+        Ok(Rdd::new(&TrackedWeights::new(self.tensors()).var_builder(device), arch.clone())?)
+    }
+}
+
+/// One step's losses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossRecord {
+    /// 1-based: the number of updates done after this step.
+    pub step: usize,
+    pub loss: f64,
+    pub descriptor: f64,
+    pub matchability: f64,
+    pub learning_rate: f64,
+    pub seconds: f64,
+}
+
+/// `M.safetensors` -> `M.<suffix>`.
+pub fn sibling(output: &Path, suffix: &str) -> PathBuf {
+    let stem = output.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    output.with_file_name(format!("{stem}.{suffix}"))
+}
+
+/// A training run in progress.
+pub struct Trainer {
+    pub options: TrainOptions,
+    pub arch: Architecture,
+    pub config: RddConfig,
+    pub params: Parameters,
+    optimizer: AdamW,
+    generator: PairGenerator,
+    device: Device,
+}
+
+impl Trainer {
+    /// Decode the images; start from seeded random weights, or resume from
+    /// `options.output` (and its optimizer state) when `options.resume` and it exists.
+    pub fn new(options: TrainOptions) -> Result<Self, TrainError> {
+        // Training needs the differentiable candle-op path everywhere.
+        crate::model::kernels::use_candle_ops_on_cpu(true);
+        let device = Device::Cpu;
+        let files = collect_images(&options.images)?;
+        let generator = PairGenerator::from_files(&files, options.resolution)?;
+        let adamw = ParamsAdamW { lr: options.schedule.base, weight_decay: options.weight_decay, ..Default::default() };
+        let mut optimizer = AdamW::new(adamw);
+        let (arch, config, params) = if options.resume && options.output.exists() {
+            let (arch, config, params, step) = load_checkpoint(&options.output)?;
+            restore_optimizer(&mut optimizer, &sibling(&options.output, "train-state.safetensors"), step)?;
+            truncate_loss_log(&sibling(&options.output, "loss.csv"), step)?;
+            (arch, config, params)
+        } else {
+            let (arch, config) = match &options.model_config {
+                Some(path) => {
+                    let resolved = config::resolve(Some(path), None).map_err(|e| TrainError::Config(e.to_string()))?;
+                    let arch = Architecture::from_config(&resolved.config).map_err(|e| TrainError::Config(e.to_string()))?;
+                    (arch, resolved.config)
+                }
+                None => small_model()?,
+            };
+            let random = RandomWeights::new(options.seed);
+            Rdd::new(&random.var_builder(&device), arch.clone())?;
+            let _ = std::fs::remove_file(sibling(&options.output, "loss.csv"));
+            (arch, config, Parameters::from_tensors(random.tensors())?)
+        };
+        Ok(Self { options, arch, config, params, optimizer, generator, device })
+    }
+
+    /// Updates done so far.
+    pub fn step_count(&self) -> usize {
+        self.optimizer.steps()
+    }
+
+    pub fn photos(&self) -> usize {
+        self.generator.photos()
+    }
+
+    /// Stage-1 loss of the batch of step `index` on the current weights (with its graph).
+    pub fn batch_loss(&self, index: usize) -> Result<Stage1Loss, TrainError> {
+        let pairs = self.generator.batch(self.options.seed, index as u64, self.options.batch)?;
+        let network = self.params.network(&self.arch, &self.device)?;
+        let losses = pairs
+            .iter()
+            .map(|pair| {
+                let a = network.forward_descriptor(&pair.image_a.to_tensor(&self.device)?)?;
+                let b = network.forward_descriptor(&pair.image_b.to_tensor(&self.device)?)?;
+                Ok(stage1_loss(&a, &b, pair, MAX_MATCHES)?)
+            })
+            .collect::<Result<Vec<_>, TrainError>>()?;
+        Ok(Stage1Loss::mean(&losses)?)
+    }
+
+    /// One update on the next batch; its losses are appended to the log.
+    pub fn step(&mut self) -> Result<LossRecord, TrainError> {
+        self.update_on(self.optimizer.steps())
+    }
+
+    /// One update on the batch of step `index` (any step's: repeating one
+    /// index overfits a fixed batch, the check that the training works).
+    pub fn update_on(&mut self, index: usize) -> Result<LossRecord, TrainError> {
+        let start = Instant::now();
+        let learning_rate = self.options.schedule.rate(self.optimizer.steps());
+        self.optimizer.params.lr = learning_rate;
+        let loss = self.batch_loss(index)?;
+        let total = loss.total()?;
+        let grads = total.backward()?;
+        self.optimizer.step(&self.params.trainable, &grads)?;
+        let record = LossRecord {
+            step: self.optimizer.steps(),
+            loss: scalar(&total)?,
+            descriptor: scalar(&loss.descriptor)?,
+            matchability: scalar(&loss.matchability)?,
+            learning_rate,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        append_loss_log(&sibling(&self.options.output, "loss.csv"), &record)?;
+        Ok(record)
+    }
+
+    /// Train up to `options.steps`, checkpointing every `checkpoint_every`
+    /// steps and at the end; `on_step` sees every record.
+    pub fn run(&mut self, mut on_step: impl FnMut(&LossRecord)) -> Result<(), TrainError> {
+        while self.step_count() < self.options.steps {
+            let record = self.step()?;
+            on_step(&record);
+            let every = self.options.checkpoint_every.max(1);
+            if record.step % every == 0 || record.step == self.options.steps {
+                self.save()?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Write the model and the optimizer state (each through a temporary file and a rename).
+    pub fn save(&self) -> Result<(), TrainError> {
+        let step = self.step_count().to_string();
+        let out = &self.options.output;
+        let failed = |path: &Path, reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
+        let state_path = sibling(out, "train-state.safetensors");
+        let state_meta = HashMap::from([(STEP_METADATA_KEY.to_string(), step.clone())]);
+        write_atomically(&state_path, |tmp| save_safetensors(&self.optimizer.state_tensors(), Some(state_meta), tmp))
+            .map_err(|e| failed(&state_path, e))?;
+        let config = serde_json::to_string(&self.config).map_err(|e| failed(out, e.to_string()))?;
+        let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), config), (STEP_METADATA_KEY.to_string(), step)]);
+        write_atomically(out, |tmp| save_safetensors(&self.params.tensors(), Some(meta), tmp)).map_err(|e| failed(out, e))
+    }
+}
+
+fn scalar(t: &Tensor) -> Result<f64, TrainError> {
+    Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+}
+
+/// Write through `path.tmp` then rename, so that a kill never leaves half a file.
+fn write_atomically<E: std::fmt::Display>(path: &Path, write: impl FnOnce(&Path) -> Result<(), E>) -> Result<(), String> {
+    let tmp = sibling(path, "tmp");
+    write(&tmp).map_err(|e| e.to_string())?;
+    std::fs::rename(&tmp, path).map_err(|e| e.to_string())
+}
+
+/// The step recorded in a safetensors file's metadata.
+fn read_step(path: &Path) -> Result<usize, TrainError> {
+    let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
+    let bytes = std::fs::read(path).map_err(|e| failed(e.to_string()))?;
+    let (_, metadata) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| failed(e.to_string()))?;
+    let value = metadata.metadata().as_ref().and_then(|m| m.get(STEP_METADATA_KEY)).ok_or_else(|| failed(format!("no `{STEP_METADATA_KEY}` metadata: not written by `rdd-colmap train`")))?;
+    value.parse().map_err(|_| failed(format!("`{STEP_METADATA_KEY}` is `{value}`, not a step count")))
+}
+
+fn load_checkpoint(path: &Path) -> Result<(Architecture, RddConfig, Parameters, usize), TrainError> {
+    let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
+    let step = read_step(path)?;
+    let checkpoint = Checkpoint::load(path).map_err(|e| failed(e.to_string()))?;
+    let resolved = config::resolve(None, checkpoint.embedded_config.as_ref()).map_err(|e| failed(e.to_string()))?;
+    let arch = Architecture::infer(&checkpoint.tensors, &resolved).map_err(|e| failed(e.to_string()))?;
+    Ok((arch, resolved.config, Parameters::from_tensors(checkpoint.tensors)?, step))
+}
+
+/// The moments saved with the checkpoint of step `step`; they must be of that step.
+fn restore_optimizer(optimizer: &mut AdamW, path: &Path, step: usize) -> Result<(), TrainError> {
+    let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
+    let state_step = read_step(path)?;
+    if state_step != step {
+        return Err(failed(format!("optimizer state of step {state_step}, the model is of step {step}")));
+    }
+    let tensors = candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| failed(e.to_string()))?;
+    Ok(optimizer.restore(step, &tensors.into_iter().collect())?)
+}
+
+const LOSS_LOG_HEADER: &str = "step,loss,descriptor_loss,matchability_loss,learning_rate,seconds";
+
+fn append_loss_log(path: &Path, r: &LossRecord) -> Result<(), TrainError> {
+    let failed = |e: std::io::Error| TrainError::LossLog { path: path.to_owned(), reason: e.to_string() };
+    let new = !path.exists();
+    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(failed)?;
+    if new {
+        writeln!(file, "{LOSS_LOG_HEADER}").map_err(failed)?;
+    }
+    writeln!(file, "{},{:.6},{:.6},{:.6},{:e},{:.3}", r.step, r.loss, r.descriptor, r.matchability, r.learning_rate, r.seconds)
+        .map_err(failed)
+}
+
+/// Drop the rows of steps after `step` (logged after the last checkpoint of an interrupted run).
+fn truncate_loss_log(path: &Path, step: usize) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|line| line.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_none_or(|s| s <= step))
+        .collect();
+    std::fs::write(path, kept.join("\n") + "\n").map_err(|e| TrainError::LossLog { path: path.to_owned(), reason: e.to_string() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_decay_is_the_papers() {
+        let s = StepDecay::default();
+        assert_eq!(s.rate(0), 1e-4);
+        assert_eq!(s.rate(19_999), 1e-4);
+        assert_eq!(s.rate(20_000), 5e-5);
+        assert_eq!(s.rate(21_999), 5e-5);
+        assert_eq!(s.rate(22_000), 2.5e-5);
+    }
+
+    #[test]
+    fn siblings_of_the_output() {
+        assert_eq!(sibling(Path::new("/a/m.safetensors"), "loss.csv"), PathBuf::from("/a/m.loss.csv"));
+    }
+
+    #[test]
+    fn the_small_model_has_the_v2_mini_sizes() {
+        let (arch, config) = small_model().unwrap();
+        assert_eq!(arch.backbone, BackboneArch::ConvNeXt { dims: [32, 64, 128, 256], depths: [1, 1, 2, 1] });
+        assert_eq!((arch.d_model, arch.num_levels, config.descriptor.enc_n_points), (64, 5, 4));
+    }
+
+    #[test]
+    fn truncating_the_log_keeps_the_header_and_earlier_steps() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.loss.csv");
+        for step in 1..=5 {
+            let r = LossRecord { step, loss: 1.0, descriptor: 0.5, matchability: 0.5, learning_rate: 1e-4, seconds: 0.1 };
+            append_loss_log(&path, &r).unwrap();
+        }
+        truncate_loss_log(&path, 3).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text.lines().count(), 4);
+        assert!(text.starts_with(LOSS_LOG_HEADER) && text.lines().last().unwrap().starts_with("3,"));
+    }
+}
