@@ -1,0 +1,70 @@
+//! The candle-ops path that training uses is differentiable end to end:
+//! its replacements of ops without a backward pass in candle 0.11 compute
+//! the same values, and every trainable tensor of the descriptor branch
+//! receives a gradient from the stage-1 loss (a silently cut graph, as the
+//! fused layer norm and softmax cause, would leave some at none or zero).
+use candle_core::{Device, Module, Tensor};
+use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
+use rdd_colmap::model::layers::{resize_bilinear, LayerNorm};
+use rdd_colmap::model::weights::RandomWeights;
+use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+}
+
+#[test]
+fn matrix_resize_equals_candles_upsample_bilinear() {
+    use_candle_ops_on_cpu(true);
+    let x = Tensor::randn(0f32, 1.0, (1, 3, 5, 7), &Device::Cpu).unwrap();
+    for (h, w) in [(10, 14), (20, 28), (5, 7), (13, 9)] {
+        for align in [false, true] {
+            let ours = resize_bilinear(&x, h, w, align).unwrap();
+            let candle = x.upsample_bilinear2d(h, w, align).unwrap();
+            assert!(max_abs_diff(&ours, &candle) < 1e-5, "{h}x{w} align {align}");
+        }
+    }
+}
+
+#[test]
+fn composed_layer_norm_equals_the_fused_one() {
+    use_candle_ops_on_cpu(true);
+    let random = RandomWeights::new(3);
+    let norm = LayerNorm::new(random.var_builder(&Device::Cpu).pp("n"), 16, 1e-6).unwrap();
+    let t = random.tensors();
+    let x = Tensor::randn(0f32, 2.0, (2, 5, 16), &Device::Cpu).unwrap();
+    let fused = candle_nn::ops::layer_norm(&x, &t["n.weight"], &t["n.bias"], 1e-6).unwrap();
+    assert!(max_abs_diff(&norm.forward(&x).unwrap(), &fused) < 1e-5);
+}
+
+#[test]
+fn every_trainable_tensor_gets_a_gradient() {
+    let photos = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images/sacre_coeur");
+    assert!(photos.is_dir(), "{} is missing", photos.display());
+    let dir = tempfile::tempdir().unwrap();
+    let options = TrainOptions {
+        images: vec![photos],
+        output: dir.path().join("m.safetensors"),
+        steps: 1,
+        batch: 1,
+        resolution: 64,
+        seed: 2,
+        resume: false,
+        model_config: None,
+        checkpoint_every: 1,
+        schedule: StepDecay::default(),
+        weight_decay: 0.01,
+    };
+    let trainer = Trainer::new(options).unwrap();
+    let loss = trainer.batch_loss(0).unwrap().total().unwrap();
+    let grads = loss.backward().unwrap();
+    let mut missing = Vec::new();
+    for (name, var) in &trainer.params.trainable {
+        let norm = grads.get(var.as_tensor()).map(|g| g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap());
+        if !norm.is_some_and(|n| n > 0.0) {
+            missing.push(name.clone());
+        }
+    }
+    assert!(trainer.params.trainable.len() > 50);
+    assert!(missing.is_empty(), "no gradient for {} tensors: {missing:?}", missing.len());
+}
