@@ -52,13 +52,7 @@ impl Database {
         self.conn
             .execute(
                 "INSERT INTO cameras(camera_id, model, width, height, params, prior_focal_length) VALUES(NULL, ?1, ?2, ?3, ?4, ?5)",
-                params![
-                    camera.model.id(),
-                    camera.width,
-                    camera.height,
-                    f64_blob(&camera.params),
-                    camera.has_prior_focal_length as i64
-                ],
+                camera_columns(camera),
             )
             .map_err(|e| self.error("write camera", e))?;
         let camera_id = self.conn.last_insert_rowid() as CameraId;
@@ -71,18 +65,12 @@ impl Database {
     /// `camera.camera_id`.
     pub fn update_camera(&self, camera: &Camera) -> Result<()> {
         camera.verify_params()?;
+        let (model, width, height, params_blob, prior) = camera_columns(camera);
         let changed = self
             .conn
             .execute(
                 "UPDATE cameras SET model = ?1, width = ?2, height = ?3, params = ?4, prior_focal_length = ?5 WHERE camera_id = ?6",
-                params![
-                    camera.model.id(),
-                    camera.width,
-                    camera.height,
-                    f64_blob(&camera.params),
-                    camera.has_prior_focal_length as i64,
-                    camera.camera_id
-                ],
+                params![model, width, height, params_blob, prior, camera.camera_id],
             )
             .map_err(|e| self.error("update camera", e))?;
         if changed == 0 {
@@ -292,4 +280,10 @@ pub(crate) fn f64_blob(values: &[f64]) -> Vec<u8> {
 
 pub(crate) fn f64s_from_blob(blob: &[u8]) -> Option<Vec<f64>> {
     blob.len().is_multiple_of(8).then(|| blob.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect())
+}
+
+/// The `cameras` columns after `camera_id` (model, width, height, params,
+/// prior_focal_length), as COLMAP stores them.
+fn camera_columns(camera: &Camera) -> (i64, u32, u32, Vec<u8>, i64) {
+    (camera.model.id(), camera.width, camera.height, f64_blob(&camera.params), camera.has_prior_focal_length as i64)
 }
