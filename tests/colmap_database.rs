@@ -355,28 +355,27 @@ fn assert_we_read_fixture(db: &Database, fixture: &Fixture) {
     assert!(!db.has_sift_descriptors().unwrap());
 }
 
-#[test]
-fn pycolmap_reads_back_a_legacy_database() {
+/// Writes the fixture in `written`, reopens it asking for `other` (the
+/// existing generation must win), reads it back ourselves, then with pycolmap.
+fn assert_round_trip(file_name: &str, written: SchemaGeneration, other: SchemaGeneration) {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("legacy.db");
-    let fixture = write_fixture(&path, SchemaGeneration::Legacy);
-    let db = Database::open(&path, SchemaGeneration::Modern).unwrap();
-    assert_eq!(db.schema(), SchemaGeneration::Legacy, "an existing database keeps its generation");
+    let path = dir.path().join(file_name);
+    let fixture = write_fixture(&path, written);
+    let db = Database::open(&path, other).unwrap();
+    assert_eq!(db.schema(), written, "an existing database keeps its generation");
     assert_we_read_fixture(&db, &fixture);
     drop(db);
-    assert_pycolmap_reads_fixture(&copy_for_colmap(&path, dir.path(), "copy.db"), &fixture, SchemaGeneration::Legacy);
+    assert_pycolmap_reads_fixture(&copy_for_colmap(&path, dir.path(), "copy.db"), &fixture, written);
+}
+
+#[test]
+fn pycolmap_reads_back_a_legacy_database() {
+    assert_round_trip("legacy.db", SchemaGeneration::Legacy, SchemaGeneration::Modern);
 }
 
 #[test]
 fn pycolmap_reads_back_a_modern_database() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("modern.db");
-    let fixture = write_fixture(&path, SchemaGeneration::Modern);
-    let db = Database::open(&path, SchemaGeneration::Legacy).unwrap();
-    assert_eq!(db.schema(), SchemaGeneration::Modern);
-    assert_we_read_fixture(&db, &fixture);
-    drop(db);
-    assert_pycolmap_reads_fixture(&copy_for_colmap(&path, dir.path(), "copy.db"), &fixture, SchemaGeneration::Modern);
+    assert_round_trip("modern.db", SchemaGeneration::Modern, SchemaGeneration::Legacy);
 }
 
 #[test]
