@@ -81,7 +81,7 @@ pub struct PairGenerator {
 impl PairGenerator {
     /// Decode every photo (in parallel). `resolution` must be a multiple of 32.
     pub fn from_files(files: &[PathBuf], resolution: usize) -> Result<Self, TrainError> {
-        if resolution == 0 || resolution % 32 != 0 {
+        if resolution == 0 || !resolution.is_multiple_of(32) {
             return Err(TrainError::Resolution(resolution));
         }
         let short_side = (resolution as f64 * KEPT_SCALE).round() as usize;
