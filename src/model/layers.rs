@@ -3,7 +3,7 @@ use candle_core::{DType, Module, Result, Tensor, D};
 use candle_nn::{Conv2dConfig, VarBuilder};
 
 use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
-use super::kernels::{use_cpu_kernels, with_cpu_slice};
+use super::kernels::{repeat_rows, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
@@ -213,8 +213,7 @@ impl Linear {
             };
             return y.reshape(out_dims);
         }
-        let bias = with_cpu_slice(&self.bias, |b| b.to_vec())?;
-        let mut out: Vec<f32> = bias.iter().copied().cycle().take(rows * c_out).collect();
+        let mut out = with_cpu_slice(&self.bias, |b| repeat_rows(b, rows))?;
         with_cpu_slice(x, |xs| {
             with_cpu_slice(&self.weight, |w| sgemm(rows, c_out, c_in, xs, w, true, &mut out, 1.0, 1.0))
         })??;

@@ -6,7 +6,7 @@
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::{use_cpu_kernels, with_cpu_slice};
+use super::{repeat_rows, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 use crate::simd::multiversion;
 
@@ -31,7 +31,7 @@ fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> 
     let o = weight.dim(0)?;
     let (oh, ow) = (h / k, w / k);
     let patches = with_cpu_slice(x, |xs| gather_patches(xs, (h, w, c), k))?;
-    let mut out: Vec<f32> = with_cpu_slice(bias, |b| b.iter().copied().cycle().take(oh * ow * o).collect())?;
+    let mut out = with_cpu_slice(bias, |b| repeat_rows(b, oh * ow))?;
     // Patch order (c, ky, kx) matches the weight's [O, C, k, k] layout.
     with_cpu_slice(weight, |wt| sgemm(oh * ow, o, c * k * k, &patches, wt, true, &mut out, 1.0, 1.0))?;
     Tensor::from_vec(out, (1, oh, ow, o), x.device())

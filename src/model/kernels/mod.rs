@@ -41,3 +41,14 @@ pub(crate) fn with_cpu_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Resu
         _ => candle_core::bail!("expected a CPU tensor"),
     }
 }
+
+/// `rows` copies of `row`, back to back (a GEMM's bias start), filled in
+/// parallel so that the fresh pages are touched by every thread.
+pub(crate) fn repeat_rows(row: &[f32], rows: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut out = vec![0f32; rows * row.len()];
+    if !row.is_empty() {
+        out.par_chunks_mut(row.len() * 64).for_each(|block| block.chunks_exact_mut(row.len()).for_each(|r| r.copy_from_slice(row)));
+    }
+    out
+}
