@@ -14,6 +14,9 @@ use crate::error::{Error, Result};
 pub const CONVNEXT_PREFIX: &str = "descriptor.backbone.0.encoder.model";
 pub const RESNET_PREFIX: &str = "descriptor.backbone.0.encoder.body";
 
+const CONVNEXT_FAMILY: &str = "ConvNeXt";
+const RESNET_FAMILY: &str = "ResNet (Bottleneck, FrozenBatchNorm)";
+
 /// Backbone family and sizes.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BackboneArch {
@@ -34,8 +37,8 @@ impl BackboneArch {
 
     pub fn family(&self) -> &'static str {
         match self {
-            BackboneArch::ConvNeXt { .. } => "ConvNeXt",
-            BackboneArch::ResNet { .. } => "ResNet (Bottleneck, FrozenBatchNorm)",
+            BackboneArch::ConvNeXt { .. } => CONVNEXT_FAMILY,
+            BackboneArch::ResNet { .. } => RESNET_FAMILY,
         }
     }
 }
@@ -199,9 +202,9 @@ fn backbone_levels(backbone: &BackboneArch, num_levels: usize) -> usize {
 
 fn backbone_family_of_name(name: &str) -> &'static str {
     if name.to_lowercase().starts_with("resnet") {
-        BackboneArch::ResNet { depths: [0; 4], widths: [0; 4], outputs: [0; 4] }.family()
+        RESNET_FAMILY
     } else {
-        BackboneArch::ConvNeXt { dims: [0; 4], depths: [0; 4] }.family()
+        CONVNEXT_FAMILY
     }
 }
 

@@ -5,7 +5,7 @@
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::dkd::{Dkd, ScoreMap};
+use super::dkd::{top_k, Dkd, ScoreMap};
 use super::kernels::cpu_f32;
 use super::kernels::point_sampling::{bicubic, image_to_map, ChannelsLast};
 use super::rdd::{Rdd, RddMaps};
@@ -152,9 +152,7 @@ fn dense_points(matchability: &Tensor, n_limit: usize, threshold: f32, (w32, h32
         }
     }
     let n = n_limit.min((h * w).saturating_sub(1));
-    let mut order: Vec<usize> = (0..values.len()).collect();
-    order.sort_by(|a, b| values[*b].total_cmp(&values[*a]).then(a.cmp(b)));
-    let kept: Vec<usize> = order.into_iter().take(n).filter(|&i| values[i] > threshold).collect();
+    let kept: Vec<usize> = top_k(&values, n).into_iter().filter(|&i| values[i] > threshold).collect();
     let (sx, sy) = (w32 as f32 / w as f32, h32 as f32 / h as f32);
     let points = kept.iter().map(|&i| [((i % w) as f32 + 0.5) * sx, ((i / w) as f32 + 0.5) * sy]).collect();
     let scores = kept.iter().map(|&i| values[i]).collect();

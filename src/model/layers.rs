@@ -1,6 +1,6 @@
 //! Small layers the reference takes from PyTorch, in its eval-mode form.
 use candle_core::{DType, Module, Result, Tensor, D};
-use candle_nn::{Conv2dConfig, VarBuilder};
+use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
 use super::kernels::{repeat_rows, use_cpu_kernels, with_cpu_slice};
@@ -38,8 +38,7 @@ impl Module for Conv2d {
         let y = if kh == 1 && kw == 1 && self.stride == 1 && self.padding == 0 {
             conv1x1(x, &self.weight)?
         } else {
-            let cfg = Conv2dConfig { padding: self.padding, stride: self.stride, dilation: 1, groups: 1, cudnn_fwd_algo: None };
-            x.conv2d(&self.weight, cfg.padding, cfg.stride, cfg.dilation, cfg.groups)?
+            x.conv2d(&self.weight, self.padding, self.stride, 1, 1)?
         };
         match &self.bias {
             Some(b) => y.broadcast_add(&b.reshape((1, (), 1, 1))?),
