@@ -7,7 +7,7 @@ use super::architecture::Architecture;
 use super::checkpoint::Checkpoint;
 use super::config;
 use super::rdd::{LoadReport, Rdd};
-use super::weights::TrackedWeights;
+use super::weights::{is_bookkeeping, TrackedWeights};
 use crate::error::{Error, Result};
 
 impl Rdd {
@@ -27,7 +27,7 @@ impl Rdd {
         let parameters = tracked
             .tensors()
             .iter()
-            .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
+            .filter(|(k, _)| !is_bookkeeping(k))
             .map(|(_, t)| t.elem_count())
             .sum();
         Ok((model, LoadReport { config_source: resolved.source, parameters, tensors: tracked.tensors().len() }))
