@@ -1,0 +1,163 @@
+//! The core of multi-scale deformable attention (Deformable DETR's
+//! `ms_deform_attn_core`): every query reads `points` bilinear samples per
+//! head and level around its reference point, and sums them with its
+//! softmax attention weights.
+//!
+//! Conventions of the reference: a query of level `lq` at cell `(i, j)` has
+//! the normalised reference point `((j + 0.5) / W_lq, (i + 0.5) / H_lq)` on
+//! every level; the sampling location on level `l` is that point plus
+//! `offset / (W_l, H_l)`; it is read with `grid_sample(2 loc - 1,
+//! align_corners=False, padding_mode='zeros')`, i.e. at pixel
+//! `loc * (W_l, H_l) - 0.5` with zero outside the map.
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+
+use super::{use_cpu_kernels, with_cpu_slice};
+
+mod backward;
+mod forward;
+mod ops;
+
+pub use ops::deformable_sampling_ops;
+
+/// Sizes of one attention call.
+#[derive(Debug, Clone)]
+pub struct DeformableLayout {
+    /// `(H_l, W_l)` of each level, in token order.
+    pub shapes: Vec<(usize, usize)>,
+    pub heads: usize,
+    pub points: usize,
+}
+
+impl DeformableLayout {
+    pub fn levels(&self) -> usize {
+        self.shapes.len()
+    }
+
+    pub fn tokens(&self) -> usize {
+        self.shapes.iter().map(|(h, w)| h * w).sum()
+    }
+
+    pub(crate) fn level_starts(&self) -> Vec<usize> {
+        self.shapes.iter().scan(0, |acc, (h, w)| { let s = *acc; *acc += h * w; Some(s) }).collect()
+    }
+
+    /// Normalised reference point `(x, y)` of every token.
+    pub fn reference_points(&self) -> Vec<[f32; 2]> {
+        self.shapes
+            .iter()
+            .flat_map(|&(h, w)| {
+                (0..h * w).map(move |t| [((t % w) as f32 + 0.5) / w as f32, ((t / w) as f32 + 0.5) / h as f32])
+            })
+            .collect()
+    }
+}
+
+/// `value`: `[tokens, d]` (heads x head_dim), `offsets`: `[tokens, heads *
+/// levels * points * 2]`, `logits`: `[tokens, heads * levels * points]`
+/// (before the softmax). Returns `[tokens, d]`.
+pub fn deformable_sampling(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    if use_cpu_kernels(value.device()) {
+        deformable_sampling_cpu(value, offsets, logits, layout)
+    } else {
+        deformable_sampling_ops(value, offsets, logits, layout)
+    }
+}
+
+fn deformable_sampling_cpu(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    value.contiguous()?.apply_op3(&offsets.contiguous()?, &logits.contiguous()?, FusedSampling(layout.clone()))
+}
+
+/// The CPU kernels as one candle op, so that the autograd sees a single
+/// node with its own backward pass (training runs on them too).
+struct FusedSampling(DeformableLayout);
+
+impl FusedSampling {
+    fn check(&self, value: &[f32], offsets: &[f32], logits: &[f32]) -> Result<()> {
+        let (tokens, samples) = (self.0.tokens(), self.0.heads * self.0.levels() * self.0.points);
+        if tokens == 0 || value.len() % (tokens * self.0.heads) != 0 || offsets.len() != tokens * samples * 2 || logits.len() != tokens * samples {
+            candle_core::bail!("deformable sampling: value, offsets or logits do not fit {} tokens and {samples} samples", tokens);
+        }
+        Ok(())
+    }
+}
+
+/// The contiguous f32 values a storage and layout describe.
+fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&storage.as_slice::<f32>()?[start..end]),
+        None => candle_core::bail!("deformable sampling expects contiguous inputs"),
+    }
+}
+
+impl CustomOp3 for FusedSampling {
+    fn name(&self) -> &'static str {
+        "deformable-sampling"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (value, offsets, logits) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
+        self.check(value, offsets, logits)?;
+        let out = forward::forward(&forward::Inputs { layout: &self.0, value, offsets, logits });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(&self, value: &Tensor, offsets: &Tensor, logits: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grads = with_cpu_slice(value, |v| {
+            with_cpu_slice(offsets, |o| {
+                with_cpu_slice(logits, |l| {
+                    with_cpu_slice(grad_out, |g| backward::backward(&forward::Inputs { layout: &self.0, value: v, offsets: o, logits: l }, g))
+                })
+            })
+        })????;
+        let like = |data: Vec<f32>, t: &Tensor| Tensor::from_vec(data, t.shape(), t.device()).map(Some);
+        Ok((like(grads.value, value)?, like(grads.offsets, offsets)?, like(grads.logits, logits)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    /// A small layout whose offsets of a few cells send some samples outside.
+    fn inputs() -> Result<(DeformableLayout, Var, Var, Var)> {
+        let dev = Device::Cpu;
+        let layout = DeformableLayout { shapes: vec![(6, 5), (3, 3), (2, 1)], heads: 2, points: 3 };
+        let (t, d) = (layout.tokens(), 8);
+        let value = Var::randn(0f32, 1.0, (t, d), &dev)?;
+        let offsets = Var::randn(0f32, 2.0, (t, 2 * 3 * 3 * 2), &dev)?;
+        let logits = Var::randn(0f32, 1.0, (t, 2 * 3 * 3), &dev)?;
+        Ok((layout, value, offsets, logits))
+    }
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
+        (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+    }
+
+    #[test]
+    fn cpu_kernel_matches_tensor_ops() -> Result<()> {
+        let (layout, value, offsets, logits) = inputs()?;
+        let fast = deformable_sampling_cpu(&value, &offsets, &logits, &layout)?;
+        let slow = deformable_sampling_ops(&value, &offsets, &logits, &layout)?;
+        let diff = max_abs_diff(&fast, &slow)?;
+        assert!(diff < 1e-5, "max difference {diff}");
+        Ok(())
+    }
+
+    #[test]
+    fn cpu_backward_matches_autograd_of_tensor_ops() -> Result<()> {
+        let (layout, value, offsets, logits) = inputs()?;
+        // A loss that weighs every output element differently.
+        let weights = Tensor::randn(0f32, 1.0, value.shape(), value.device())?;
+        let loss = |out: Tensor| (out * &weights)?.sum_all();
+        let fast = loss(deformable_sampling_cpu(&value, &offsets, &logits, &layout)?)?.backward()?;
+        let slow = loss(deformable_sampling_ops(&value, &offsets, &logits, &layout)?)?.backward()?;
+        for (name, var) in [("value", &value), ("offsets", &offsets), ("logits", &logits)] {
+            let (f, s) = (fast.get(var).expect("cpu gradient"), slow.get(var).expect("ops gradient"));
+            let scale = s.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+            let diff = max_abs_diff(f, s)?;
+            assert!(diff <= 1e-4 * scale.max(1.0), "{name}: max difference {diff} (scale {scale})");
+        }
+        Ok(())
+    }
+}
