@@ -1,0 +1,154 @@
+#!/usr/bin/env bash
+# Reconstruction benchmark of issue 5 on the Strecha sets (never trained on):
+# rdd-colmap extract (one SIMPLE_RADIAL camera per set, as the SIFT baseline)
+# + rdd-colmap match (exhaustive) + COLMAP's `colmap mapper`, scored against the
+# ground-truth cameras by ../shared/tools/eval_reconstruction.py (which uses the
+# largest model when the mapper makes several). Prints one markdown table with
+# the columns of the baseline table in ../shared/images/README.md, the SIFT
+# baseline rows beside ours.
+#
+# Usage: scripts/eval_strecha.sh [--weights FILE] [--max-image-size S] WORK_DIR
+#   WORK_DIR/<set>/ gets the database, the sparse models and one log per step;
+#   WORK_DIR/results.md the table. Exit status 1 when a step fails (named on stderr).
+# Environment: RDD_COLMAP (binary; default target/release/rdd-colmap),
+#   COLMAP (default colmap), PYTHON (with pycolmap + numpy; default .venv-colmap/bin/python).
+set -euo pipefail
+
+repo=$(cd "$(dirname "$0")/.." && pwd)
+shared=$repo/../shared
+bin=${RDD_COLMAP:-$repo/target/release/rdd-colmap}
+colmap=${COLMAP:-colmap}
+python=${PYTHON:-$repo/.venv-colmap/bin/python}
+sets=(fountain-P11 Herz-Jesus-P8)
+
+usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] WORK_DIR" >&2; exit 2; }
+die() { echo "eval_strecha: $*" >&2; exit 1; }
+
+model_args=()
+work=
+while [ $# -gt 0 ]; do
+  case $1 in
+    --weights) [ $# -ge 2 ] || usage; model_args+=(--weights "$2"); weights=$2; shift 2 ;;
+    --max-image-size) [ $# -ge 2 ] || usage; model_args+=(--max-image-size "$2"); max_size=$2; shift 2 ;;
+    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -*) usage ;;
+    *) [ -z "$work" ] || usage; work=$1; shift ;;
+  esac
+done
+[ -n "$work" ] || usage
+[ -x "$bin" ] || die "$bin not found (build it with \`cargo build --release\`, or set RDD_COLMAP)"
+command -v "$colmap" > /dev/null || die "$colmap not found (COLMAP 3.8 is the reference mapper)"
+"$python" -c 'import pycolmap, numpy' 2> /dev/null || die "$python lacks pycolmap/numpy (set PYTHON)"
+[ -z "${weights:-}" ] || [ -f "$weights" ] || die "weights $weights not found"
+mkdir -p "$work"
+work=$(cd "$work" && pwd)
+
+now() { date +%s.%N; }
+calc() { awk "BEGIN { printf \"%.1f\", $1 }"; }
+seconds() { calc "$2 - $1"; }
+
+# run_step SET STEP COMMAND...: runs the command with its output in
+# WORK_DIR/SET/STEP.log; on failure names the set and the step and stops.
+run_step() {
+  local set=$1 step=$2; shift 2
+  local rc=0
+  "$@" > "$work/$set/$step.log" 2>&1 || rc=$?
+  [ "$rc" -eq 0 ] || step_failed "$set" "$step" "$rc"
+}
+
+step_failed() {
+  local log=$work/$1/$2.log
+  tail -n 20 "$log" >&2
+  die "$1: step '$2' failed (exit $3; log $log)"
+}
+
+# map_step SET IMAGES DB SPARSE: colmap mapper. Finding no initial pair is a
+# result (COLMAP 3.8 then exits 1 with "failed to create sparse model" and
+# writes no model), scored as nothing registered; any other failure stops.
+map_step() {
+  local set=$1 rc=0 log=$work/$1/mapper.log
+  "$colmap" mapper --database_path "$3" --image_path "$2" --output_path "$4" > "$log" 2>&1 || rc=$?
+  [ "$rc" -eq 0 ] && return
+  if grep -q 'failed to create sparse model' "$log" && [ -z "$(ls -A "$4")" ]; then
+    echo "eval_strecha: $set: colmap mapper made no model (no initial pair): nothing registered" >&2
+  else
+    step_failed "$set" mapper "$rc"
+  fi
+}
+
+# evaluate SET: the pipeline on one set; prints "registered auc5 auc10 auc20 extract_s match_s mapper_s models".
+evaluate() {
+  local set=$1
+  local images=$shared/images/strecha/$set/images cameras=$shared/images/strecha/$set/cameras
+  local dir=$work/$set db=$work/$set/database.db
+  [ -d "$images" ] && [ -d "$cameras" ] || die "$set: $images or $cameras missing"
+  rm -rf "$dir"; mkdir -p "$dir/sparse"
+
+  local t0 t1 t2 t3
+  t0=$(now)
+  run_step "$set" extract "$bin" extract --database "$db" --image-path "$images" \
+    --single-camera --camera-model SIMPLE_RADIAL --quiet "${model_args[@]}"
+  t1=$(now)
+  run_step "$set" match "$bin" match --database "$db" --pairs exhaustive --quiet
+  t2=$(now)
+  map_step "$set" "$images" "$db" "$dir/sparse"
+  t3=$(now)
+  run_step "$set" score "$python" "$shared/tools/eval_reconstruction.py" "$dir/sparse" "$cameras"
+
+  local models
+  models=$(find "$dir/sparse" -mindepth 1 -maxdepth 1 -type d | wc -l)
+  "$python" -c '
+import json, sys
+s = json.loads([l for l in open(sys.argv[1]) if l.startswith("{")][-1])
+print("%d/%d" % (s["registered"], s["total"]), s["auc5"], s["auc10"], s["auc20"], *sys.argv[2:])
+' "$dir/score.log" "$(seconds "$t0" "$t1")" "$(seconds "$t1" "$t2")" "$(seconds "$t2" "$t3")" "$models"
+}
+
+# baseline_row SET: the SIFT row of ../shared/images/README.md, cells separated by spaces.
+baseline_row() {
+  grep -m1 "^| $1 |" "$shared/images/README.md" | tr -d ' ' | tr '|' ' ' | cut -d' ' -f3-
+}
+
+step_of() {
+  [ -n "${weights:-}" ] || { echo "binary default"; return; }
+  "$python" - "$weights" << 'EOF'
+import json, struct, sys
+try:
+    with open(sys.argv[1], "rb") as f:
+        (n,) = struct.unpack("<Q", f.read(8))
+        print("rdd_train_step", json.loads(f.read(n)).get("__metadata__", {}).get("rdd_train_step", "?"))
+except Exception:
+    print("rdd_train_step ?")
+EOF
+}
+
+declare -A ours
+for set in "${sets[@]}"; do
+  echo "eval_strecha: $set ..." >&2
+  ours[$set]=$(evaluate "$set") || exit 1
+done
+
+{
+  echo "Strecha reconstruction: rdd-colmap extract + match (exhaustive) + colmap mapper"
+  echo "RDD weights: ${weights:-the binary default} ($(step_of)); --max-image-size ${max_size:-1024 (default)}"
+  echo
+  echo "| set | registered | AUC@5 | AUC@10 | AUC@20 | extract s | match s | mapper s |"
+  echo "|---|---|---|---|---|---|---|---|"
+  for set in "${sets[@]}"; do
+    read -r reg a5 a10 a20 te tm tr models <<< "${ours[$set]}"
+    echo "| $set (RDD) | $reg | $a5 | $a10 | $a20 | $te | $tm | $tr |"
+    read -r sreg sa5 sa10 sa20 ste stm str <<< "$(baseline_row "$set")"
+    echo "| $set (SIFT, README) | $sreg | $sa5 | $sa10 | $sa20 | $ste | $stm | $str |"
+  done
+  echo
+  for set in "${sets[@]}"; do
+    read -r reg a5 a10 a20 te tm tr models <<< "${ours[$set]}"
+    read -r sreg sa5 sa10 sa20 ste stm str <<< "$(baseline_row "$set")"
+    goal="not met"
+    [ "${reg%/*}" = "${reg#*/}" ] && awk -v a="$a10" -v b="$sa10" 'BEGIN { exit !(a >= 0.9 * b) }' && goal=met
+    case $models in 0) models="no model" ;; 1) models="1 model" ;; *) models="$models models, the largest scored" ;; esac
+    echo "$set: $models; AUC@10 $(calc "100 * $a10 / $sa10")% of SIFT's;" \
+      "extract+match $(calc "$te + $tm") s against SIFT's $(calc "$ste + $stm") s;" \
+      "goal (every image registered, AUC@10 >= 90% of SIFT's): $goal"
+  done
+} | tee "$work/results.md"
