@@ -5,6 +5,7 @@
 //! composition about the image centre of a perspective tilt, an anisotropy-free
 //! scale (0.5x to 2x, log-uniform), a rotation (up to +-45 deg) and a
 //! translation, which covers the viewpoint changes of HPatches-like pairs.
+use candle_core::Tensor;
 use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
 
@@ -39,6 +40,19 @@ impl Homography {
     /// `self` after `first`: `p -> self(first(p))`.
     pub fn after(&self, first: &Homography) -> Self {
         Self(self.0 * first.0)
+    }
+
+    /// `H(p)` for each row of `points` (`[N, 2]`, f32), built from tensor ops
+    /// so that a gradient flows back to the points.
+    pub fn apply_tensor(&self, points: &Tensor) -> candle_core::Result<Tensor> {
+        let n = points.dim(0)?;
+        let ones = Tensor::ones((n, 1), points.dtype(), points.device())?;
+        let homogeneous = Tensor::cat(&[points, &ones], 1)?;
+        // nalgebra iterates column-major, which read row-major is H^T.
+        let column_major: Vec<f32> = self.0.iter().map(|&v| v as f32).collect();
+        let h_t = Tensor::from_vec(column_major, (3, 3), points.device())?;
+        let q = homogeneous.matmul(&h_t)?;
+        q.narrow(1, 0, 2)?.broadcast_div(&q.narrow(1, 2, 1)?)
     }
 }
 
@@ -128,6 +142,18 @@ mod tests {
             for corner in [[0.0, 0.0], [63.0, 0.0], [0.0, 47.0], [63.0, 47.0]] {
                 assert!(h.apply(corner).is_some());
             }
+        }
+    }
+
+    #[test]
+    fn the_tensor_form_maps_points_as_apply() {
+        let h = Homography(Matrix3::new(0.9, -0.2, 12.0, 0.15, 1.1, -5.0, 0.0008, -0.0005, 1.0));
+        let pts = [[10.0f32, 20.0], [63.5, 2.25]];
+        let t = Tensor::new(&pts, &candle_core::Device::Cpu).unwrap();
+        let got = h.apply_tensor(&t).unwrap().to_vec2::<f32>().unwrap();
+        for (p, g) in pts.iter().zip(&got) {
+            let want = h.apply([p[0] as f64, p[1] as f64]).unwrap();
+            assert!((g[0] as f64 - want[0]).abs() < 1e-4 && (g[1] as f64 - want[1]).abs() < 1e-4, "{g:?} vs {want:?}");
         }
     }
 

@@ -31,13 +31,13 @@ fn focal(p: &Tensor, nll: &Tensor) -> Result<Tensor> {
 }
 
 /// `log sum exp` over `dim` (kept), shifted by the detached maximum for stability.
-fn log_sum_exp(x: &Tensor, dim: usize) -> Result<Tensor> {
+pub(crate) fn log_sum_exp(x: &Tensor, dim: usize) -> Result<Tensor> {
     let max = x.max_keepdim(dim)?.detach();
     x.broadcast_sub(&max)?.exp()?.sum_keepdim(dim)?.log()? + max
 }
 
 /// Rows of `x` divided by their L2 norm.
-fn l2_normalize_rows(x: &Tensor) -> Result<Tensor> {
+pub(crate) fn l2_normalize_rows(x: &Tensor) -> Result<Tensor> {
     let norm = (x.sqr()?.sum_keepdim(D::Minus1)? + 1e-12)?.sqrt()?;
     x.broadcast_div(&norm)
 }

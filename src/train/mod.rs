@@ -8,6 +8,11 @@
 //! - [`data`]: training pairs and batches from image folders;
 //! - [`losses`]: stage 1 (descriptor branch): dual-softmax focal loss and
 //!   the matchability loss;
+//! - stage 2 (keypoint branch): [`soft_detection`] (DKD with its graph),
+//!   [`score_sampling`], [`training_keypoints`] (DKD plus random points),
+//!   [`reliability`] (the frozen descriptors' matching certainty) and
+//!   [`keypoint_losses`] (reprojection, reliability, dispersity peak);
+//! - [`stage`]: which branch a run trains;
 //! - [`adamw`]: AdamW whose moments can be saved (resume);
 //! - [`trainer`]: the training loop, checkpoints, loss log.
 pub mod adamw;
@@ -15,9 +20,15 @@ pub mod correspondences;
 pub mod data;
 pub mod error;
 pub mod homography;
+pub mod keypoint_losses;
 pub mod losses;
 pub mod photometric;
+pub mod reliability;
+pub mod score_sampling;
+pub mod soft_detection;
+pub mod stage;
 pub mod trainer;
+pub mod training_keypoints;
 pub mod warp;
 
 pub use error::TrainError;
