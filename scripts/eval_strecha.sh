@@ -30,7 +30,7 @@ while [ $# -gt 0 ]; do
   case $1 in
     --weights) [ $# -ge 2 ] || usage; model_args+=(--weights "$2"); weights=$2; shift 2 ;;
     --max-image-size) [ $# -ge 2 ] || usage; model_args+=(--max-image-size "$2"); max_size=$2; shift 2 ;;
-    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) usage ;;
     *) [ -z "$work" ] || usage; work=$1; shift ;;
   esac
