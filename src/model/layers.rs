@@ -132,7 +132,7 @@ impl LayerNorm {
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if use_cpu_kernels(x.device()) {
+        if use_cpu_kernels(&[x, &self.weight, &self.bias]) {
             candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, self.eps)
         } else {
             // The fused op has no backward pass in candle 0.11 (it silently
@@ -146,7 +146,7 @@ impl Module for LayerNorm {
 /// has no backward pass for that op, so off the CPU kernels (training) it is
 /// two matrix products with the interpolation weights, which are differentiable.
 pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
-    if use_cpu_kernels(x.device()) {
+    if use_cpu_kernels(&[x]) {
         return x.upsample_bilinear2d(h, w, align_corners);
     }
     let (_, _, h_in, w_in) = x.dims4()?;
@@ -203,7 +203,7 @@ impl Linear {
         let rows = x.elem_count() / c_in;
         let mut out_dims = dims;
         *out_dims.last_mut().expect("non-empty") = c_out;
-        if !use_cpu_kernels(x.device()) {
+        if !use_cpu_kernels(&[x, &self.weight, &self.bias]) {
             let y = x.reshape((rows, c_in))?.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?;
             let y = match epilogue {
                 Epilogue::None => y,

@@ -13,7 +13,7 @@ use crate::simd::multiversion;
 /// `x`: `[1, H, W, C]`; `weight`: `[O, C, k, k]`, `bias`: `[O]`; stride `k`,
 /// no padding. Returns `[1, H/k, W/k, O]`.
 pub fn patch_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
-    if use_cpu_kernels(x.device()) {
+    if use_cpu_kernels(&[x, weight, bias]) {
         patch_conv_nhwc_cpu(x, weight, bias, k)
     } else {
         patch_conv_nhwc_ops(x, weight, bias, k)
@@ -61,7 +61,7 @@ fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec
 /// Depthwise `K x K` convolution, stride 1, zero padding `pad`, on `[1, H,
 /// W, C]`; `weight` `[C, 1, K, K]`, `bias` `[C]`.
 pub fn depthwise_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
-    if use_cpu_kernels(x.device()) {
+    if use_cpu_kernels(&[x, weight, bias]) {
         depthwise_conv_nhwc_cpu(x, weight, bias, pad)
     } else {
         depthwise_conv_nhwc_ops(x, weight, bias, pad)

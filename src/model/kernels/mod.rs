@@ -18,9 +18,18 @@ pub fn use_candle_ops_on_cpu(on: bool) {
     CANDLE_OPS_ONLY.store(on, Ordering::SeqCst);
 }
 
-/// Whether `device` gets the dedicated CPU kernels.
-pub(crate) fn use_cpu_kernels(device: &Device) -> bool {
+/// Whether kernels with a backward pass of their own (deformable sampling)
+/// run on `device`.
+pub(crate) fn cpu_kernels_on(device: &Device) -> bool {
     device.is_cpu() && !CANDLE_OPS_ONLY.load(Ordering::SeqCst)
+}
+
+/// Whether an operation on `inputs` (activations and weights) gets its
+/// forward-only CPU kernel: on CPU, and only when no input needs a gradient,
+/// since those kernels are opaque to candle's autograd (training then takes
+/// the differentiable candle ops).
+pub(crate) fn use_cpu_kernels(inputs: &[&Tensor]) -> bool {
+    inputs.first().is_some_and(|t| cpu_kernels_on(t.device())) && !inputs.iter().any(|t| t.track_op())
 }
 
 /// The contiguous f32 values of a CPU tensor, copied out.

@@ -11,7 +11,7 @@
 //! `loc * (W_l, H_l) - 0.5` with zero outside the map.
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::{use_cpu_kernels, with_cpu_slice};
+use super::{cpu_kernels_on, with_cpu_slice};
 
 mod backward;
 mod forward;
@@ -56,7 +56,7 @@ impl DeformableLayout {
 /// levels * points * 2]`, `logits`: `[tokens, heads * levels * points]`
 /// (before the softmax). Returns `[tokens, d]`.
 pub fn deformable_sampling(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-    if use_cpu_kernels(value.device()) {
+    if cpu_kernels_on(value.device()) {
         deformable_sampling_cpu(value, offsets, logits, layout)
     } else {
         deformable_sampling_ops(value, offsets, logits, layout)
