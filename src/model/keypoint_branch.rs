@@ -2,12 +2,14 @@
 //!
 //! `legacy` is the paper's separate small CNN on the image (ALIKE-style
 //! blocks at 1, 1/2, 1/8 and 1/32 resolution, fused at full resolution);
-//! `shared_descriptor` upsamples the descriptor map instead.
+//! `shared_descriptor` upsamples the descriptor map instead. Resizes go
+//! through `resize_bilinear`, which is differentiable off the CPU kernels
+//! (stage-2 training).
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::architecture::KeypointArch;
-use super::layers::{normalize_rgb, BatchNormKind, Conv2d};
+use super::layers::{normalize_rgb, resize_bilinear, BatchNormKind, Conv2d};
 
 const MEAN: [f32; 3] = [0.430, 0.411, 0.296];
 const STD: [f32; 3] = [0.213, 0.156, 0.143];
@@ -71,7 +73,7 @@ impl LegacyKeypointBranch {
             .zip(&self.reducers)
             .map(|(x, r)| {
                 let y = r.forward(x)?.relu()?;
-                if y.dim(2)? == h { Ok(y) } else { y.upsample_bilinear2d(h, w, true) }
+                if y.dim(2)? == h { Ok(y) } else { resize_bilinear(&y, h, w, true) }
             })
             .collect::<Result<Vec<_>>>()?;
         candle_nn::ops::sigmoid(&self.head.forward(&Tensor::cat(&fused, 1)?)?)
@@ -100,10 +102,10 @@ impl SharedDescriptorKeypointBranch {
         let mut x = descriptor_map.clone();
         for conv in &self.blocks {
             x = conv.forward(&x)?.relu()?;
-            x = x.upsample_bilinear2d(x.dim(2)? * 2, x.dim(3)? * 2, false)?;
+            x = resize_bilinear(&x, x.dim(2)? * 2, x.dim(3)? * 2, false)?;
         }
         let x = self.head.forward(&x)?;
-        let x = if (x.dim(2)?, x.dim(3)?) == (h, w) { x } else { x.upsample_bilinear2d(h, w, false)? };
+        let x = if (x.dim(2)?, x.dim(3)?) == (h, w) { x } else { resize_bilinear(&x, h, w, false)? };
         candle_nn::ops::sigmoid(&x)
     }
 }
