@@ -1,10 +1,13 @@
-//! `rdd-colmap train`: stage-1 training (descriptor branch) of an RDD network
-//! on random-homography pairs of the photos in `--images` (see `rdd_colmap::train`).
+//! `rdd-colmap train`: training of an RDD network on random-homography pairs
+//! of the photos in `--images` (see `rdd_colmap::train`): stage 1 (the
+//! descriptor branch), stage 2 (the keypoint branch on a frozen, trained
+//! descriptor branch) or both at once.
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
-use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
+use rdd_colmap::train::stage::Stage;
+use rdd_colmap::train::trainer::{LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -26,9 +29,19 @@ pub struct Args {
     resolution: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Continue from `--output` and its optimizer state if they exist.
+    /// Continue from `--output` and its optimizer state if they exist (in
+    /// the stage recorded in it).
     #[arg(long)]
     resume: bool,
+    /// What to train: `1` the descriptor branch, `2` the keypoint branch
+    /// (the descriptor branch frozen; needs `--init`), `both` the two losses
+    /// summed in one step. Default: 1, or the resumed run's stage.
+    #[arg(long)]
+    stage: Option<Stage>,
+    /// Starting weights of a new run (e.g. a stage-1 output for stage 2); the
+    /// optimizer starts fresh. Not used when `--resume` finds `--output`.
+    #[arg(long)]
+    init: Option<PathBuf>,
     /// Architecture in the reference's yacs YAML (the named backbone's real
     /// sizes); default: a small RDD (ConvNeXt [32, 64, 128, 256] x [1, 1, 2, 1], d_model 64).
     #[arg(long)]
@@ -67,16 +80,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         schedule: StepDecay { base: args.lr, start: args.lr_decay_start, every: args.lr_decay_every, gamma: 0.5 },
         weight_decay: args.weight_decay,
     };
-    let mut trainer = Trainer::new(options)?;
+    let mut trainer = Trainer::with_stage(options, StageOptions { stage: args.stage, init: args.init })?;
     let bar = progress_bar(args.quiet, trainer.options.steps as u64, trainer.step_count() as u64);
-    eprintln!("training on {} photos from step {}", trainer.photos(), trainer.step_count());
+    eprintln!("stage {}: training on {} photos from step {}", trainer.stage, trainer.photos(), trainer.step_count());
+    let stage = trainer.stage;
     trainer.run(|r| {
         bar.set_position(r.step as u64);
-        bar.set_message(format!("loss {:.4} (descriptor {:.4}, matchability {:.4})", r.loss, r.descriptor, r.matchability));
+        bar.set_message(loss_message(stage, r));
     })?;
     bar.finish();
     eprintln!("{}: {} steps", trainer.options.output.display(), trainer.step_count());
     Ok(ExitCode::SUCCESS)
+}
+
+/// The progress bar's message: the total and the stage's terms.
+fn loss_message(stage: Stage, r: &LossRecord) -> String {
+    let mut parts = Vec::new();
+    if stage.has_descriptor_loss() {
+        parts.push(format!("descriptor {:.4}, matchability {:.4}", r.descriptor, r.matchability));
+    }
+    if stage.has_keypoint_loss() {
+        parts.push(format!(
+            "reprojection {:.3}, reliability {:.4}, peaky {:.4}, {:.0} matches",
+            r.reprojection, r.reliability, r.peaky, r.keypoint_matches
+        ));
+    }
+    format!("loss {:.4} ({})", r.loss, parts.join("; "))
 }
 
 fn progress_bar(quiet: bool, steps: u64, done: u64) -> ProgressBar {

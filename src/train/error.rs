@@ -17,6 +17,8 @@ pub enum TrainError {
     Checkpoint { path: PathBuf, reason: String },
     #[error("loss log {}: {reason}", .path.display())]
     LossLog { path: PathBuf, reason: String },
+    #[error("stage 2 trains the keypoint branch on a trained descriptor branch: start it with `--init` (a stage-1 checkpoint) or `--resume` a stage-2 run")]
+    KeypointStageWithoutModel,
     #[error("model config: {0}")]
     Config(String),
     #[error("tensor computation: {0}")]

@@ -1,27 +1,35 @@
-//! The stage-1 training loop: batches of homography pairs, the descriptor
-//! branch on both views, `L_D = L_focal + L_matchability`, AdamW with the
+//! The training loop: batches of homography pairs, the network on both
+//! views, the loss of the [`Stage`] (stage 1: `L_D = L_focal +
+//! L_matchability` on the descriptor branch; stage 2: `L_K` on the keypoint
+//! branch, the descriptor branch frozen; both: `L_D + L_K`), AdamW with the
 //! paper's step decay, periodic checkpoints, a CSV loss log and resume.
 //!
 //! Files of a run with `--output M.safetensors`:
 //! - `M.safetensors`: the model (state_dict names, the config embedded under
-//!   [`CONFIG_METADATA_KEY`], the step under [`STEP_METADATA_KEY`]); `--weights` loads it;
+//!   [`CONFIG_METADATA_KEY`], the step under [`STEP_METADATA_KEY`], the stage
+//!   under [`STAGE_METADATA_KEY`]); `--weights` loads it;
 //! - `M.train-state.safetensors`: AdamW's moments and step;
 //! - `M.loss.csv`: one row per step.
 //!
-//! Resume restores the weights, the moments and the step; the data of step
-//! `k` is a pure function of the seed and `k` ([`PairGenerator::batch`]), so
-//! a resumed run sees the batches an uninterrupted one would have seen.
+//! Resume restores the weights, the moments, the step and the stage; the
+//! data of step `k` (pairs and stage 2's random points) is a pure function of
+//! the seed and `k` ([`PairGenerator::batch`]), so a resumed run sees the
+//! batches an uninterrupted one would have seen.
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 use super::adamw::{AdamW, ParamsAdamW};
 use super::data::{collect_images, PairGenerator};
 use super::error::TrainError;
+use super::keypoint_losses::{keypoint_loss, KeypointLoss};
 use super::losses::{stage1_loss, Stage1Loss};
+use super::stage::Stage;
 use crate::model::architecture::{Architecture, BackboneArch};
 use crate::model::checkpoint::{save_safetensors, Checkpoint, CONFIG_METADATA_KEY};
 use crate::model::config::{self, RddConfig};
@@ -30,8 +38,12 @@ use crate::model::Rdd;
 
 /// Metadata key of the training step in checkpoints and optimizer states.
 pub const STEP_METADATA_KEY: &str = "rdd_train_step";
+/// Metadata key of the training stage (`1`, `2`, `both`) in checkpoints.
+pub const STAGE_METADATA_KEY: &str = "rdd_train_stage";
 /// Correspondences per pair in the dual-softmax (`N x N`).
 pub const MAX_MATCHES: usize = 1024;
+/// Stage 2's random points draw from the seed plus this (the pairs draw from the seed itself).
+const RANDOM_POINTS_SEED_OFFSET: u64 = 0x6b65_7970_6f69_6e74;
 
 /// The paper's schedule: the base rate, halved every `every` steps once `start` is reached.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,6 +91,16 @@ pub struct TrainOptions {
     pub weight_decay: f64,
 }
 
+/// Which stage a run trains and where a fresh run starts from.
+#[derive(Debug, Clone, Default)]
+pub struct StageOptions {
+    /// `None`: stage 1 for a fresh run, the checkpoint's stage for a resumed one.
+    pub stage: Option<Stage>,
+    /// Starting weights of a fresh run (a checkpoint `Rdd::load` reads, e.g. a
+    /// stage-1 output); the optimizer starts fresh. Ignored when resuming.
+    pub init: Option<PathBuf>,
+}
+
 /// The default architecture: the parity fixtures' `v2_mini` sizes (ConvNeXt
 /// dims [32, 64, 128, 256], depths [1, 1, 2, 1], d_model 64, 5 levels, 2
 /// encoder layers of 8 heads and 4 points, ffn 128, legacy detector
@@ -101,19 +123,19 @@ fn is_buffer(name: &str) -> bool {
     name.ends_with("running_mean") || name.ends_with("running_var") || name.ends_with("num_batches_tracked")
 }
 
-/// The network's tensors: trainable ones as `Var`s (stage 1: the descriptor
-/// branch), the rest (buffers, the keypoint branch) fixed.
+/// The network's tensors: trainable ones as `Var`s (the stage's branches),
+/// the rest (buffers, the frozen branch) fixed: candle builds no graph through them.
 pub struct Parameters {
     pub trainable: BTreeMap<String, Var>,
     pub fixed: BTreeMap<String, Tensor>,
 }
 
 impl Parameters {
-    fn from_tensors(tensors: BTreeMap<String, Tensor>) -> Result<Self, TrainError> {
+    fn from_tensors(tensors: BTreeMap<String, Tensor>, stage: Stage) -> Result<Self, TrainError> {
         let mut trainable = BTreeMap::new();
         let mut fixed = BTreeMap::new();
         for (name, t) in tensors {
-            if name.starts_with("descriptor.") && !is_buffer(&name) {
+            if stage.trains(&name) && !is_buffer(&name) {
                 trainable.insert(name, Var::from_tensor(&t)?);
             } else {
                 fixed.insert(name, t);
@@ -137,7 +159,7 @@ impl Parameters {
     }
 }
 
-/// One step's losses.
+/// One step's losses; the terms a stage does not compute are NaN.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LossRecord {
     /// 1-based: the number of updates done after this step.
@@ -145,8 +167,34 @@ pub struct LossRecord {
     pub loss: f64,
     pub descriptor: f64,
     pub matchability: f64,
+    /// `L_K` and its three terms (unweighted).
+    pub keypoint: f64,
+    pub reprojection: f64,
+    pub reliability: f64,
+    pub peaky: f64,
+    /// Reprojection matches per pair.
+    pub keypoint_matches: f64,
     pub learning_rate: f64,
     pub seconds: f64,
+}
+
+/// The losses of one batch, with their graphs: the stage's terms only.
+#[derive(Debug, Clone)]
+pub struct StepLoss {
+    pub descriptor: Option<Stage1Loss>,
+    pub keypoint: Option<KeypointLoss>,
+}
+
+impl StepLoss {
+    /// The loss minimised: `L_D`, `L_K` or their sum.
+    pub fn total(&self) -> candle_core::Result<Tensor> {
+        match (&self.descriptor, &self.keypoint) {
+            (Some(d), Some(k)) => d.total()? + k.total()?,
+            (Some(d), None) => d.total(),
+            (None, Some(k)) => k.total(),
+            (None, None) => candle_core::bail!("a step without losses"),
+        }
+    }
 }
 
 /// `M.safetensors` -> `M.<suffix>`.
@@ -158,6 +206,7 @@ pub fn sibling(output: &Path, suffix: &str) -> PathBuf {
 /// A training run in progress.
 pub struct Trainer {
     pub options: TrainOptions,
+    pub stage: Stage,
     pub arch: Architecture,
     pub config: RddConfig,
     pub params: Parameters,
@@ -167,9 +216,15 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// Decode the images; start from seeded random weights, or resume from
-    /// `options.output` (and its optimizer state) when `options.resume` and it exists.
+    /// A stage-1 run ([`Trainer::with_stage`] with the default [`StageOptions`]).
     pub fn new(options: TrainOptions) -> Result<Self, TrainError> {
+        Self::with_stage(options, StageOptions::default())
+    }
+
+    /// Decode the images; resume from `options.output` (and its optimizer
+    /// state) when `options.resume` and it exists, else start from
+    /// `stages.init` or seeded random weights (stage 2 needs a model to start from).
+    pub fn with_stage(options: TrainOptions, stages: StageOptions) -> Result<Self, TrainError> {
         // Training needs the differentiable candle-op path everywhere.
         crate::model::kernels::use_candle_ops_on_cpu(true);
         let device = Device::Cpu;
@@ -177,26 +232,25 @@ impl Trainer {
         let generator = PairGenerator::from_files(&files, options.resolution)?;
         let adamw = ParamsAdamW { lr: options.schedule.base, weight_decay: options.weight_decay, ..Default::default() };
         let mut optimizer = AdamW::new(adamw);
-        let (arch, config, params) = if options.resume && options.output.exists() {
-            let (arch, config, params, step) = load_checkpoint(&options.output)?;
+        let (stage, arch, config, tensors) = if options.resume && options.output.exists() {
+            let stage = resumed_stage(&options.output, stages.stage)?;
+            let (arch, config, tensors) = load_model(&options.output)?;
+            let step = read_step(&options.output)?;
             restore_optimizer(&mut optimizer, &sibling(&options.output, "train-state.safetensors"), step)?;
             truncate_loss_log(&sibling(&options.output, "loss.csv"), step)?;
-            (arch, config, params)
+            (stage, arch, config, tensors)
         } else {
-            let (arch, config) = match &options.model_config {
-                Some(path) => {
-                    let resolved = config::resolve(Some(path), None).map_err(|e| TrainError::Config(e.to_string()))?;
-                    let arch = Architecture::from_config(&resolved.config).map_err(|e| TrainError::Config(e.to_string()))?;
-                    (arch, resolved.config)
-                }
-                None => small_model()?,
+            let stage = stages.stage.unwrap_or_default();
+            let (arch, config, tensors) = match &stages.init {
+                Some(init) => load_model(init)?,
+                None if stage == Stage::Keypoint => return Err(TrainError::KeypointStageWithoutModel),
+                None => random_model(&options, &device)?,
             };
-            let random = RandomWeights::new(options.seed);
-            Rdd::new(&random.var_builder(&device), arch.clone())?;
             let _ = std::fs::remove_file(sibling(&options.output, "loss.csv"));
-            (arch, config, Parameters::from_tensors(random.tensors())?)
+            (stage, arch, config, tensors)
         };
-        Ok(Self { options, arch, config, params, optimizer, generator, device })
+        let params = Parameters::from_tensors(tensors, stage)?;
+        Ok(Self { options, stage, arch, config, params, optimizer, generator, device })
     }
 
     /// Updates done so far.
@@ -208,19 +262,32 @@ impl Trainer {
         self.generator.photos()
     }
 
-    /// Stage-1 loss of the batch of step `index` on the current weights (with its graph).
-    pub fn batch_loss(&self, index: usize) -> Result<Stage1Loss, TrainError> {
+    /// The stage's losses of the batch of step `index` on the current weights (with their graphs).
+    pub fn batch_loss(&self, index: usize) -> Result<StepLoss, TrainError> {
         let pairs = self.generator.batch(self.options.seed, index as u64, self.options.batch)?;
         let network = self.params.network(&self.arch, &self.device)?;
-        let losses = pairs
-            .iter()
-            .map(|pair| {
-                let a = network.forward_descriptor(&pair.image_a.to_tensor(&self.device)?)?;
-                let b = network.forward_descriptor(&pair.image_b.to_tensor(&self.device)?)?;
-                Ok(stage1_loss(&a, &b, pair, MAX_MATCHES)?)
-            })
-            .collect::<Result<Vec<_>, TrainError>>()?;
-        Ok(Stage1Loss::mean(&losses)?)
+        let mut rng = ChaCha8Rng::seed_from_u64(self.options.seed.wrapping_add(RANDOM_POINTS_SEED_OFFSET));
+        rng.set_stream(index as u64);
+        let (mut descriptor, mut keypoint) = (Vec::new(), Vec::new());
+        for pair in &pairs {
+            let image_a = pair.image_a.to_tensor(&self.device)?;
+            let image_b = pair.image_b.to_tensor(&self.device)?;
+            if self.stage.has_keypoint_loss() {
+                // The descriptor outputs enter L_K detached (keypoint_loss),
+                // so that the descriptor branch only ever sees L_D.
+                let (a, b) = (network.forward(&image_a)?, network.forward(&image_b)?);
+                if self.stage.has_descriptor_loss() {
+                    descriptor.push(stage1_loss(&a.descriptor, &b.descriptor, pair, MAX_MATCHES)?);
+                }
+                keypoint.push(keypoint_loss(&a, &b, pair, &mut rng)?);
+            } else {
+                let (a, b) = (network.forward_descriptor(&image_a)?, network.forward_descriptor(&image_b)?);
+                descriptor.push(stage1_loss(&a, &b, pair, MAX_MATCHES)?);
+            }
+        }
+        let descriptor = if descriptor.is_empty() { None } else { Some(Stage1Loss::mean(&descriptor)?) };
+        let keypoint = if keypoint.is_empty() { None } else { Some(KeypointLoss::mean(&keypoint)?) };
+        Ok(StepLoss { descriptor, keypoint })
     }
 
     /// One update on the next batch; its losses are appended to the log.
@@ -238,11 +305,18 @@ impl Trainer {
         let total = loss.total()?;
         let grads = total.backward()?;
         self.optimizer.step(&self.params.trainable, &grads)?;
+        let of = |t: Option<&Tensor>| t.map_or(Ok(f64::NAN), scalar);
+        let (d, k) = (loss.descriptor.as_ref(), loss.keypoint.as_ref());
         let record = LossRecord {
             step: self.optimizer.steps(),
             loss: scalar(&total)?,
-            descriptor: scalar(&loss.descriptor)?,
-            matchability: scalar(&loss.matchability)?,
+            descriptor: of(d.map(|d| &d.descriptor))?,
+            matchability: of(d.map(|d| &d.matchability))?,
+            keypoint: of(k.map(|k| k.total()).transpose()?.as_ref())?,
+            reprojection: of(k.map(|k| &k.reprojection))?,
+            reliability: of(k.map(|k| &k.reliability))?,
+            peaky: of(k.map(|k| &k.peaky))?,
+            keypoint_matches: k.map_or(f64::NAN, |k| k.matches),
             learning_rate,
             seconds: start.elapsed().as_secs_f64(),
         };
@@ -274,7 +348,11 @@ impl Trainer {
         write_atomically(&state_path, |tmp| save_safetensors(&self.optimizer.state_tensors(), Some(state_meta), tmp))
             .map_err(|e| failed(&state_path, e))?;
         let config = serde_json::to_string(&self.config).map_err(|e| failed(out, e.to_string()))?;
-        let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), config), (STEP_METADATA_KEY.to_string(), step)]);
+        let meta = HashMap::from([
+            (CONFIG_METADATA_KEY.to_string(), config),
+            (STEP_METADATA_KEY.to_string(), step),
+            (STAGE_METADATA_KEY.to_string(), self.stage.to_string()),
+        ]);
         write_atomically(out, |tmp| save_safetensors(&self.params.tensors(), Some(meta), tmp)).map_err(|e| failed(out, e))
     }
 }
@@ -290,22 +368,57 @@ fn write_atomically<E: std::fmt::Display>(path: &Path, write: impl FnOnce(&Path)
     std::fs::rename(&tmp, path).map_err(|e| e.to_string())
 }
 
-/// The step recorded in a safetensors file's metadata.
-fn read_step(path: &Path) -> Result<usize, TrainError> {
+/// The value under `key` in a safetensors file's metadata.
+fn read_metadata(path: &Path, key: &str) -> Result<Option<String>, TrainError> {
     let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
     let bytes = std::fs::read(path).map_err(|e| failed(e.to_string()))?;
     let (_, metadata) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| failed(e.to_string()))?;
-    let value = metadata.metadata().as_ref().and_then(|m| m.get(STEP_METADATA_KEY)).ok_or_else(|| failed(format!("no `{STEP_METADATA_KEY}` metadata: not written by `rdd-colmap train`")))?;
+    Ok(metadata.metadata().as_ref().and_then(|m| m.get(key)).cloned())
+}
+
+/// The step recorded in a safetensors file's metadata.
+fn read_step(path: &Path) -> Result<usize, TrainError> {
+    let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
+    let value = read_metadata(path, STEP_METADATA_KEY)?.ok_or_else(|| failed(format!("no `{STEP_METADATA_KEY}` metadata: not written by `rdd-colmap train`")))?;
     value.parse().map_err(|_| failed(format!("`{STEP_METADATA_KEY}` is `{value}`, not a step count")))
 }
 
-fn load_checkpoint(path: &Path) -> Result<(Architecture, RddConfig, Parameters, usize), TrainError> {
+/// The stage a resumed run continues: the checkpoint's (stage 1 when it
+/// records none, as before stages existed), which `requested` must not contradict.
+fn resumed_stage(path: &Path, requested: Option<Stage>) -> Result<Stage, TrainError> {
     let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
-    let step = read_step(path)?;
+    let stored = match read_metadata(path, STAGE_METADATA_KEY)? {
+        Some(value) => value.parse::<Stage>().map_err(|e| failed(format!("`{STAGE_METADATA_KEY}`: {e}")))?,
+        None => Stage::Descriptor,
+    };
+    match requested {
+        Some(r) if r != stored => Err(failed(format!("a stage-{stored} run; `--stage {r}` cannot resume it (start a new output with `--init`)"))),
+        _ => Ok(stored),
+    }
+}
+
+/// Architecture, config and tensors of a checkpoint.
+fn load_model(path: &Path) -> Result<(Architecture, RddConfig, BTreeMap<String, Tensor>), TrainError> {
+    let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
     let checkpoint = Checkpoint::load(path).map_err(|e| failed(e.to_string()))?;
     let resolved = config::resolve(None, checkpoint.embedded_config.as_ref()).map_err(|e| failed(e.to_string()))?;
     let arch = Architecture::infer(&checkpoint.tensors, &resolved).map_err(|e| failed(e.to_string()))?;
-    Ok((arch, resolved.config, Parameters::from_tensors(checkpoint.tensors)?, step))
+    Ok((arch, resolved.config, checkpoint.tensors))
+}
+
+/// Seeded random weights of `options.model_config`'s architecture (default: [`small_model`]).
+fn random_model(options: &TrainOptions, device: &Device) -> Result<(Architecture, RddConfig, BTreeMap<String, Tensor>), TrainError> {
+    let (arch, config) = match &options.model_config {
+        Some(path) => {
+            let resolved = config::resolve(Some(path), None).map_err(|e| TrainError::Config(e.to_string()))?;
+            let arch = Architecture::from_config(&resolved.config).map_err(|e| TrainError::Config(e.to_string()))?;
+            (arch, resolved.config)
+        }
+        None => small_model()?,
+    };
+    let random = RandomWeights::new(options.seed);
+    Rdd::new(&random.var_builder(device), arch.clone())?;
+    Ok((arch, config, random.tensors()))
 }
 
 /// The moments saved with the checkpoint of step `step`; they must be of that step.
@@ -319,7 +432,7 @@ fn restore_optimizer(optimizer: &mut AdamW, path: &Path, step: usize) -> Result<
     Ok(optimizer.restore(step, &tensors.into_iter().collect())?)
 }
 
-const LOSS_LOG_HEADER: &str = "step,loss,descriptor_loss,matchability_loss,learning_rate,seconds";
+const LOSS_LOG_HEADER: &str = "step,loss,descriptor_loss,matchability_loss,keypoint_loss,reprojection_loss,reliability_loss,peaky_loss,keypoint_matches,learning_rate,seconds";
 
 fn append_loss_log(path: &Path, r: &LossRecord) -> Result<(), TrainError> {
     let failed = |e: std::io::Error| TrainError::LossLog { path: path.to_owned(), reason: e.to_string() };
@@ -328,17 +441,27 @@ fn append_loss_log(path: &Path, r: &LossRecord) -> Result<(), TrainError> {
     if new {
         writeln!(file, "{LOSS_LOG_HEADER}").map_err(failed)?;
     }
-    writeln!(file, "{},{:.6},{:.6},{:.6},{:e},{:.3}", r.step, r.loss, r.descriptor, r.matchability, r.learning_rate, r.seconds)
-        .map_err(failed)
+    let terms = [r.loss, r.descriptor, r.matchability, r.keypoint, r.reprojection, r.reliability, r.peaky];
+    let terms: Vec<String> = terms.iter().map(|v| format!("{v:.6}")).collect();
+    writeln!(file, "{},{},{:.1},{:e},{:.3}", r.step, terms.join(","), r.keypoint_matches, r.learning_rate, r.seconds).map_err(failed)
 }
 
-/// Drop the rows of steps after `step` (logged after the last checkpoint of an interrupted run).
+/// Drop the rows of steps after `step` (logged after the last checkpoint of
+/// an interrupted run), and bring a log of an older layout to the current
+/// header (columns matched by name, missing ones NaN), so that rows appended
+/// on resume line up.
 fn truncate_loss_log(path: &Path, step: usize) -> Result<(), TrainError> {
     let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
-    let kept: Vec<&str> = text
-        .lines()
-        .filter(|line| line.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_none_or(|s| s <= step))
-        .collect();
+    let mut lines = text.lines();
+    let old: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let columns: Vec<Option<usize>> = LOSS_LOG_HEADER.split(',').map(|name| old.iter().position(|o| *o == name)).collect();
+    let mut kept = vec![LOSS_LOG_HEADER.to_string()];
+    for line in lines {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.first().and_then(|s| s.parse::<usize>().ok()).is_some_and(|s| s <= step) {
+            kept.push(columns.iter().map(|c| c.and_then(|c| fields.get(c).copied()).unwrap_or("NaN")).collect::<Vec<_>>().join(","));
+        }
+    }
     std::fs::write(path, kept.join("\n") + "\n").map_err(|e| TrainError::LossLog { path: path.to_owned(), reason: e.to_string() })
 }
 
@@ -373,12 +496,37 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.loss.csv");
         for step in 1..=5 {
-            let r = LossRecord { step, loss: 1.0, descriptor: 0.5, matchability: 0.5, learning_rate: 1e-4, seconds: 0.1 };
+            let r = LossRecord {
+                step,
+                loss: 1.0,
+                descriptor: 0.5,
+                matchability: 0.5,
+                keypoint: f64::NAN,
+                reprojection: f64::NAN,
+                reliability: f64::NAN,
+                peaky: f64::NAN,
+                keypoint_matches: f64::NAN,
+                learning_rate: 1e-4,
+                seconds: 0.1,
+            };
             append_loss_log(&path, &r).unwrap();
         }
         truncate_loss_log(&path, 3).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         assert_eq!(text.lines().count(), 4);
         assert!(text.starts_with(LOSS_LOG_HEADER) && text.lines().last().unwrap().starts_with("3,"));
+        let columns = LOSS_LOG_HEADER.split(',').count();
+        assert!(text.lines().all(|l| l.split(',').count() == columns));
+    }
+
+    #[test]
+    fn a_log_of_the_stage1_layout_is_brought_to_the_current_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.loss.csv");
+        let old = "step,loss,descriptor_loss,matchability_loss,learning_rate,seconds\n1,2.5,2.0,0.5,1e-4,0.7\n2,2.4,1.9,0.5,1e-4,0.7\n";
+        std::fs::write(&path, old).unwrap();
+        truncate_loss_log(&path, 1).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text, format!("{LOSS_LOG_HEADER}\n1,2.5,2.0,0.5,NaN,NaN,NaN,NaN,NaN,1e-4,0.7\n"));
     }
 }
