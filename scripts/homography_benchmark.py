@@ -270,13 +270,16 @@ class PairResult:
 
 
 def reference_images(strecha, set_name, per_set):
+    """(index in the set, path) of the reference images; the index seeds the
+    image's homographies, so that a subset (--quick) repeats the full run's pairs."""
     images = sorted(p for p in (Path(strecha) / set_name / "images").iterdir()
                     if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     if not images:
         raise RuntimeError(f"{strecha}/{set_name}/images: no images")
+    indices = range(len(images))
     if per_set and per_set < len(images):
-        images = [images[round(k * (len(images) - 1) / max(per_set - 1, 1))] for k in range(per_set)]
-    return images
+        indices = sorted({round(k * (len(images) - 1) / max(per_set - 1, 1)) for k in range(per_set)})
+    return [(i, images[i]) for i in indices]
 
 
 def benchmark_reference(args, work, set_index, set_name, image_index, path, timers):
@@ -364,7 +367,7 @@ def main():
     results, size = [], None
     try:
         for set_index, set_name in enumerate(SETS):
-            for image_index, path in enumerate(reference_images(args.strecha, set_name, args.images_per_set)):
+            for image_index, path in reference_images(args.strecha, set_name, args.images_per_set):
                 pair_results, size = benchmark_reference(args, work, set_index, set_name, image_index, path, timers)
                 results += pair_results
                 done = [r for r in pair_results if r.method == "RDD"]
