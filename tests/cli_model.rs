@@ -106,7 +106,19 @@ fn an_undecodable_image_is_one_clear_error() {
 }
 
 #[test]
-fn without_weights_the_message_says_what_to_pass() {
+fn without_weights_the_built_in_model_is_used() {
     let out = run(bin().arg("model-info"));
-    assert_one_error_line(&out, "--weights");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("built-in rdd-small") && stdout.contains("embedded in the checkpoint"), "{stdout}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let features = dir.path().join("f.safetensors");
+    let out = run(bin().args(["--threads", "2", "features"]).arg(parity("image_a.png")).args(["--max-keypoints", "500", "-o"]).arg(&features));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let t = candle_core::safetensors::load(&features, &Device::Cpu).unwrap();
+    assert!(t["keypoints"].dim(0).unwrap() > 100, "the built-in model detects keypoints");
+    // A yaml describes a checkpoint the user brings, never the built-in one.
+    let out = run(bin().arg("model-info").arg("--model-config").arg(parity("v2_mini_shared.yaml")));
+    assert_one_error_line(&out, "--model-config");
 }

@@ -2,6 +2,7 @@
 use std::process::ExitCode;
 
 use rdd_colmap::model::architecture::{Architecture, BackboneArch, KeypointArch};
+use rdd_colmap::model::load::BUILTIN_MODEL_NAME;
 
 use super::weights::WeightsArgs;
 
@@ -13,6 +14,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (model, report) = args.weights.load()?;
+    match &args.weights.weights {
+        Some(path) => println!("weights:         {}", path.display()),
+        None => println!("weights:         {BUILTIN_MODEL_NAME}"),
+    }
     print!("{}", describe(&model.arch));
     println!("parameters:      {} ({} tensors)", report.parameters, report.tensors);
     println!("config source:   {}", report.config_source);

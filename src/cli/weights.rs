@@ -8,7 +8,8 @@ use rdd_colmap::model::Rdd;
 
 #[derive(clap::Args, Clone)]
 pub struct WeightsArgs {
-    /// RDD checkpoint: PyTorch .pth (state_dict, {'model': ...} or Lightning) or .safetensors.
+    /// RDD checkpoint: PyTorch .pth (state_dict, {'model': ...} or Lightning) or .safetensors
+    /// (default: the built-in model, see models/MODEL_CARD.md).
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Model config in the reference's yacs YAML format (overrides the checkpoint's own).
@@ -19,7 +20,10 @@ pub struct WeightsArgs {
 impl WeightsArgs {
     pub fn load(&self) -> anyhow::Result<(Rdd, LoadReport)> {
         let Some(weights) = &self.weights else {
-            bail!("no built-in model yet: pass --weights FILE (an official RDD checkpoint such as RDD-v2.pth, or one from `rdd-colmap init-weights`)");
+            if self.model_config.is_some() {
+                bail!("--model-config describes the checkpoint given with --weights; the built-in model has its own");
+            }
+            return Rdd::load_builtin(&Device::Cpu).context("loading the built-in model");
         };
         Rdd::load(weights, self.model_config.as_deref(), &Device::Cpu)
             .with_context(|| format!("loading the model from {}", weights.display()))

@@ -767,41 +767,49 @@ fn load_safetensors(path: &Path) -> Result<Checkpoint, CheckpointError> {
         path: path.to_owned(),
         source,
     })?;
-    let invalid = |e: safetensors::SafeTensorError| CheckpointError::Safetensors {
-        path: path.to_owned(),
-        reason: e.to_string(),
-    };
-    let (_, metadata) = SafeTensors::read_metadata(&bytes).map_err(invalid)?;
-    let file = SafeTensors::deserialize(&bytes).map_err(invalid)?;
-    let mut tensors = BTreeMap::new();
-    for (name, view) in file.iter() {
-        let element = Element::from_safetensors(view.dtype()).ok_or_else(|| CheckpointError::UnsupportedDtype {
+    Checkpoint::from_safetensors_bytes(&bytes, path)
+}
+
+impl Checkpoint {
+    /// Reads safetensors bytes held in memory (the built-in model); `path`
+    /// names them in messages.
+    pub fn from_safetensors_bytes(bytes: &[u8], path: &Path) -> Result<Checkpoint, CheckpointError> {
+        let invalid = |e: safetensors::SafeTensorError| CheckpointError::Safetensors {
             path: path.to_owned(),
-            name: name.to_owned(),
-            dtype: format!("{:?}", view.dtype()),
-        })?;
-        let bad = |reason: String| CheckpointError::BadTensor {
-            path: path.to_owned(),
-            name: name.to_owned(),
-            reason,
+            reason: e.to_string(),
         };
-        let layout = StridedLayout::contiguous(view.shape().to_vec()).map_err(bad)?;
-        let tensor = materialise(view.data(), element, &layout).map_err(|e| bad(e.to_string()))?;
-        tensors.insert(name.to_owned(), tensor);
-    }
-    let embedded_config = match metadata.metadata().as_ref().and_then(|m| m.get(CONFIG_METADATA_KEY)) {
-        Some(json) => Some(serde_json::from_str(json).map_err(|e| CheckpointError::Config {
+        let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(invalid)?;
+        let file = SafeTensors::deserialize(bytes).map_err(invalid)?;
+        let mut tensors = BTreeMap::new();
+        for (name, view) in file.iter() {
+            let element = Element::from_safetensors(view.dtype()).ok_or_else(|| CheckpointError::UnsupportedDtype {
+                path: path.to_owned(),
+                name: name.to_owned(),
+                dtype: format!("{:?}", view.dtype()),
+            })?;
+            let bad = |reason: String| CheckpointError::BadTensor {
+                path: path.to_owned(),
+                name: name.to_owned(),
+                reason,
+            };
+            let layout = StridedLayout::contiguous(view.shape().to_vec()).map_err(bad)?;
+            let tensor = materialise(view.data(), element, &layout).map_err(|e| bad(e.to_string()))?;
+            tensors.insert(name.to_owned(), tensor);
+        }
+        let embedded_config = match metadata.metadata().as_ref().and_then(|m| m.get(CONFIG_METADATA_KEY)) {
+            Some(json) => Some(serde_json::from_str(json).map_err(|e| CheckpointError::Config {
+                path: path.to_owned(),
+                reason: format!("metadata `{CONFIG_METADATA_KEY}` is not JSON: {e}"),
+            })?),
+            None => None,
+        };
+        Ok(Checkpoint {
             path: path.to_owned(),
-            reason: format!("metadata `{CONFIG_METADATA_KEY}` is not JSON: {e}"),
-        })?),
-        None => None,
-    };
-    Ok(Checkpoint {
-        path: path.to_owned(),
-        form: CheckpointForm::Safetensors,
-        tensors,
-        embedded_config,
-    })
+            form: CheckpointForm::Safetensors,
+            tensors,
+            embedded_config,
+        })
+    }
 }
 
 /// A tensor's bytes as safetensors stores them.

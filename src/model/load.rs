@@ -1,4 +1,5 @@
-//! Loading a checkpoint as the reference's `build(config, weights)` does.
+//! Loading a checkpoint as the reference's `build(config, weights)` does,
+//! or the built-in default model.
 use std::path::Path;
 
 use candle_core::Device;
@@ -10,12 +11,28 @@ use super::rdd::{LoadReport, Rdd};
 use super::weights::{is_bookkeeping, TrackedWeights};
 use crate::error::{Error, Result};
 
+/// The default model, trained with `rdd-colmap train` (see
+/// `models/MODEL_CARD.md`): the network used when no `--weights` is given.
+const BUILTIN_MODEL: &[u8] = include_bytes!("../../models/rdd-small.safetensors");
+/// How messages and `model-info` name the built-in model.
+pub const BUILTIN_MODEL_NAME: &str = "built-in rdd-small (models/rdd-small.safetensors)";
+
 impl Rdd {
     /// Load weights (any form the reference's `build()` reads) and resolve
     /// the config: `model_config` YAML > embedded > defaults.
     pub fn load(weights: &Path, model_config: Option<&Path>, device: &Device) -> Result<(Self, LoadReport)> {
-        let failed = |reason: String| Error::Weights { path: weights.to_path_buf(), reason };
-        let checkpoint = Checkpoint::load(weights)?;
+        Self::from_checkpoint(Checkpoint::load(weights)?, model_config, device)
+    }
+
+    /// The built-in default model.
+    pub fn load_builtin(device: &Device) -> Result<(Self, LoadReport)> {
+        let checkpoint = Checkpoint::from_safetensors_bytes(BUILTIN_MODEL, Path::new(BUILTIN_MODEL_NAME))?;
+        Self::from_checkpoint(checkpoint, None, device)
+    }
+
+    fn from_checkpoint(checkpoint: Checkpoint, model_config: Option<&Path>, device: &Device) -> Result<(Self, LoadReport)> {
+        let path = checkpoint.path.clone();
+        let failed = |reason: String| Error::Weights { path: path.clone(), reason };
         let resolved = config::resolve(model_config, checkpoint.embedded_config.as_ref())?;
         let arch = Architecture::infer(&checkpoint.tensors, &resolved)?;
         let tracked = TrackedWeights::new(checkpoint.tensors);

@@ -21,7 +21,7 @@ pub mod extract;
 pub mod keypoint_branch;
 pub mod kernels;
 pub mod layers;
-mod load;
+pub mod load;
 pub mod pickle;
 pub mod position_encoding;
 pub mod rdd;
