@@ -225,8 +225,6 @@ impl Trainer {
     /// state) when `options.resume` and it exists, else start from
     /// `stages.init` or seeded random weights (stage 2 needs a model to start from).
     pub fn with_stage(options: TrainOptions, stages: StageOptions) -> Result<Self, TrainError> {
-        // Training needs the differentiable candle-op path everywhere.
-        crate::model::kernels::use_candle_ops_on_cpu(true);
         let device = Device::Cpu;
         let files = collect_images(&options.images)?;
         let generator = PairGenerator::from_files(&files, options.resolution)?;
