@@ -6,6 +6,7 @@
 //! - [`matching`]: dual-softmax mutual nearest neighbour matching.
 //! - [`pairs`]: image pair selection, as hloc's `pairs_from_*`.
 pub mod colmap;
+pub mod demo;
 pub mod error;
 pub mod extract;
 pub mod gemm;

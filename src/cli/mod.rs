@@ -1,4 +1,5 @@
 //! Subcommands of `rdd-colmap`.
+mod demo;
 mod extract;
 mod features;
 mod init_weights;
@@ -35,6 +36,8 @@ enum Command {
     /// Match the RDD features of a COLMAP database and verify the pairs geometrically, as COLMAP's matchers do.
     #[command(name = "match")]
     Match(matching::Args),
+    /// The whole pipeline on rendered views of a synthetic scene: extract, match and, with COLMAP on PATH, reconstruct.
+    Demo(demo::Args),
     /// Train RDD's descriptor branch (stage 1) on random-homography pairs of a photo collection.
     Train(train::Args),
 }
@@ -50,5 +53,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::InitWeights(a) => init_weights::run(a),
         Command::Match(a) => matching::run(a),
         Command::Train(a) => train::run(a),
+        Command::Demo(a) => demo::run(a),
     }
 }

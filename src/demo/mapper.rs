@@ -91,9 +91,23 @@ pub fn run_mapper(colmap: &Path, output: &Path) -> Result<Vec<Model>> {
         .status()
         .map_err(|e| failed(format!("cannot start it: {e}")))?;
     if !status.success() {
-        return Err(failed(format!("{status}; its output is in {}", log.display())));
+        let why = mapper_verdict(&log).map(|v| format!(" ({v})")).unwrap_or_default();
+        return Err(failed(format!("{status}{why}; its output is in {}", log.display())));
     }
     models(&sparse)
+}
+
+/// The mapper's own account of a failure: the last lines of its log that
+/// report an outcome (`=> No good initial image pair found.`, `ERROR: ...`).
+fn mapper_verdict(log: &Path) -> Option<String> {
+    let text = fs::read_to_string(log).ok()?;
+    let verdicts: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| l.starts_with("=>") || l.starts_with("ERROR"))
+        .map(|l| l.trim_start_matches("=>").trim())
+        .collect();
+    (!verdicts.is_empty()).then(|| verdicts[verdicts.len().saturating_sub(2)..].join("; "))
 }
 
 /// The models in a mapper output folder, in COLMAP's order (0, 1, ...).
@@ -150,6 +164,14 @@ mod tests {
         let path = dir.path().join("images.bin");
         fs::write(&path, [1u8, 0, 0]).unwrap();
         assert!(matches!(registered_images(&path), Err(DemoError::ModelFile(_))));
+    }
+
+    #[test]
+    fn a_failed_run_is_explained_by_the_mapper_log() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("mapper.log");
+        fs::write(&log, "Loading database\n  => No good initial image pair found.\n\nElapsed time: 0.04 [minutes]\nERROR: failed to create sparse model\n").unwrap();
+        assert_eq!(mapper_verdict(&log).unwrap(), "No good initial image pair found.; ERROR: failed to create sparse model");
     }
 
     #[test]
