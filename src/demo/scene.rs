@@ -144,16 +144,19 @@ fn plane(origin: [f64; 3], right: [f64; 3], down: [f64; 3], photo: Photo) -> Pla
 mod tests {
     use super::*;
 
-    /// Every camera sees the front of every plane, and none can look at
-    /// the box's faces that the scene leaves out (its -x and -y sides).
+    /// Every camera sees the front of the walls, the floor and the box's
+    /// top, and none can look at the box's faces that the scene leaves out
+    /// (its -x and -y sides). (A camera may be behind the plane of the box's
+    /// +x or +y side; the box's other side then hides it.)
     #[test]
     fn the_ring_sees_only_the_faces_that_exist() {
         let scene = Scene::room_corner();
+        let always_in_front = [Photo::Coffee, Photo::Rocket, Photo::Gravel, Photo::Chelsea];
         for views in [2, 8, 30] {
             for camera in scene.camera_ring(views, 640, 7) {
                 let centre = camera.centre();
                 assert!(centre.x > BOX_MIN[0] && centre.y > BOX_MIN[1], "{centre}");
-                for plane in &scene.planes {
+                for plane in scene.planes.iter().filter(|p| always_in_front.contains(&p.photo)) {
                     assert!(plane.normal().dot(&(centre - plane.origin)) > 0.0, "{:?} from {centre}", plane.photo);
                 }
             }
