@@ -3,6 +3,7 @@ use candle_core::{DType, Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
+use super::kernels::convolution::conv2d_nchw;
 use super::kernels::{repeat_rows, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
@@ -34,6 +35,11 @@ impl Conv2d {
 
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if let Some(bias) = &self.bias {
+            if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding)? {
+                return Ok(y);
+            }
+        }
         let (_, _, kh, kw) = self.weight.dims4()?;
         let y = if kh == 1 && kw == 1 && self.stride == 1 && self.padding == 0 {
             conv1x1(x, &self.weight)?

@@ -3,6 +3,7 @@
 //! and for training), and a test that the two agree.
 pub mod activation;
 pub mod channels_last;
+pub mod convolution;
 pub mod deformable_sampling;
 pub mod point_sampling;
 
