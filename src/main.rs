@@ -7,6 +7,13 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    // candle's elementwise ops fan out to a thread pool whose workers
+    // spin-wait; our own kernels (rayon) do the heavy work, and on a busy
+    // machine the spinning halved the training step rate. One thread unless
+    // the user says otherwise (set before candle creates its pool).
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
     let args = cli::Cli::parse();
     match cli::run(args) {
         Ok(code) => code,
