@@ -38,7 +38,7 @@ enum Command {
     Match(matching::Args),
     /// The whole pipeline on rendered views of a synthetic scene: extract, match and, with COLMAP on PATH, reconstruct.
     Demo(demo::Args),
-    /// Train RDD's descriptor branch (stage 1) on random-homography pairs of a photo collection.
+    /// Train RDD (stage 1: descriptor branch; 2: keypoint branch; or both) on random-homography pairs of photos.
     Train(train::Args),
 }
 
