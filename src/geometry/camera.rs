@@ -5,8 +5,9 @@
 use nalgebra::{Matrix2, Matrix3, Vector2};
 
 /// A camera that maps pixels (COLMAP convention: the centre of the top-left pixel
-/// is (0.5, 0.5)) to normalised image coordinates.
-pub trait ImageToCamera {
+/// is (0.5, 0.5)) to normalised image coordinates. `Sync`, because the
+/// estimators of one pair run on several threads.
+pub trait ImageToCamera: Sync {
     /// Image width in pixels.
     fn width(&self) -> usize;
     /// Image height in pixels.

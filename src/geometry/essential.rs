@@ -4,7 +4,7 @@
 //! Sampson error in pixels with the cheirality test (COLMAP's tangent Sampson
 //! error with cheirality); and the decomposition into a relative pose.
 
-use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 
 use super::linear::{add_constraint, null_space, Matrix9, Vector9};
 use super::polynomial::{accumulate, multiply, real_roots};
@@ -298,16 +298,23 @@ impl Estimator for EssentialFivePoint {
         }
     }
 
-    fn residuals(&mut self, x: &[CamPoint], y: &[CamPoint], e: &Matrix3<f64>, residuals: &mut Vec<f64>) {
-        residuals.clear();
+    fn partial_residuals(&mut self, x: &[CamPoint], y: &[CamPoint], e: &Matrix3<f64>, out: &mut [f64]) {
+        for ((r, p), q) in out.iter_mut().zip(x).zip(y) {
+            *r = sampson_error_squared_px(e, p, q);
+        }
+    }
+
+    /// Points behind a camera of E's pose get an infinite residual. The pose is
+    /// the decomposition that puts most points in front, voted by all points,
+    /// as COLMAP's `ComputeSquaredTangentSampsonErrorWithCheirality`.
+    fn finish_residuals(&mut self, x: &[CamPoint], y: &[CamPoint], e: &Matrix3<f64>, residuals: &mut [f64]) {
         let Some((r1, r2, t)) = decompose_essential(e) else {
-            residuals.resize(x.len(), f64::MAX);
+            residuals.fill(f64::MAX);
             return;
         };
         self.cheirality.clear();
         let mut counts = [0usize; 4];
         for (p, q) in x.iter().zip(y) {
-            residuals.push(sampson_error_squared_px(e, p, q));
             // (R, -t) flips both depths of (R, t), so two tests give all four poses.
             let mut bits = 0u8;
             for (k, r) in [r1, r2].iter().enumerate() {
@@ -365,32 +372,12 @@ pub fn refine_essential(e: &Matrix3<f64>, x: &[CamPoint], y: &[CamPoint]) -> Opt
     let mut rotation = pose.rotation.to_rotation_matrix().into_inner();
     let mut t = pose.translation.vector;
     let (mut residuals, mut trial) = (Vec::with_capacity(x.len()), Vec::with_capacity(x.len()));
-    let mut jacobian = vec![[0.0; 5]; x.len()];
     pose_residuals(&rotation, &t, x, y, &mut residuals);
     let mut cost: f64 = residuals.iter().map(|r| r * r).sum();
     let mut lambda = 1e-4;
-    const STEP: f64 = 1e-7;
     for _ in 0..MAX_REFINE_ITERATIONS {
         let tangent = tangent_basis(&t);
-        for k in 0..5 {
-            let mut delta = SVector::<f64, 5>::zeros();
-            delta[k] = STEP;
-            let (r, tt) = perturb(&rotation, &t, &tangent, &delta);
-            pose_residuals(&r, &tt, x, y, &mut trial);
-            for (row, (a, b)) in jacobian.iter_mut().zip(trial.iter().zip(&residuals)) {
-                row[k] = (a - b) / STEP;
-            }
-        }
-        let mut jtj = SMatrix::<f64, 5, 5>::zeros();
-        let mut jtr = SVector::<f64, 5>::zeros();
-        for (row, r) in jacobian.iter().zip(&residuals) {
-            for i in 0..5 {
-                jtr[i] += row[i] * r;
-                for j in 0..5 {
-                    jtj[(i, j)] += row[i] * row[j];
-                }
-            }
-        }
+        let (jtj, jtr) = normal_equations(&rotation, &t, &tangent, x, y, &residuals);
         let mut improved = false;
         while lambda < 1e10 {
             let mut damped = jtj;
@@ -417,6 +404,62 @@ pub fn refine_essential(e: &Matrix3<f64>, x: &[CamPoint], y: &[CamPoint]) -> Opt
         }
     }
     Some(t.cross_matrix() * rotation)
+}
+
+/// Gauss-Newton normal equations `(J^T J, J^T r)` of the signed Sampson
+/// `residuals` of the pose, `J` holding their exact derivatives along the
+/// five directions of [`perturb`] (COLMAP differentiates automatically too).
+fn normal_equations(
+    rotation: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    tangent: &[Vector3<f64>; 2],
+    x: &[CamPoint],
+    y: &[CamPoint],
+    residuals: &[f64],
+) -> (SMatrix<f64, 5, 5>, SVector<f64, 5>) {
+    let mut jtj = SMatrix::<f64, 5, 5>::zeros();
+    let mut jtr = SVector::<f64, 5>::zeros();
+    for ((p, q), &r) in x.iter().zip(y).zip(residuals) {
+        let row = sampson_gradient(rotation, t, tangent, p, q);
+        jtr += row * r;
+        jtj += row * row.transpose();
+    }
+    (jtj, jtr)
+}
+
+/// Derivative of the signed pixel Sampson residual `num / sqrt(denom)` of
+/// `E = [t]x R` at `(p, q)` along the rotation increments `e_k` (applied on
+/// the left) and the tangent steps of `t`. With `a = R p` and `v = q x t`:
+/// `E p = t x a`, `E^T q = R^T v`; a rotation `w` moves them by `t x (w x a)`
+/// and `-R^T (w x v)`, a tangent step `b` by `b x a` and `R^T (q x b)`.
+fn sampson_gradient(rotation: &Matrix3<f64>, t: &Vector3<f64>, tangent: &[Vector3<f64>; 2], p: &CamPoint, q: &CamPoint) -> SVector<f64, 5> {
+    let (j1, j2) = (&p.jacobian, &q.jacobian);
+    // Pixel gradients of the epipolar lines: J^T times the first two coordinates.
+    let pixel = |j: &Matrix2<f64>, v: &Vector3<f64>| Vector2::new(j[(0, 0)] * v.x + j[(1, 0)] * v.y, j[(0, 1)] * v.x + j[(1, 1)] * v.y);
+    let a = rotation * p.normalized;
+    let v = q.normalized.cross(t);
+    let (ep, etq) = (t.cross(&a), rotation.tr_mul(&v));
+    let (g1, g2) = (pixel(j1, &etq), pixel(j2, &ep));
+    let denom = g1.norm_squared() + g2.norm_squared();
+    if denom == 0.0 {
+        return SVector::zeros();
+    }
+    let num = q.normalized.dot(&ep);
+    let s = denom.sqrt();
+    let derivative = |d_ep: Vector3<f64>, d_etq: Vector3<f64>| {
+        let d_num = q.normalized.dot(&d_ep);
+        let d_denom = 2.0 * (g1.dot(&pixel(j1, &d_etq)) + g2.dot(&pixel(j2, &d_ep)));
+        d_num / s - 0.5 * num * d_denom / (s * denom)
+    };
+    let mut gradient = SVector::<f64, 5>::zeros();
+    for k in 0..3 {
+        let w = Vector3::ith(k, 1.0);
+        gradient[k] = derivative(t.cross(&w.cross(&a)), -rotation.tr_mul(&w.cross(&v)));
+    }
+    for (k, b) in tangent.iter().enumerate() {
+        gradient[3 + k] = derivative(b.cross(&a), rotation.tr_mul(&q.normalized.cross(b)));
+    }
+    gradient
 }
 
 /// Two unit vectors spanning the plane orthogonal to the unit vector `t`.
@@ -475,6 +518,31 @@ mod tests {
         let truth = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
         assert!(pose.rotation.angle_to(&truth) < 1e-8);
         assert!((pose.translation.vector - t.normalize()).norm() < 1e-8);
+    }
+
+    #[test]
+    fn sampson_gradient_is_the_derivative_of_the_residuals() {
+        let (r, t, p1, p2) = scene(30);
+        // Off the true pose, so that the residuals are not all zero.
+        let rotation = Rotation3::from_euler_angles(0.01, -0.02, 0.015).into_inner() * r;
+        let t = (t.normalize() + Vector3::new(0.02, -0.01, 0.03)).normalize();
+        let tangent = tangent_basis(&t);
+        let step = 1e-6;
+        let residuals_at = |delta: SVector<f64, 5>| {
+            let (r, t) = perturb(&rotation, &t, &tangent, &delta);
+            let mut out = Vec::new();
+            pose_residuals(&r, &t, &p1, &p2, &mut out);
+            out
+        };
+        for k in 0..5 {
+            let delta = SVector::<f64, 5>::ith(k, step);
+            let (plus, minus) = (residuals_at(delta), residuals_at(-delta));
+            for i in 0..p1.len() {
+                let numeric = (plus[i] - minus[i]) / (2.0 * step);
+                let exact = sampson_gradient(&rotation, &t, &tangent, &p1[i], &p2[i])[k];
+                assert!((numeric - exact).abs() <= 1e-5 * (1.0 + exact.abs()), "direction {k}, point {i}: {numeric} vs {exact}");
+            }
+        }
     }
 
     #[test]

@@ -81,9 +81,10 @@ pub fn sampson_error_squared(f: &Matrix3<f64>, p: &Vector2<f64>, q: &Vector2<f64
     num * num / denom
 }
 
-fn sampson_residuals(f: &Matrix3<f64>, x: &[Vector2<f64>], y: &[Vector2<f64>], residuals: &mut Vec<f64>) {
-    residuals.clear();
-    residuals.extend(x.iter().zip(y).map(|(p, q)| sampson_error_squared(f, p, q)));
+fn sampson_residuals(f: &Matrix3<f64>, x: &[Vector2<f64>], y: &[Vector2<f64>], out: &mut [f64]) {
+    for ((r, p), q) in out.iter_mut().zip(x).zip(y) {
+        *r = sampson_error_squared(f, p, q);
+    }
 }
 
 /// The 7-point minimal estimator of `F` (`x2^T F x1 = 0`, pixels).
@@ -100,8 +101,8 @@ impl Estimator for FundamentalSevenPoint {
         models.extend(fundamental_seven_point(x, y));
     }
 
-    fn residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], f: &Matrix3<f64>, residuals: &mut Vec<f64>) {
-        sampson_residuals(f, x, y, residuals);
+    fn partial_residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], f: &Matrix3<f64>, out: &mut [f64]) {
+        sampson_residuals(f, x, y, out);
     }
 }
 
@@ -119,8 +120,8 @@ impl Estimator for FundamentalEightPoint {
         models.extend(fundamental_eight_point(x, y));
     }
 
-    fn residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], f: &Matrix3<f64>, residuals: &mut Vec<f64>) {
-        sampson_residuals(f, x, y, residuals);
+    fn partial_residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], f: &Matrix3<f64>, out: &mut [f64]) {
+        sampson_residuals(f, x, y, out);
     }
 }
 

@@ -47,9 +47,10 @@ impl Estimator for HomographyEstimator {
     }
 
     /// Squared transfer error `|x2 - H x1|^2` in pixels.
-    fn residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], h: &Matrix3<f64>, residuals: &mut Vec<f64>) {
-        residuals.clear();
-        residuals.extend(x.iter().zip(y).map(|(p, q)| transfer_error_squared(h, p, q)));
+    fn partial_residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], h: &Matrix3<f64>, out: &mut [f64]) {
+        for ((r, p), q) in out.iter_mut().zip(x).zip(y) {
+            *r = transfer_error_squared(h, p, q);
+        }
     }
 }
 

@@ -59,9 +59,61 @@ pub trait Estimator {
         let _ = current;
         self.estimate(x, y, models);
     }
+    /// Squared residuals of the data `x`, `y` (any contiguous run of the data
+    /// set) under `model`, one per datum into `out`.
+    fn partial_residuals(&mut self, x: &[Self::X], y: &[Self::Y], model: &Self::Model, out: &mut [f64]);
+
+    /// Adjusts the residuals of the whole data set for what only all data
+    /// decide together (the essential matrix's cheirality vote). It may only
+    /// raise residuals, so that the partial ones bound the inlier count.
+    fn finish_residuals(&mut self, x: &[Self::X], y: &[Self::Y], model: &Self::Model, residuals: &mut [f64]) {
+        let _ = (x, y, model, residuals);
+    }
+
     /// Squared residual of every datum under `model`, written into `residuals`.
-    fn residuals(&mut self, x: &[Self::X], y: &[Self::Y], model: &Self::Model, residuals: &mut Vec<f64>);
+    fn residuals(&mut self, x: &[Self::X], y: &[Self::Y], model: &Self::Model, residuals: &mut Vec<f64>) {
+        residuals.resize(x.len(), 0.0);
+        self.partial_residuals(x, y, model, residuals);
+        self.finish_residuals(x, y, model, residuals);
+    }
+
+    /// The support of `model`, with all its residuals in `residuals`, when it
+    /// is better than `to_beat`; `None` (residuals incomplete) otherwise.
+    ///
+    /// COLMAP scores every datum of every model. Here the residuals come in
+    /// chunks and the scoring stops once the data so far show that the model
+    /// cannot be better (too many outliers, or a tie at best with a larger
+    /// residual sum): most RANSAC hypotheses are rejected after a fraction of
+    /// the data, with the same outcome.
+    fn support_if_better(
+        &mut self,
+        x: &[Self::X],
+        y: &[Self::Y],
+        model: &Self::Model,
+        max_residual: f64,
+        to_beat: &Support,
+        residuals: &mut Vec<f64>,
+    ) -> Option<Support> {
+        residuals.resize(x.len(), 0.0);
+        let mut so_far = Support { num_inliers: 0, residual_sum: 0.0 };
+        for start in (0..x.len()).step_by(SCORING_CHUNK) {
+            let end = (start + SCORING_CHUNK).min(x.len());
+            let chunk = &mut residuals[start..end];
+            self.partial_residuals(&x[start..end], &y[start..end], model, chunk);
+            so_far.add(chunk, max_residual);
+            if !so_far.can_still_beat(x.len() - end, to_beat) {
+                return None;
+            }
+        }
+        self.finish_residuals(x, y, model, residuals);
+        let support = Support::evaluate(residuals, max_residual);
+        support.is_better_than(to_beat).then_some(support)
+    }
 }
+
+/// Data scored between two checks of whether a model can still win: small
+/// enough to stop early, large enough for the residual loops to vectorise.
+const SCORING_CHUNK: usize = 128;
 
 /// How well a model is supported: more inliers first, then a smaller residual sum.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -82,13 +134,26 @@ impl Support {
     /// Support of squared `residuals` under the squared threshold `max_residual`.
     pub fn evaluate(residuals: &[f64], max_residual: f64) -> Self {
         let mut support = Support { num_inliers: 0, residual_sum: 0.0 };
+        support.add(residuals, max_residual);
+        support
+    }
+
+    /// Adds the inliers among the next squared `residuals`.
+    fn add(&mut self, residuals: &[f64], max_residual: f64) {
         for &r in residuals {
             if r <= max_residual {
-                support.num_inliers += 1;
-                support.residual_sum += r;
+                self.num_inliers += 1;
+                self.residual_sum += r;
             }
         }
-        support
+    }
+
+    /// Whether a model with this support on its first data, `num_left` data
+    /// still unscored, can end up better than `other`. Residuals are never
+    /// negative, so the sum can only grow (in floating point too).
+    pub fn can_still_beat(&self, num_left: usize, other: &Support) -> bool {
+        let most = self.num_inliers + num_left;
+        most > other.num_inliers || (most == other.num_inliers && self.residual_sum < other.residual_sum)
     }
 
     /// COLMAP's `InlierSupportMeasurer::IsLeftBetter`.
@@ -256,9 +321,8 @@ where
             self.estimator.estimate(&buf.x_sample, &buf.y_sample, &mut buf.models);
             let models = std::mem::take(&mut buf.models);
             for model in &models {
-                self.estimator.residuals(x, y, model, &mut buf.residuals);
-                let support = Support::evaluate(&buf.residuals, max_residual);
-                if support.is_better_than(&best_support) {
+                let scored = self.estimator.support_if_better(x, y, model, max_residual, &best_support, &mut buf.residuals);
+                if let Some(support) = scored {
                     let (local_support, local_model, is_local) =
                         self.optimize_locally(x, y, model, support, max_residual, &mut buf);
                     if local_support.is_better_than(&best_support) {
@@ -312,9 +376,8 @@ where
             let mut improved = false;
             let local_models = std::mem::take(&mut buf.local_models);
             for local_model in &local_models {
-                self.local_estimator.residuals(x, y, local_model, &mut buf.residuals);
-                let local_support = Support::evaluate(&buf.residuals, max_residual);
-                if local_support.is_better_than(&best.0) {
+                let scored = self.local_estimator.support_if_better(x, y, local_model, max_residual, &best.0, &mut buf.residuals);
+                if let Some(local_support) = scored {
                     best = (local_support, local_model.clone(), true);
                     improved = true;
                     std::mem::swap(&mut buf.residuals, &mut buf.best_local_residuals);

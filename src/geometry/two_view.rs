@@ -3,6 +3,7 @@
 //! detection and the relative pose.
 
 use nalgebra::{Matrix3, Vector2, Vector3};
+use rayon::prelude::*;
 
 use super::camera::ImageToCamera;
 use super::error::GeometryError;
@@ -291,14 +292,21 @@ impl Decided {
     }
 }
 
+/// Parallel: undistortion and its Jacobian can cost as much as the E search
+/// for distorted cameras, and lie on its critical path.
 fn cam_points(camera: &impl ImageToCamera, pixels: &[Vector2<f64>]) -> Vec<CamPoint> {
     pixels
-        .iter()
+        .par_iter()
         .map(|&p| {
             let u = camera.cam_from_img(p);
             CamPoint::new(u.x, u.y, camera.cam_from_img_jacobian(p))
         })
         .collect()
+}
+
+fn estimate_essential(camera1: &impl ImageToCamera, camera2: &impl ImageToCamera, pair: &MatchedPoints, ransac: &RansacOptions) -> Report<Matrix3<f64>> {
+    let (cam1, cam2) = (cam_points(camera1, &pair.pixels1), cam_points(camera2, &pair.pixels2));
+    LoRansac::new(ransac, EssentialFivePoint::default(), EssentialFivePoint::default()).estimate(&cam1, &cam2)
 }
 
 fn estimate_fundamental(pair: &MatchedPoints, ransac: &RansacOptions) -> Report<Matrix3<f64>> {
@@ -328,9 +336,11 @@ fn estimate_calibrated(camera1: &impl ImageToCamera, camera2: &impl ImageToCamer
     if options.min_inlier_ratio > 0.0 {
         ransac.min_inlier_ratio = options.min_inlier_ratio;
     }
-    let (cam1, cam2) = (cam_points(camera1, &pair.pixels1), cam_points(camera2, &pair.pixels2));
-    let e_report = LoRansac::new(&ransac, EssentialFivePoint::default(), EssentialFivePoint::default()).estimate(&cam1, &cam2);
-    let f_report = estimate_fundamental(pair, &ransac);
+    // E and F are independent; H's trial budget needs both inlier counts.
+    let (e_report, f_report) = rayon::join(
+        || estimate_essential(camera1, camera2, pair, &ransac),
+        || estimate_fundamental(pair, &ransac),
+    );
     let competitor = e_report.support.num_inliers.min(f_report.support.num_inliers);
     let h_report = estimate_homography(pair, &ransac, options.max_h_inlier_ratio, competitor);
     let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);

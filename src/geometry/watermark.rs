@@ -23,9 +23,10 @@ impl Estimator for TranslationEstimator {
         models.push(sum / x.len() as f64);
     }
 
-    fn residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], t: &Vector2<f64>, residuals: &mut Vec<f64>) {
-        residuals.clear();
-        residuals.extend(x.iter().zip(y).map(|(p, q)| (q - p - t).norm_squared()));
+    fn partial_residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], t: &Vector2<f64>, out: &mut [f64]) {
+        for ((r, p), q) in out.iter_mut().zip(x).zip(y) {
+            *r = (q - p - t).norm_squared();
+        }
     }
 }
 
