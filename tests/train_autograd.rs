@@ -3,11 +3,13 @@
 //! the same values, and every trainable tensor of the descriptor branch
 //! receives a gradient from the stage-1 loss (a silently cut graph, as the
 //! fused layer norm and softmax cause, would leave some at none or zero).
+mod train_common;
+
 use candle_core::{Device, Module, Tensor};
 use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
 use rdd_colmap::model::layers::{resize_bilinear, LayerNorm};
 use rdd_colmap::model::weights::RandomWeights;
-use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
+use rdd_colmap::train::trainer::Trainer;
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
@@ -39,32 +41,9 @@ fn composed_layer_norm_equals_the_fused_one() {
 
 #[test]
 fn every_trainable_tensor_gets_a_gradient() {
-    let photos = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images/sacre_coeur");
-    assert!(photos.is_dir(), "{} is missing", photos.display());
     let dir = tempfile::tempdir().unwrap();
-    let options = TrainOptions {
-        images: vec![photos],
-        output: dir.path().join("m.safetensors"),
-        steps: 1,
-        batch: 1,
-        resolution: 64,
-        seed: 2,
-        resume: false,
-        model_config: None,
-        checkpoint_every: 1,
-        schedule: StepDecay::default(),
-        weight_decay: 0.01,
-    };
-    let trainer = Trainer::new(options).unwrap();
-    let loss = trainer.batch_loss(0).unwrap().total().unwrap();
-    let grads = loss.backward().unwrap();
-    let mut missing = Vec::new();
-    for (name, var) in &trainer.params.trainable {
-        let norm = grads.get(var.as_tensor()).map(|g| g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap());
-        if !norm.is_some_and(|n| n > 0.0) {
-            missing.push(name.clone());
-        }
-    }
-    assert!(trainer.params.trainable.len() > 50);
+    let trainer = Trainer::new(train_common::tiny_run(dir.path())).unwrap();
+    use_candle_ops_on_cpu(true);
+    let missing = train_common::tensors_without_gradient(&trainer);
     assert!(missing.is_empty(), "no gradient for {} tensors: {missing:?}", missing.len());
 }
