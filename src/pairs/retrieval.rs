@@ -1,8 +1,12 @@
 //! Pairs by image retrieval, as hloc's `pairs_from_retrieval`: each image
 //! with its `K` most similar images by the dot product of global descriptors.
 //!
-//! As hloc, an image is never its own neighbour and neighbours with a
-//! negative similarity are dropped (`min_score=0`).
+//! As hloc, an image is never its own neighbour. Unlike hloc, which drops
+//! neighbours of negative similarity (`min_score=0`, natural for NetVLAD's
+//! mostly positive similarities), every image gets its `K` neighbours: our
+//! VLAD is built on a codebook of the collection itself, so similarities
+//! centre near zero, and the threshold dropped true neighbours (Herz-Jesus-P8,
+//! K = 5: 9 pairs selected, 9 of the 18 pairs with 50 or more inliers).
 
 use rayon::prelude::*;
 
@@ -64,8 +68,8 @@ pub fn retrieval_pairs(global: &GlobalDescriptors, num_neighbors: usize) -> Vec<
 }
 
 /// `(query, neighbour)` for each of `queries` and each of its `k` most
-/// similar images that are not `excluded(query, image)` and have a
-/// similarity of at least 0; the most similar first, ties to the lower index.
+/// similar images that are not `excluded(query, image)`; the most similar
+/// first, ties to the lower index.
 pub(crate) fn top_neighbors(
     global: &GlobalDescriptors,
     queries: &[usize],
@@ -104,11 +108,9 @@ pub(crate) fn top_neighbors(
     out
 }
 
-/// Indices of the `k` largest non-negative `scores` that are not excluded.
+/// Indices of the `k` largest `scores` that are not excluded.
 fn best_k(scores: &[f32], k: usize, excluded: impl Fn(usize) -> bool) -> Vec<usize> {
-    let mut candidates: Vec<usize> = (0..scores.len())
-        .filter(|&j| scores[j] >= 0.0 && !excluded(j))
-        .collect();
+    let mut candidates: Vec<usize> = (0..scores.len()).filter(|&j| !excluded(j)).collect();
     let order = |a: &usize, b: &usize| scores[*b].total_cmp(&scores[*a]).then(a.cmp(b));
     if candidates.len() > k && k > 0 {
         candidates.select_nth_unstable_by(k - 1, order);
@@ -126,7 +128,7 @@ mod tests {
     fn best_k_takes_the_largest_allowed_scores() {
         let scores = [0.5, 0.9, -0.1, 0.9, 0.2, 0.7];
         assert_eq!(best_k(&scores, 3, |j| j == 5), vec![1, 3, 0]);
-        assert_eq!(best_k(&scores, 10, |_| false), vec![1, 3, 5, 0, 4]);
+        assert_eq!(best_k(&scores, 10, |_| false), vec![1, 3, 5, 0, 4, 2]);
         assert!(best_k(&scores, 0, |_| false).is_empty());
     }
 }
