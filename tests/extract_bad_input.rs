@@ -244,9 +244,12 @@ fn schema_option_applies_to_new_databases_only() {
 }
 
 #[test]
-fn without_weights_the_message_says_what_to_pass() {
+fn a_missing_weights_file_is_one_clear_error() {
+    // Without --weights the built-in model is used (tests/cli_model.rs); a
+    // --weights that names no file must say which file.
     let dir = tempfile::tempdir().unwrap();
     let images = noise_folder(dir.path(), 1, 96, 80);
-    let out = bin().arg("extract").arg("--database").arg(dir.path().join("db.db")).arg("--image-path").arg(&images).output().unwrap();
-    assert_one_clear_error(&out, &["--weights"]);
+    let missing = dir.path().join("no-such-model.safetensors");
+    let out = bin().arg("extract").arg("--database").arg(dir.path().join("db.db")).arg("--image-path").arg(&images).arg("--weights").arg(&missing).output().unwrap();
+    assert_one_clear_error(&out, &["no-such-model.safetensors"]);
 }
