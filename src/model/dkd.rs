@@ -111,7 +111,7 @@ pub fn simple_nms(map: &ScoreMap, r: usize) -> Vec<f32> {
 }
 
 /// Zero the first `r + 1` and last `r` rows and columns.
-fn remove_border(values: &mut [f32], w: usize, h: usize, r: usize) {
+pub(crate) fn remove_border(values: &mut [f32], w: usize, h: usize, r: usize) {
     for y in 0..h {
         for x in 0..w {
             if y <= r || x <= r || y + r >= h || x + r >= w {

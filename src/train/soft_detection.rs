@@ -8,7 +8,7 @@
 use candle_core::{Result, Tensor};
 
 use super::score_sampling::points_tensor;
-use crate::model::dkd::{simple_nms, top_k, Dkd, ScoreMap};
+use crate::model::dkd::{remove_border, simple_nms, top_k, Dkd, ScoreMap};
 
 /// DKD as stage 2 uses it (the paper: window 5, top 500).
 pub const TRAINING_DKD: Dkd = Dkd { radius: 2, top_k: 500, temperature: 0.1 };
@@ -28,13 +28,7 @@ pub fn peaks(map: &Tensor, dkd: &Dkd) -> Result<Vec<usize>> {
     let (_, _, height, width) = map.dims4()?;
     let values = map.detach().flatten_all()?.to_vec1::<f32>()?;
     let mut nms = simple_nms(&ScoreMap { values, height, width }, dkd.radius);
-    let r = dkd.radius;
-    for (i, v) in nms.iter_mut().enumerate() {
-        let (x, y) = (i % width, i / width);
-        if x <= r || y <= r || x + r >= width || y + r >= height {
-            *v = 0.0;
-        }
-    }
+    remove_border(&mut nms, width, height, dkd.radius);
     // Suppressed and border cells are zero: not peaks, even when fewer than top_k remain.
     Ok(top_k(&nms, dkd.top_k).into_iter().filter(|&i| nms[i] > 0.0).collect())
 }
