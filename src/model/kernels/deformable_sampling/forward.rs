@@ -84,34 +84,113 @@ multiversion! {
             16 => sample_rows_with::<16>(head, first, rows, refs, offsets, logits),
             32 => sample_rows_with::<32>(head, first, rows, refs, offsets, logits),
             64 => sample_rows_with::<64>(head, first, rows, refs, offsets, logits),
-            _ => sample_rows_with::<0>(head, first, rows, refs, offsets, logits),
+            hd if hd % 8 == 0 => sample_rows_with::<8>(head, first, rows, refs, offsets, logits),
+            _ => sample_rows_with::<1>(head, first, rows, refs, offsets, logits),
         }
     }
 }
 
-/// `HD` is the head dimension when it is one of the common sizes (the
-/// accumulator then lives in registers), 0 for any other size.
+/// `B` channels at a time (the whole head for the common head sizes, so
+/// that the sums live in registers).
 #[inline(always)]
-fn sample_rows_with<const HD: usize>(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
-    let d = head.head_dim * head.layout.heads;
+fn sample_rows_with<const B: usize>(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
+    let (hd, heads) = (head.head_dim, head.layout.heads);
     let lp = head.layout.levels() * head.layout.points;
     let mut weights = vec![0f32; lp];
-    let mut acc = vec![0f32; head.head_dim];
-    for (i, row) in rows.chunks_exact_mut(d).enumerate() {
+    let mut taps = Taps::new(head);
+    for (i, row) in rows.chunks_exact_mut(hd * heads).enumerate() {
         let q = first + i;
-        let at = (q * head.layout.heads + head.head) * lp;
+        let at = (q * heads + head.head) * lp;
         softmax_into(&logits[at..at + lp], &mut weights);
-        let dst = &mut row[head.head * head.head_dim..(head.head + 1) * head.head_dim];
-        if HD == 0 {
-            acc.fill(0.0);
-            head.accumulate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, &mut acc);
-            dst.copy_from_slice(&acc);
-        } else {
-            let mut fixed = [0f32; HD];
-            head.accumulate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, &mut fixed);
-            dst.copy_from_slice(&fixed);
+        taps.locate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights);
+        let dst = &mut row[head.head * hd..(head.head + 1) * hd];
+        for (block, out) in dst.chunks_exact_mut(B).enumerate() {
+            out.copy_from_slice(&taps.gather::<B>(head.plane, hd, block * B));
         }
     }
+}
+
+/// The bilinear taps of one query and head: for every sample its four
+/// corners' tokens on the head's plane and their weights, the attention
+/// weight included. A corner outside the map gets weight 0 and a clamped
+/// token, so that every sample takes the same branch-free path.
+///
+/// Locating all samples in one flat loop first, and reading the values
+/// after, lets the coordinate arithmetic vectorise: done corner by corner
+/// with bounds tests it took two thirds of the kernel's time.
+struct Taps {
+    token: [Vec<u32>; 4],
+    weight: [Vec<f32>; 4],
+    /// Per sample: its level's width and height, and first token.
+    width: Vec<f32>,
+    height: Vec<f32>,
+    start: Vec<u32>,
+}
+
+impl Taps {
+    fn new(head: &HeadSampler) -> Self {
+        let layout = head.layout;
+        let per_sample = |l: usize| std::iter::repeat_n(l, layout.points);
+        let levels: Vec<usize> = (0..layout.levels()).flat_map(per_sample).collect();
+        let width = levels.iter().map(|&l| layout.shapes[l].1 as f32).collect();
+        let height = levels.iter().map(|&l| layout.shapes[l].0 as f32).collect();
+        let start = levels.iter().map(|&l| head.starts[l] as u32).collect();
+        let samples = levels.len();
+        Self { token: std::array::from_fn(|_| vec![0; samples]), weight: std::array::from_fn(|_| vec![0.0; samples]), width, height, start }
+    }
+
+    /// Corners in the order top-left, top-right, bottom-left, bottom-right.
+    #[inline(always)]
+    fn locate(&mut self, reference: [f32; 2], offsets: &[f32], attention: &[f32]) {
+        let n = self.width.len();
+        let (width, height, start, offsets, attention) = (&self.width[..n], &self.height[..n], &self.start[..n], &offsets[..2 * n], &attention[..n]);
+        let [t00, t01, t10, t11] = &mut self.token;
+        let [w00, w01, w10, w11] = &mut self.weight;
+        let (t00, t01, t10, t11) = (&mut t00[..n], &mut t01[..n], &mut t10[..n], &mut t11[..n]);
+        let (w00, w01, w10, w11) = (&mut w00[..n], &mut w01[..n], &mut w10[..n], &mut w11[..n]);
+        for k in 0..n {
+            // The pixel as `HeadSampler::pixel` computes it.
+            let x = reference[0] * width[k] - 0.5 + offsets[2 * k];
+            let y = reference[1] * height[k] - 0.5 + offsets[2 * k + 1];
+            let (x0, y0) = (x.floor(), y.floor());
+            let ([cx0, cx1], [wx0, wx1]) = axis_taps(x0, x - x0, width[k] - 1.0);
+            let ([cy0, cy1], [wy0, wy1]) = axis_taps(y0, y - y0, height[k] - 1.0);
+            let row_width = width[k] as u32;
+            let (row0, row1) = (start[k] + cy0 * row_width, start[k] + cy1 * row_width);
+            (t00[k], t01[k], t10[k], t11[k]) = (row0 + cx0, row0 + cx1, row1 + cx0, row1 + cx1);
+            let a = attention[k];
+            (w00[k], w01[k], w10[k], w11[k]) = (a * wy0 * wx0, a * wy0 * wx1, a * wy1 * wx0, a * wy1 * wx1);
+        }
+    }
+
+    /// The weighted sum of channels `from..from + B` over every tap, one
+    /// partial sum per corner so that the products do not wait on each other.
+    #[inline(always)]
+    fn gather<const B: usize>(&self, plane: &[f32], head_dim: usize, from: usize) -> [f32; B] {
+        let mut partial = [[0f32; B]; 4];
+        for k in 0..self.width.len() {
+            for (c, sum) in partial.iter_mut().enumerate() {
+                let (w, row) = (self.weight[c][k], &plane[self.token[c][k] as usize * head_dim + from..][..B]);
+                for (s, v) in sum.iter_mut().zip(row) {
+                    *s = w.mul_add(*v, *s);
+                }
+            }
+        }
+        std::array::from_fn(|i| (partial[0][i] + partial[1][i]) + (partial[2][i] + partial[3][i]))
+    }
+}
+
+/// Along one axis, the two neighbouring cells `floor` and `floor + 1` of a
+/// coordinate with fraction `t`, clamped onto `0..=max`, and their weights
+/// `1 - t` and `t`, or 0 for a cell off the map (zero padding).
+#[inline(always)]
+fn axis_taps(floor: f32, t: f32, max: f32) -> ([u32; 2], [f32; 2]) {
+    let next = floor + 1.0;
+    let weight = |cell: f32, w: f32| if cell >= 0.0 && cell <= max { w } else { 0.0 };
+    // `max` and `min` drop a NaN, so the cells are integers in 0..=max.
+    // SAFETY: such a value fits a u32 exactly (a level has < 2^24 cells a side).
+    let cell = |c: f32| unsafe { c.max(0.0).min(max).to_int_unchecked::<u32>() };
+    ([cell(floor), cell(next)], [weight(floor, 1.0 - t), weight(next, t)])
 }
 
 impl HeadSampler<'_> {
@@ -127,25 +206,6 @@ impl HeadSampler<'_> {
     pub fn level(&self, l: usize) -> &[f32] {
         let (lh, lw) = self.layout.shapes[l];
         &self.plane[self.starts[l] * self.head_dim..(self.starts[l] + lh * lw) * self.head_dim]
-    }
-
-    #[inline(always)]
-    fn accumulate(&self, reference: [f32; 2], offsets: &[f32], weights: &[f32], acc: &mut [f32]) {
-        let points = self.layout.points;
-        for (l, &shape) in self.layout.shapes.iter().enumerate() {
-            let level = self.level(l);
-            for p in 0..points {
-                let k = l * points + p;
-                let (x, y) = self.pixel(reference, shape, offsets, k);
-                for c in bilinear_corners(shape, x, y).into_iter().flatten() {
-                    let w = weights[k] * c.weight;
-                    let hd = acc.len();
-                    for (a, v) in acc.iter_mut().zip(&level[c.token * hd..(c.token + 1) * hd]) {
-                        *a = w.mul_add(*v, *a);
-                    }
-                }
-            }
-        }
     }
 }
 
@@ -182,10 +242,10 @@ pub(super) fn bilinear_corners((lh, lw): (usize, usize), x: f32, y: f32) -> [Opt
 #[inline(always)]
 pub(super) fn softmax_into(logits: &[f32], out: &mut [f32]) {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, |m, l| if l > m { l } else { m });
-    let mut sum = 0.0;
+    // Separate loops, so that the exponentials vectorise.
     for (o, l) in out.iter_mut().zip(logits) {
         *o = exp(l - max);
-        sum += *o;
     }
+    let sum: f32 = out.iter().sum();
     out.iter_mut().for_each(|o| *o /= sum);
 }
