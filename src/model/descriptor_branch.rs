@@ -8,6 +8,7 @@ use candle_nn::VarBuilder;
 use super::architecture::Architecture;
 use super::backbone::Backbone;
 use super::encoder::DeformableEncoder;
+use super::kernels::elementwise::add;
 use super::layers::{resize_bilinear, BatchNormKind, Conv2d, GroupNorm};
 use super::position_encoding::sine_position_encoding;
 use crate::profile;
@@ -157,7 +158,7 @@ fn upsample_and_sum(levels: &[Tensor]) -> Result<Tensor> {
     let (h, w) = (levels[0].dim(2)?, levels[0].dim(3)?);
     let mut sum = levels[0].clone();
     for level in &levels[1..] {
-        sum = (sum + resize_bilinear(level, h, w, false)?)?;
+        sum = add(&sum, &resize_bilinear(level, h, w, false)?)?;
     }
     Ok(sum)
 }

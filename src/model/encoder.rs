@@ -8,6 +8,7 @@ use super::architecture::EncoderArch;
 use super::config::Activation;
 use super::deformable_attention::MsDeformAttn;
 use super::kernels::deformable_sampling::DeformableLayout;
+use super::kernels::elementwise::add;
 use super::layers::{Epilogue, LayerNorm, Linear};
 use crate::profile;
 
@@ -35,15 +36,15 @@ impl EncoderLayer {
     }
 
     fn forward(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-        let attended = self.self_attn.forward(&(src + pos)?, src, layout)?;
-        let src = profile::stage("encoder > norms", || self.norm1.forward(&(src + attended)?))?;
+        let attended = self.self_attn.forward(&add(src, pos)?, src, layout)?;
+        let src = profile::stage("encoder > norms", || self.norm1.forward_sum(src, &attended))?;
         let epilogue = match self.activation {
             Activation::Relu => Epilogue::Relu,
             Activation::Gelu => Epilogue::Gelu,
         };
         let hidden = profile::stage("encoder > ffn linear1 + activation", || self.linear1.forward_then(&src, epilogue))?;
         let out = profile::stage("encoder > ffn linear2", || self.linear2.forward(&hidden))?;
-        profile::stage("encoder > norms", || self.norm2.forward(&(&src + out)?))
+        profile::stage("encoder > norms", || self.norm2.forward_sum(&src, &out))
     }
 }
 

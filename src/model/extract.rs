@@ -7,6 +7,7 @@ use rayon::prelude::*;
 
 use super::dkd::{top_k, Dkd, ScoreMap};
 use super::kernels::cpu_f32;
+use super::layers::resize_bilinear;
 use super::kernels::point_sampling::{bicubic, image_to_map, ChannelsLast};
 use super::rdd::{Rdd, RddMaps};
 use crate::profile;
@@ -66,7 +67,7 @@ pub fn resize_to_multiple_of_32(image: &Tensor) -> Result<Tensor> {
     if (h32, w32) == (h, w) {
         return Ok(image.clone());
     }
-    image.upsample_bilinear2d(h32, w32, false)
+    resize_bilinear(image, h32, w32, false)
 }
 
 impl Rdd {

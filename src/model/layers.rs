@@ -4,6 +4,8 @@ use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
 use super::kernels::convolution::conv2d_nchw;
+use super::kernels::layer_norm::layer_norm_cpu;
+use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
 use super::kernels::{repeat_rows, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
@@ -129,6 +131,15 @@ impl LayerNorm {
         Ok(Self { weight: vb.get(c, "weight")?, bias: vb.get(c, "bias")?, eps })
     }
 
+    /// `LayerNorm(x + residual)` (fused on CPU).
+    pub fn forward_sum(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
+        if use_cpu_kernels(&[x, residual, &self.weight, &self.bias]) {
+            layer_norm_cpu(x, Some(residual), &self.weight, &self.bias, self.eps)
+        } else {
+            self.forward(&(x + residual)?)
+        }
+    }
+
     /// ConvNeXt's `channels_first` LayerNorm: normalise over C of NCHW.
     pub fn forward_channels_first(&self, x: &Tensor) -> Result<Tensor> {
         let y = self.forward(&x.permute((0, 2, 3, 1))?)?;
@@ -139,7 +150,7 @@ impl LayerNorm {
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if use_cpu_kernels(&[x, &self.weight, &self.bias]) {
-            candle_nn::ops::layer_norm(&x.contiguous()?, &self.weight, &self.bias, self.eps)
+            layer_norm_cpu(x, None, &self.weight, &self.bias, self.eps)
         } else {
             // The fused op has no backward pass in candle 0.11 (it silently
             // cuts the gradient); the composed one is differentiable (training).
@@ -153,7 +164,7 @@ impl Module for LayerNorm {
 /// two matrix products with the interpolation weights, which are differentiable.
 pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
     if use_cpu_kernels(&[x]) {
-        return x.upsample_bilinear2d(h, w, align_corners);
+        return resize_bilinear_cpu(x, h, w, align_corners);
     }
     let (_, _, h_in, w_in) = x.dims4()?;
     let rows = interpolation_matrix(h_in, h, align_corners, x.device())?; // [h, h_in]
@@ -162,21 +173,12 @@ pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> R
     rows.broadcast_matmul(&y) // [n, c, h, w]
 }
 
-/// `[size_out, size_in]` weights of 1-D linear interpolation, PyTorch's
-/// source-index rule (half-pixel centres clamped at 0, or aligned corners).
+/// `[size_out, size_in]` weights of 1-D linear interpolation.
 fn interpolation_matrix(size_in: usize, size_out: usize, align_corners: bool, device: &candle_core::Device) -> Result<Tensor> {
     let mut m = vec![0f32; size_out * size_in];
-    for o in 0..size_out {
-        let src = if align_corners {
-            if size_out > 1 { o as f32 * (size_in - 1) as f32 / (size_out - 1) as f32 } else { 0.0 }
-        } else {
-            ((o as f32 + 0.5) * size_in as f32 / size_out as f32 - 0.5).max(0.0)
-        };
-        let i0 = (src.floor() as usize).min(size_in - 1);
-        let i1 = (i0 + 1).min(size_in - 1);
-        let t = src - i0 as f32;
-        m[o * size_in + i0] += 1.0 - t;
-        m[o * size_in + i1] += t;
+    for (o, tap) in linear_taps(size_in, size_out, align_corners).into_iter().enumerate() {
+        m[o * size_in + tap.first] += 1.0 - tap.t;
+        m[o * size_in + tap.second] += tap.t;
     }
     Tensor::from_vec(m, (size_out, size_in), device)
 }

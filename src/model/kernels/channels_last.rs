@@ -6,7 +6,7 @@
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::{repeat_rows, use_cpu_kernels, with_cpu_slice};
+use super::{par_zeros, repeat_rows, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 use crate::simd::multiversion;
 
@@ -41,7 +41,7 @@ fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> 
 fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec<f32> {
     let (oh, ow) = (h / k, w / k);
     let len = c * k * k;
-    let mut patches = vec![0f32; oh * ow * len];
+    let mut patches = par_zeros(oh * ow * len);
     patches.par_chunks_mut(ow * len).enumerate().for_each(|(oy, row)| {
         for ox in 0..ow {
             let patch = &mut row[ox * len..(ox + 1) * len];
@@ -91,7 +91,7 @@ fn depthwise_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usiz
         t
     })?;
     let biases = with_cpu_slice(bias, |b| b.to_vec())?;
-    let mut out = vec![0f32; h * w * c];
+    let mut out = par_zeros(h * w * c);
     with_cpu_slice(x, |xs| {
         out.par_chunks_mut(w * c).enumerate().for_each(|(y, row)| {
             depthwise_row(xs, (h, w, c), &taps, k, pad, &biases, y, row);

@@ -9,7 +9,7 @@
 use candle_core::{Device, Result, Tensor};
 use rayon::prelude::*;
 
-use super::{use_cpu_kernels, with_cpu_slice};
+use super::{par_zeros, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
 /// Geometry of one convolution.
@@ -52,7 +52,7 @@ fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: 
     let taps = s.c_in * s.k * s.k;
     let plane = s.h_out * s.w_out;
     let rows_per_tile = (TILE_FLOATS / (taps * s.w_out).max(1)).clamp(1, s.h_out);
-    let mut out = vec![0f32; n * c_out * plane];
+    let mut out = par_zeros(n * c_out * plane);
     let mut patches = vec![0f32; taps * rows_per_tile * s.w_out];
     let mut tile = vec![0f32; c_out * rows_per_tile * s.w_out];
     for (image, out) in x.chunks_exact(s.c_in * s.h * s.w).zip(out.chunks_exact_mut(c_out * plane)) {

@@ -5,8 +5,12 @@ pub mod activation;
 pub mod channels_last;
 pub mod convolution;
 pub mod deformable_sampling;
+pub mod elementwise;
+pub mod layer_norm;
 pub mod point_sampling;
+pub mod resize;
 
+use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use candle_core::{Device, Result, Storage, Tensor};
@@ -52,13 +56,32 @@ pub(crate) fn with_cpu_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Resu
     }
 }
 
-/// `rows` copies of `row`, back to back (a GEMM's bias start), filled in
-/// parallel so that the fresh pages are touched by every thread.
+/// `len` zeros, written in parallel. The allocator keeps freed memory for
+/// reuse (see `main`), so a large `vec![0.0; len]` is one serial memset on
+/// the calling thread while the workers wait.
+pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
+    par_init(len, 1 << 16, |_, chunk| chunk.iter_mut().for_each(|v| { v.write(0.0); }))
+}
+
+/// `rows` copies of `row`, back to back (a GEMM's bias start), written in parallel.
 pub(crate) fn repeat_rows(row: &[f32], rows: usize) -> Vec<f32> {
-    use rayon::prelude::*;
-    let mut out = vec![0f32; rows * row.len()];
-    if !row.is_empty() {
-        out.par_chunks_mut(row.len() * 64).for_each(|block| block.chunks_exact_mut(row.len()).for_each(|r| r.copy_from_slice(row)));
+    if row.is_empty() {
+        return Vec::new();
     }
+    par_init(rows * row.len(), row.len() * 64, |_, block| {
+        for r in block.chunks_exact_mut(row.len()) {
+            r.iter_mut().zip(row).for_each(|(d, s)| { d.write(*s); });
+        }
+    })
+}
+
+/// A vector of `len` values whose chunks of `chunk` values `init` writes,
+/// in parallel, without zeroing them first. `init` must write every value.
+fn par_init(len: usize, chunk: usize, init: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut out = Vec::with_capacity(len);
+    out.spare_capacity_mut()[..len].par_chunks_mut(chunk.max(1)).enumerate().for_each(|(i, c)| init(i, c));
+    // SAFETY: `init` wrote every one of the first `len` values.
+    unsafe { out.set_len(len) };
     out
 }

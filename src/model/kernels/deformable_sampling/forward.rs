@@ -3,6 +3,7 @@
 //! sampling locations and bilinear taps fused, with no allocation per query.
 use rayon::prelude::*;
 
+use super::super::par_zeros;
 use super::DeformableLayout;
 use crate::simd::{exp, multiversion};
 
@@ -41,7 +42,7 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
     let planes = head_major(inputs.value, tokens, inputs.layout.heads, head_dim);
     let refs = inputs.layout.reference_points();
     let starts = inputs.layout.level_starts();
-    let mut out = vec![0f32; tokens * d];
+    let mut out = par_zeros(tokens * d);
     for (h, plane) in planes.chunks_exact(tokens * head_dim).enumerate() {
         let head = HeadSampler { layout: inputs.layout, starts: &starts, plane, head_dim, head: h };
         out.par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
@@ -55,7 +56,7 @@ const QUERY_CHUNK: usize = 256;
 
 /// `[tokens, heads, head_dim]` to `[heads, tokens, head_dim]`.
 pub(super) fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize) -> Vec<f32> {
-    let mut out = vec![0f32; v.len()];
+    let mut out = par_zeros(v.len());
     out.par_chunks_mut(tokens * head_dim).enumerate().for_each(|(h, plane)| {
         for t in 0..tokens {
             let src = &v[(t * heads + h) * head_dim..][..head_dim];

@@ -1,0 +1,38 @@
+//! Element-wise sums of large activations on CPU, in parallel (candle's
+//! binary ops run on the calling thread when its pool is one thread, which
+//! `main` sets so that its spinning workers leave the cores to ours).
+use candle_core::{Result, Tensor};
+use rayon::prelude::*;
+
+use super::{par_zeros, use_cpu_kernels, with_cpu_slice};
+
+/// `a + b`; same-shape CPU tensors are summed in parallel, anything else
+/// (broadcasts, other devices, training) by candle.
+pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    if !use_cpu_kernels(&[a, b]) || a.shape() != b.shape() {
+        return a + b;
+    }
+    let mut out = par_zeros(a.elem_count());
+    with_cpu_slice(a, |xs| {
+        with_cpu_slice(b, |ys| {
+            out.par_chunks_mut(1 << 14).zip(xs.par_chunks(1 << 14)).zip(ys.par_chunks(1 << 14)).for_each(|((o, x), y)| {
+                o.iter_mut().zip(x).zip(y).for_each(|((o, x), y)| *o = x + y);
+            })
+        })
+    })??;
+    Tensor::from_vec(out, a.shape(), a.device())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn sums_like_candle() -> Result<()> {
+        let (a, b) = (Tensor::randn(0f32, 1.0, (3, 50_000), &Device::Cpu)?, Tensor::randn(0f32, 1.0, (3, 50_000), &Device::Cpu)?);
+        let diff = (add(&a, &b)? - (&a + &b)?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        assert_eq!(diff, 0.0);
+        Ok(())
+    }
+}

@@ -1,0 +1,93 @@
+//! LayerNorm over the last dimension on CPU, rows in parallel, optionally
+//! of a sum `x + residual` (the encoder's post-norm residual connections),
+//! so that the sum is never a tensor of its own. candle's fused op runs on
+//! the calling thread only.
+use candle_core::{Result, Tensor, D};
+use rayon::prelude::*;
+
+use super::{cpu_f32, par_zeros, with_cpu_slice};
+use crate::simd::multiversion;
+
+/// `LayerNorm(x [+ residual])` with PyTorch's conventions: biased variance,
+/// `eps` inside the square root.
+pub fn layer_norm_cpu(x: &Tensor, residual: Option<&Tensor>, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
+    let d = x.dim(D::Minus1)?;
+    if residual.is_some_and(|r| r.shape() != x.shape()) {
+        candle_core::bail!("layer norm: residual {:?} does not match input {:?}", residual.map(Tensor::shape), x.shape());
+    }
+    let affine = Affine { weight: &cpu_f32(weight)?, bias: &cpu_f32(bias)?, eps };
+    let mut out = par_zeros(x.elem_count());
+    let mut run = |xs: &[f32], rs: Option<&[f32]>| {
+        out.par_chunks_mut(d * ROWS).enumerate().for_each(|(i, block)| {
+            let at = i * d * ROWS;
+            let rs = rs.map(|r| &r[at..at + block.len()]);
+            normalise_rows(&xs[at..at + block.len()], rs, &affine, block);
+        })
+    };
+    with_cpu_slice(x, |xs| match residual {
+        Some(r) => with_cpu_slice(r, |rs| run(xs, Some(rs))),
+        None => Ok(run(xs, None)),
+    })??;
+    Tensor::from_vec(out, x.shape(), x.device())
+}
+
+const ROWS: usize = 64;
+
+struct Affine<'a> {
+    weight: &'a [f32],
+    bias: &'a [f32],
+    eps: f32,
+}
+
+multiversion! {
+    fn normalise_rows(xs: &[f32], residual: Option<&[f32]>, affine: &Affine, out: &mut [f32]) {
+        let d = affine.weight.len();
+        for (r, row) in out.chunks_exact_mut(d).enumerate() {
+            let x = &xs[r * d..(r + 1) * d];
+            match residual {
+                Some(res) => row.iter_mut().zip(x).zip(&res[r * d..(r + 1) * d]).for_each(|((o, a), b)| *o = a + b),
+                None => row.copy_from_slice(x),
+            }
+            let mean = lane_sum(row, |v| v) / d as f32;
+            let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d as f32;
+            let inv = 1.0 / (var + affine.eps).sqrt();
+            for ((o, w), b) in row.iter_mut().zip(affine.weight).zip(affine.bias) {
+                *o = (*o - mean) * inv * w + b;
+            }
+        }
+    }
+}
+
+/// `sum(f(v))` over 16 lanes, then across them (a fixed order that
+/// vectorises; a single running sum cannot).
+#[inline(always)]
+fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut lanes = [0f32; 16];
+    let chunks = values.chunks_exact(16);
+    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    for chunk in chunks {
+        lanes.iter_mut().zip(chunk).for_each(|(l, &v)| *l += f(v));
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn matches_candles_layer_norm_with_and_without_residual() -> Result<()> {
+        let dev = Device::Cpu;
+        let (x, r) = (Tensor::randn(0.5f32, 2.0, (300, 40), &dev)?, Tensor::randn(0f32, 1.0, (300, 40), &dev)?);
+        let (w, b) = (Tensor::randn(1f32, 0.2, 40, &dev)?, Tensor::randn(0f32, 0.2, 40, &dev)?);
+        for residual in [None, Some(&r)] {
+            let sum = match residual { Some(r) => (&x + r)?, None => x.clone() };
+            let want = candle_nn::ops::layer_norm_slow(&sum, &w, &b, 1e-5)?;
+            let got = layer_norm_cpu(&x, residual, &w, &b, 1e-5)?;
+            let diff = (got - want)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+            assert!(diff < 1e-5, "max difference {diff}");
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,77 @@
+//! Bilinear resize of NCHW maps, as PyTorch's `upsample_bilinear2d`
+//! (candle's op computes the same taps, one plane after another on the
+//! calling thread: 0.6 s of a full-size extraction, while the workers idle).
+use candle_core::{Result, Tensor};
+use rayon::prelude::*;
+
+use super::{par_zeros, with_cpu_slice};
+
+/// One output cell's interpolation along an axis: the two source cells and
+/// the weight of the second.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LinearTap {
+    pub first: usize,
+    pub second: usize,
+    pub t: f32,
+}
+
+/// PyTorch's source-index rule for each of `size_out` cells: half-pixel
+/// centres clamped at 0 (`align_corners=False`) or aligned corners; in f64
+/// as candle computes it.
+pub(crate) fn linear_taps(size_in: usize, size_out: usize, align_corners: bool) -> Vec<LinearTap> {
+    let scale = match (align_corners, size_out > 1) {
+        (true, true) => (size_in - 1) as f64 / (size_out - 1) as f64,
+        (true, false) => 0.0,
+        (false, _) => size_in as f64 / size_out as f64,
+    };
+    (0..size_out)
+        .map(|o| {
+            let src = if align_corners { scale * o as f64 } else { (scale * (o as f64 + 0.5) - 0.5).max(0.0) };
+            let first = (src.floor() as usize).min(size_in - 1);
+            let t = (src - first as f64).clamp(0.0, 1.0) as f32;
+            LinearTap { first, second: (first + 1).min(size_in - 1), t }
+        })
+        .collect()
+}
+
+/// `x` `[N, C, H, W]` resized to `[N, C, h, w]`, every plane in parallel.
+pub fn resize_bilinear_cpu(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
+    let (n, c, h_in, w_in) = x.dims4()?;
+    let (rows, cols) = (linear_taps(h_in, h, align_corners), linear_taps(w_in, w, align_corners));
+    let mut out = par_zeros(n * c * h * w);
+    with_cpu_slice(x, |xs| {
+        out.par_chunks_mut(h * w).zip(xs.par_chunks(h_in * w_in)).for_each(|(dst, src)| resize_plane(src, w_in, &rows, &cols, dst));
+    })?;
+    Tensor::from_vec(out, (n, c, h, w), x.device())
+}
+
+fn resize_plane(src: &[f32], w_in: usize, rows: &[LinearTap], cols: &[LinearTap], dst: &mut [f32]) {
+    for (dst_row, row) in dst.chunks_exact_mut(cols.len()).zip(rows) {
+        let (top, bottom) = (&src[row.first * w_in..][..w_in], &src[row.second * w_in..][..w_in]);
+        for (d, col) in dst_row.iter_mut().zip(cols) {
+            let upper = top[col.first] * (1.0 - col.t) + top[col.second] * col.t;
+            let lower = bottom[col.first] * (1.0 - col.t) + bottom[col.second] * col.t;
+            *d = upper * (1.0 - row.t) + lower * row.t;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn matches_candles_upsample_bilinear2d() -> Result<()> {
+        let x = Tensor::randn(0f32, 1.0, (1, 3, 7, 10), &Device::Cpu)?;
+        for (h, w) in [(14, 20), (5, 8), (7, 10), (21, 3)] {
+            for align in [false, true] {
+                let ours = resize_bilinear_cpu(&x, h, w, align)?;
+                let candle = x.upsample_bilinear2d(h, w, align)?;
+                let diff = (ours - candle)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+                assert!(diff < 1e-5, "{h}x{w} align_corners={align}: max difference {diff}");
+            }
+        }
+        Ok(())
+    }
+}
