@@ -1,6 +1,6 @@
 //! GEMM backends on the encoder's shapes (1024x683 input: ~58k tokens):
-//! the `gemm` crate as `rdd_colmap::gemm::sgemm` calls it vs candle's
-//! matmul, best of 5, fp32. `RAYON_NUM_THREADS=2 cargo bench --bench gemm`.
+//! `rdd_colmap::gemm::sgemm` (AMX bf16x3 where the CPU has it), the `gemm`
+//! crate's fp32 kernels and candle's matmul, best of 5, fp32. `RAYON_NUM_THREADS=2 cargo bench --bench gemm`.
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
@@ -13,16 +13,18 @@ fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
 fn main() {
     let shapes = [(58_000, 1024, 256, "ffn linear1"), (58_000, 256, 1024, "ffn linear2"), (58_000, 256, 256, "value/output proj"), (58_000, 960, 256, "offsets+weights")];
     println!("threads: {}", rayon::current_num_threads());
-    println!("{:<20} {:>14} {:>14}", "GFLOP/s", "gemm::sgemm", "candle matmul");
+    println!("{:<20} {:>14} {:>14} {:>14}", "GFLOP/s", "sgemm (AMX)", "gemm crate", "candle matmul");
     for (m, n, k, name) in shapes {
         let a: Vec<f32> = (0..m * k).map(|i| (i % 13) as f32 * 0.01).collect();
         let b: Vec<f32> = (0..n * k).map(|i| (i % 7) as f32 * 0.01).collect();
         let mut c = vec![0f32; m * n];
         let flop = 2.0 * (m * n * k) as f64 / 1e9;
-        let ours = flop / best_of(5, || gemm::sgemm(m, n, k, &a, &b, true, &mut c, 1.0, 0.0));
+        // beta = 1 as a linear layer calls it (c holds the bias).
+        let ours = flop / best_of(5, || gemm::sgemm(m, n, k, &a, &b, true, &mut c, 1.0, 1.0));
+        let fp32 = flop / best_of(5, || gemm::sgemm_fp32(m, n, k, &a, &b, true, &mut c, 1.0, 1.0));
         let ta = Tensor::from_vec(a.clone(), (m, k), &Device::Cpu).unwrap();
         let tb = Tensor::from_vec(b.clone(), (n, k), &Device::Cpu).unwrap().t().unwrap().contiguous().unwrap();
         let cand = flop / best_of(5, || { ta.matmul(&tb).unwrap(); });
-        println!("{name:<20} {ours:>14.1} {cand:>14.1}");
+        println!("{name:<20} {ours:>14.1} {fp32:>14.1} {cand:>14.1}");
     }
 }

@@ -26,7 +26,10 @@ pub fn layer_norm_cpu(x: &Tensor, residual: Option<&Tensor>, weight: &Tensor, bi
     };
     with_cpu_slice(x, |xs| match residual {
         Some(r) => with_cpu_slice(r, |rs| run(xs, Some(rs))),
-        None => Ok(run(xs, None)),
+        None => {
+            run(xs, None);
+            Ok(())
+        }
     })??;
     Tensor::from_vec(out, x.shape(), x.device())
 }

@@ -1,0 +1,316 @@
+//! Matrix products on Intel AMX tiles, with single-precision accuracy
+//! recovered from bfloat16 parts.
+//!
+//! AMX multiplies bf16 tiles into fp32 accumulators at ~1.8 TFLOP/s a core
+//! on this CPU (a `tdpbf16ps` loop), against ~110 GFLOP/s for fp32 AVX-512.
+//! A bf16 value keeps 8 bits of an f32's 24, so each f32 is split into
+//! `hi = bf16(x)` and `lo = bf16(x - hi)`, which together keep 16 bits, and
+//! `a . b` is computed as `hi_a . hi_b + hi_a . lo_b + lo_a . hi_b` (the
+//! "bf16x3" scheme of Henry et al., 2019): one bf16 product over three
+//! times the depth, relative error ~1e-5 per product instead of fp32's 6e-8.
+//!
+//! The instructions are written with `asm!`: Rust's AMX intrinsics and
+//! feature detection are not stable.
+use std::arch::asm;
+use std::sync::OnceLock;
+
+use rayon::prelude::*;
+
+use crate::simd::multiversion;
+
+/// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.
+const ROWS: usize = 16;
+/// Depth of one tile product (bf16 values in a row of an A tile).
+const DEPTH: usize = 32;
+/// Each task computes a block of `2 * ROWS` rows at a time, `BLOCKS` of them.
+const BLOCKS: usize = 4;
+
+/// Which bf16 part of the operands each of the three products uses.
+const PRODUCTS: [(Part, Part); 3] = [
+    (Part::Hi, Part::Hi),
+    (Part::Hi, Part::Lo),
+    (Part::Lo, Part::Hi),
+];
+
+#[derive(Clone, Copy)]
+enum Part {
+    Hi,
+    Lo,
+}
+
+/// Whether the CPU has AMX-BF16 and the kernel lets this process use the
+/// tile registers (Linux grants them on request), unless
+/// `RDD_COLMAP_GEMM=fp32` asks for the AVX-512 path.
+pub fn available() -> bool {
+    static AVAILABLE: OnceLock<bool> = OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        std::env::var("RDD_COLMAP_GEMM").map_or(true, |v| v != "fp32")
+            && cpu_has_amx()
+            && request_tile_data()
+    })
+}
+
+fn cpu_has_amx() -> bool {
+    // CPUID leaf 7: EDX bit 22 is AMX-BF16, bit 24 AMX-TILE.
+    let leaf = std::arch::x86_64::__cpuid_count(7, 0);
+    (leaf.edx >> 22) & 1 == 1 && (leaf.edx >> 24) & 1 == 1
+}
+
+#[cfg(target_os = "linux")]
+fn request_tile_data() -> bool {
+    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+    const XFEATURE_XTILEDATA: libc::c_long = 18;
+    // SAFETY: arch_prctl with these arguments only changes this process's
+    // permission to use the AMX state.
+    unsafe {
+        libc::syscall(
+            libc::SYS_arch_prctl,
+            ARCH_REQ_XCOMP_PERM,
+            XFEATURE_XTILEDATA,
+        ) == 0
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn request_tile_data() -> bool {
+    false
+}
+
+/// `c += a . b^T` for `a` `m x k`, `b` `n x k` (a linear layer's weights),
+/// `c` `m x n`, all row-major; `n` must be a multiple of 32. Computes the
+/// first `m / 32 * 32` rows and returns how many it did (the caller takes
+/// the rest).
+pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) -> usize {
+    assert!(
+        n.is_multiple_of(2 * ROWS) && a.len() >= m * k && b.len() >= n * k && c.len() >= m * n,
+        "amx gemm: operand sizes"
+    );
+    let depth = split_depth(k);
+    let packed_b = pack_b(n, k, b);
+    let block = 2 * ROWS;
+    let done = m / block * block;
+    c[..done * n]
+        .par_chunks_mut(block * BLOCKS * n)
+        .zip(a[..done * k].par_chunks(block * BLOCKS * k))
+        .for_each(|(c, a)| {
+            let rows = c.len() / n;
+            let mut split_a = vec![0u16; block * depth];
+            let _tiles = Tiles::configure();
+            for (c, a) in c
+                .chunks_exact_mut(block * n)
+                .zip(a.chunks_exact(block * k))
+                .take(rows / block)
+            {
+                split_rows(a, k, depth, &mut split_a);
+                // SAFETY: tiles are configured; the block holds 32 rows of `c`
+                // (n columns), `split_a` 32 rows of `depth` values, `packed_b`
+                // n / 16 column blocks of `depth / 32` tiles.
+                unsafe { multiply_block(&split_a, depth, &packed_b, n, c) };
+            }
+        });
+    done
+}
+
+/// The depth of the split operands: three products of `k` (rounded up to
+/// whole tiles; the padding is zero).
+fn split_depth(k: usize) -> usize {
+    PRODUCTS.len() * k.div_ceil(DEPTH) * DEPTH
+}
+
+fn segment(k: usize) -> usize {
+    k.div_ceil(DEPTH) * DEPTH
+}
+
+/// Round to nearest even bf16 (NaN is not preserved: no input here is NaN).
+#[inline(always)]
+fn bf16_bits(x: f32) -> u16 {
+    let bits = x.to_bits();
+    ((bits + 0x7fff + ((bits >> 16) & 1)) >> 16) as u16
+}
+
+#[inline(always)]
+fn part(x: f32, which: Part) -> u16 {
+    let hi = bf16_bits(x);
+    match which {
+        Part::Hi => hi,
+        Part::Lo => bf16_bits(x - f32::from_bits((hi as u32) << 16)),
+    }
+}
+
+multiversion! {
+    /// Rows of `a` (`k` values each) as split rows of `depth` bf16 values:
+    /// the A parts of the three products, one after another.
+    fn split_rows(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
+        let seg = segment(k);
+        for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
+            for (s, &(which, _)) in PRODUCTS.iter().enumerate() {
+                let dst = &mut dst[s * seg..(s + 1) * seg];
+                dst.iter_mut().zip(row).for_each(|(d, &x)| *d = part(x, which));
+                dst[k..].fill(0);
+            }
+        }
+    }
+}
+
+/// `b` (`n x k`) as AMX B tiles: for each block of 16 columns (rows of
+/// `b`) and each 32-deep slice of the split depth, 16 rows of 16 column
+/// pairs, `tile[r][col] = (B'[col][2r], B'[col][2r + 1])` (the VNNI layout
+/// `tdpbf16ps` expects).
+fn pack_b(n: usize, k: usize, b: &[f32]) -> Vec<u16> {
+    let (depth, seg) = (split_depth(k), segment(k));
+    let tiles_per_block = depth / DEPTH;
+    let mut packed = vec![0u16; n * depth];
+    packed
+        .par_chunks_mut(ROWS * depth)
+        .enumerate()
+        .for_each(|(block, dst)| {
+            for col in 0..ROWS {
+                let row = &b[(block * ROWS + col) * k..][..k];
+                for (s, &(_, which)) in PRODUCTS.iter().enumerate() {
+                    for (i, &x) in row.iter().enumerate() {
+                        let d = s * seg + i;
+                        let (tile, within) = (d / DEPTH, d % DEPTH);
+                        dst[tile * ROWS * DEPTH + (within / 2) * DEPTH + col * 2 + within % 2] =
+                            part(x, which);
+                    }
+                }
+            }
+            debug_assert_eq!(dst.len(), tiles_per_block * ROWS * DEPTH);
+        });
+    packed
+}
+
+/// The tile configuration of this thread, released when dropped: eight
+/// 16 x 64-byte tiles (0-3 the fp32 accumulators of a 32 x 32 block of C,
+/// 4-5 two A tiles, 6-7 two B tiles).
+struct Tiles;
+
+impl Tiles {
+    fn configure() -> Self {
+        let mut config = [0u8; 64];
+        config[0] = 1; // palette 1
+        for t in 0..8 {
+            config[16 + 2 * t] = 64; // bytes a row
+            config[48 + t] = ROWS as u8;
+        }
+        // SAFETY: a valid palette-1 configuration; the process has the tile
+        // permission (`available`).
+        unsafe { asm!("ldtilecfg [{0}]", in(reg) config.as_ptr(), options(nostack, readonly)) };
+        Tiles
+    }
+}
+
+impl Drop for Tiles {
+    fn drop(&mut self) {
+        // SAFETY: releases this thread's tile state.
+        unsafe { asm!("tilerelease", options(nostack, nomem)) };
+    }
+}
+
+/// `c[32 x n] += A'[32 x depth] . B'` for one block of 32 rows.
+///
+/// # Safety
+/// Tiles configured by [`Tiles::configure`] on this thread; operand sizes
+/// as in [`accumulate_a_bt`].
+unsafe fn multiply_block(split_a: &[u16], depth: usize, packed_b: &[u16], n: usize, c: &mut [f32]) {
+    let (a_stride, c_stride, b_stride) = (depth * 2, n * 4, DEPTH * 2);
+    let a0 = split_a.as_ptr();
+    let a1 = a0.add(ROWS * depth);
+    for col in (0..n).step_by(2 * ROWS) {
+        let c00 = c.as_mut_ptr().add(col);
+        let c10 = c00.add(ROWS * n);
+        let b0 = packed_b.as_ptr().add(col * depth);
+        let b1 = b0.add(ROWS * depth);
+        asm!(
+            "tileloadd tmm0, [{c00} + {cs}*1]",
+            "tileloadd tmm1, [{c01} + {cs}*1]",
+            "tileloadd tmm2, [{c10} + {cs}*1]",
+            "tileloadd tmm3, [{c11} + {cs}*1]",
+            c00 = in(reg) c00, c01 = in(reg) c00.add(ROWS), c10 = in(reg) c10, c11 = in(reg) c10.add(ROWS), cs = in(reg) c_stride,
+            options(nostack, readonly),
+        );
+        for t in 0..depth / DEPTH {
+            asm!(
+                "tileloadd tmm4, [{a0} + {as}*1]",
+                "tileloadd tmm5, [{a1} + {as}*1]",
+                "tileloadd tmm6, [{b0} + {bs}*1]",
+                "tileloadd tmm7, [{b1} + {bs}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                a0 = in(reg) a0.add(t * DEPTH), a1 = in(reg) a1.add(t * DEPTH), as = in(reg) a_stride,
+                b0 = in(reg) b0.add(t * ROWS * DEPTH), b1 = in(reg) b1.add(t * ROWS * DEPTH), bs = in(reg) b_stride,
+                options(nostack, readonly),
+            );
+        }
+        asm!(
+            "tilestored [{c00} + {cs}*1], tmm0",
+            "tilestored [{c01} + {cs}*1], tmm1",
+            "tilestored [{c10} + {cs}*1], tmm2",
+            "tilestored [{c11} + {cs}*1], tmm3",
+            c00 = in(reg) c00, c01 = in(reg) c00.add(ROWS), c10 = in(reg) c10, c11 = in(reg) c10.add(ROWS), cs = in(reg) c_stride,
+            options(nostack),
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_parts_keep_sixteen_bits() {
+        for x in [1.0f32, -3.141_592_7, 1e-3, 12345.678, -0.1] {
+            let (hi, lo) = (
+                f32::from_bits((part(x, Part::Hi) as u32) << 16),
+                f32::from_bits((part(x, Part::Lo) as u32) << 16),
+            );
+            assert!(
+                ((hi + lo) - x).abs() <= x.abs() * 2f32.powi(-16),
+                "{x}: {hi} + {lo}"
+            );
+        }
+    }
+
+    #[test]
+    fn agrees_with_the_definition_to_single_precision_scale() {
+        if !available() {
+            eprintln!("no AMX on this CPU: the AVX-512 path serves every product");
+            return;
+        }
+        let (m, n, k) = (70, 64, 300);
+        let a: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+            .collect();
+        let b: Vec<f32> = (0..n * k)
+            .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
+            .collect();
+        let mut c: Vec<f32> = (0..m * n).map(|i| (i % 5) as f32).collect();
+        let done = accumulate_a_bt(m, n, k, &a, &b, &mut c);
+        assert_eq!(done, 64);
+        for i in 0..done {
+            for j in 0..n {
+                let exact: f64 = (0..k)
+                    .map(|p| a[i * k + p] as f64 * b[j * k + p] as f64)
+                    .sum::<f64>()
+                    + ((i * n + j) % 5) as f64;
+                let scale: f64 = (0..k)
+                    .map(|p| (a[i * k + p] as f64 * b[j * k + p] as f64).abs())
+                    .sum();
+                assert!(
+                    (c[i * n + j] as f64 - exact).abs() <= 1e-5 * scale,
+                    "({i}, {j}): {} vs {exact}",
+                    c[i * n + j]
+                );
+            }
+        }
+        assert!(
+            c[done * n..]
+                .iter()
+                .enumerate()
+                .all(|(i, &v)| v == ((done * n + i) % 5) as f32),
+            "rows past `done` untouched"
+        );
+    }
+}
