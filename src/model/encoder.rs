@@ -9,6 +9,7 @@ use super::config::Activation;
 use super::deformable_attention::MsDeformAttn;
 use super::kernels::deformable_sampling::DeformableLayout;
 use super::kernels::elementwise::add;
+use super::kernels::transpose::transposed;
 use super::layers::{Epilogue, LayerNorm, Linear};
 use crate::profile;
 
@@ -68,7 +69,8 @@ impl DeformableEncoder {
     pub fn forward(&self, srcs: &[Tensor], pos: &[Tensor]) -> Result<Vec<Tensor>> {
         let shapes = srcs.iter().map(|s| Ok((s.dim(2)?, s.dim(3)?))).collect::<Result<Vec<_>>>()?;
         let layout = DeformableLayout { shapes: shapes.clone(), heads: self.heads, points: self.points };
-        let tokens = |t: &Tensor| -> Result<Tensor> { t.squeeze(0)?.flatten_from(1)?.t() };
+        // `[1, d, H, W]` to `[H * W, d]`.
+        let tokens = |t: &Tensor| -> Result<Tensor> { transposed(&t.squeeze(0)?.flatten_from(1)?) };
         let mut src = Tensor::cat(&srcs.iter().map(tokens).collect::<Result<Vec<_>>>()?, 0)?.contiguous()?;
         let lvl_pos = pos
             .iter()
@@ -84,7 +86,7 @@ impl DeformableEncoder {
         shapes
             .iter()
             .map(|&(h, w)| {
-                let level = src.narrow(0, start, h * w)?.t()?.reshape((1, d, h, w));
+                let level = transposed(&src.narrow(0, start, h * w)?)?.reshape((1, d, h, w));
                 start += h * w;
                 level
             })

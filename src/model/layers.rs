@@ -6,7 +6,8 @@ use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
 use super::kernels::convolution::conv2d_nchw;
 use super::kernels::layer_norm::layer_norm_cpu;
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
-use super::kernels::{repeat_rows, use_cpu_kernels, with_cpu_slice};
+use super::kernels::elementwise::add_row;
+use super::kernels::{cpu_f32, repeat_rows, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
@@ -230,6 +231,27 @@ impl Linear {
             Epilogue::Gelu => gelu_erf_inplace(&mut out),
         }
         Tensor::from_vec(out, out_dims, x.device())
+    }
+}
+
+impl Linear {
+    /// `residual + scale * (x W^T + b)`, ConvNeXt's layer scale and residual
+    /// connection. On CPU the product accumulates straight onto `residual +
+    /// scale * b` with W's rows scaled, instead of three passes over the
+    /// output (two of them candle's, on one thread).
+    pub fn forward_scaled_residual(&self, x: &Tensor, scale: &Tensor, residual: &Tensor) -> Result<Tensor> {
+        if !use_cpu_kernels(&[x, &self.weight, &self.bias, scale, residual]) {
+            return residual + self.forward(x)?.broadcast_mul(scale)?;
+        }
+        let (c_out, c_in) = self.weight.dims2()?;
+        let (rows, scale) = (x.elem_count() / c_in, cpu_f32(scale)?);
+        let weight: Vec<f32> = with_cpu_slice(&self.weight, |w| {
+            w.chunks_exact(c_in).zip(&scale).flat_map(|(row, s)| row.iter().map(move |v| v * s)).collect()
+        })?;
+        let bias: Vec<f32> = cpu_f32(&self.bias)?.iter().zip(&scale).map(|(b, s)| b * s).collect();
+        let mut out = with_cpu_slice(residual, |r| add_row(r, &bias))?;
+        with_cpu_slice(x, |xs| sgemm(rows, c_out, c_in, xs, &weight, true, &mut out, 1.0, 1.0))?;
+        Tensor::from_vec(out, residual.shape(), x.device())
     }
 }
 

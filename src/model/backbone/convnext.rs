@@ -6,6 +6,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::model::kernels::channels_last::{depthwise_conv_nhwc, patch_conv_nhwc};
+use crate::model::kernels::transpose::transposed;
 use crate::model::layers::{Epilogue, LayerNorm, Linear};
 
 const EPS: f32 = 1e-6;
@@ -37,8 +38,7 @@ impl Block {
         let y = depthwise_conv_nhwc(x, &self.dw_weight, &self.dw_bias, 3)?;
         let y = self.norm.forward(&y)?;
         let y = self.pwconv1.forward_then(&y, Epilogue::Gelu)?;
-        let y = self.pwconv2.forward(&y)?.broadcast_mul(&self.gamma)?;
-        x + y
+        self.pwconv2.forward_scaled_residual(&y, &self.gamma, x)
     }
 }
 
@@ -100,8 +100,14 @@ impl ConvNeXt {
             for block in blocks {
                 feat = block.forward(&feat)?;
             }
-            outs.push(feat.permute((0, 3, 1, 2))?.contiguous()?);
+            outs.push(nhwc_to_nchw(&feat)?);
         }
         Ok(outs)
     }
+}
+
+/// `[1, H, W, C]` to `[1, C, H, W]`.
+fn nhwc_to_nchw(x: &Tensor) -> Result<Tensor> {
+    let (_, h, w, c) = x.dims4()?;
+    transposed(&x.reshape((h * w, c))?)?.reshape((1, c, h, w))
 }

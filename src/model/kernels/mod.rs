@@ -9,6 +9,7 @@ pub mod elementwise;
 pub mod layer_norm;
 pub mod point_sampling;
 pub mod resize;
+pub mod transpose;
 
 use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicBool, Ordering};
