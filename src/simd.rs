@@ -63,6 +63,20 @@ pub fn exp(x: f32) -> f32 {
     exp_r * f32::from_bits(((n_int + 127) << 23) as u32)
 }
 
+/// `sum(f(v))` over 16 lanes, then across them: a fixed order that
+/// vectorises (a single running float sum is a serial chain that the
+/// compiler may not reorder).
+#[inline(always)]
+pub fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut lanes = [0f32; 16];
+    let chunks = values.chunks_exact(16);
+    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    for chunk in chunks {
+        lanes.iter_mut().zip(chunk).for_each(|(l, &v)| *l += f(v));
+    }
+    lanes.iter().sum::<f32>() + tail
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -93,14 +93,9 @@ pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &m
         .par_chunks_mut(block * BLOCKS * n)
         .zip(a[..done * k].par_chunks(block * BLOCKS * k))
         .for_each(|(c, a)| {
-            let rows = c.len() / n;
             let mut split_a = vec![0u16; block * depth];
             let _tiles = Tiles::configure();
-            for (c, a) in c
-                .chunks_exact_mut(block * n)
-                .zip(a.chunks_exact(block * k))
-                .take(rows / block)
-            {
+            for (c, a) in c.chunks_exact_mut(block * n).zip(a.chunks_exact(block * k)) {
                 split_rows(a, k, depth, &mut split_a);
                 // SAFETY: tiles are configured; the block holds 32 rows of `c`
                 // (n columns), `split_a` 32 rows of `depth` values, `packed_b`
@@ -114,9 +109,10 @@ pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &m
 /// The depth of the split operands: three products of `k` (rounded up to
 /// whole tiles; the padding is zero).
 fn split_depth(k: usize) -> usize {
-    PRODUCTS.len() * k.div_ceil(DEPTH) * DEPTH
+    PRODUCTS.len() * segment(k)
 }
 
+/// The depth of one product's part: `k` rounded up to whole tiles.
 fn segment(k: usize) -> usize {
     k.div_ceil(DEPTH) * DEPTH
 }
@@ -158,7 +154,6 @@ multiversion! {
 /// `tdpbf16ps` expects).
 fn pack_b(n: usize, k: usize, b: &[f32]) -> Vec<u16> {
     let (depth, seg) = (split_depth(k), segment(k));
-    let tiles_per_block = depth / DEPTH;
     let mut packed = vec![0u16; n * depth];
     packed
         .par_chunks_mut(ROWS * depth)
@@ -175,7 +170,6 @@ fn pack_b(n: usize, k: usize, b: &[f32]) -> Vec<u16> {
                     }
                 }
             }
-            debug_assert_eq!(dst.len(), tiles_per_block * ROWS * DEPTH);
         });
     packed
 }

@@ -19,7 +19,6 @@ pub mod amx;
 /// AMX tiles where the CPU has them ([`amx`]), the rest on the `gemm` crate.
 #[allow(clippy::too_many_arguments)]
 pub fn sgemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: bool, c: &mut [f32], alpha: f32, beta: f32) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "sgemm: operand sizes");
     #[cfg(target_arch = "x86_64")]
     if b_transposed && alpha == 1.0 && beta == 1.0 && n.is_multiple_of(32) && m >= 32 && amx::available() {
         let done = amx::accumulate_a_bt(m, n, k, a, b, c);

@@ -13,7 +13,7 @@
 //! the same order per lane, so all of them return bit-identical results: the
 //! matches do not depend on the CPU the program runs on.
 
-use crate::simd::{exp, multiversion};
+use crate::simd::{exp, lane_sum, multiversion};
 
 /// Lanes of every reduction: one AVX-512 register of f32.
 const LANES: usize = 16;
@@ -53,16 +53,7 @@ multiversion! {
 multiversion! {
     /// `sum_j exp(row_j - shift)`.
     pub fn sum_exp(row: &[f32], shift: f32) -> f32 {
-        let mut lanes = [0.0f32; LANES];
-        let chunks = row.chunks_exact(LANES);
-        let tail = chunks.remainder();
-        for chunk in chunks {
-            for (lane, &x) in lanes.iter_mut().zip(chunk) {
-                *lane += exp(x - shift);
-            }
-        }
-        let tail_sum: f32 = tail.iter().map(|&x| exp(x - shift)).sum();
-        lanes.iter().sum::<f32>() + tail_sum
+        lane_sum(row, |x| exp(x - shift))
     }
 }
 

@@ -7,8 +7,8 @@ use rayon::prelude::*;
 
 use super::dkd::{top_k, Dkd, ScoreMap};
 use super::kernels::cpu_f32;
-use super::layers::resize_bilinear;
 use super::kernels::point_sampling::{bicubic, image_to_map, ChannelsLast};
+use super::layers::resize_bilinear;
 use super::rdd::{Rdd, RddMaps};
 use crate::profile;
 

@@ -4,9 +4,9 @@ use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
 use super::kernels::convolution::conv2d_nchw;
+use super::kernels::elementwise::add_row;
 use super::kernels::layer_norm::layer_norm_cpu;
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
-use super::kernels::elementwise::add_row;
 use super::kernels::{cpu_f32, repeat_rows, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
@@ -232,9 +232,7 @@ impl Linear {
         }
         Tensor::from_vec(out, out_dims, x.device())
     }
-}
 
-impl Linear {
     /// `residual + scale * (x W^T + b)`, ConvNeXt's layer scale and residual
     /// connection. On CPU the product accumulates straight onto `residual +
     /// scale * b` with W's rows scaled, instead of three passes over the

@@ -2,9 +2,11 @@
 //! binary ops run on the calling thread when its pool is one thread, which
 //! `main` sets so that its spinning workers leave the cores to ours).
 use candle_core::{Result, Tensor};
-use rayon::prelude::*;
 
-use super::{par_zeros, use_cpu_kernels, with_cpu_slice};
+use super::{par_init, use_cpu_kernels, with_cpu_slice};
+
+/// Values a parallel task sums.
+const CHUNK: usize = 1 << 14;
 
 /// `a + b`; same-shape CPU tensors are summed in parallel, anything else
 /// (broadcasts, other devices, training) by candle.
@@ -12,11 +14,11 @@ pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     if !use_cpu_kernels(&[a, b]) || a.shape() != b.shape() {
         return a + b;
     }
-    let mut out = par_zeros(a.elem_count());
-    with_cpu_slice(a, |xs| {
+    let out = with_cpu_slice(a, |xs| {
         with_cpu_slice(b, |ys| {
-            out.par_chunks_mut(1 << 14).zip(xs.par_chunks(1 << 14)).zip(ys.par_chunks(1 << 14)).for_each(|((o, x), y)| {
-                o.iter_mut().zip(x).zip(y).for_each(|((o, x), y)| *o = x + y);
+            par_init(xs.len(), CHUNK, |i, out| {
+                let (x, y) = (&xs[i * CHUNK..], &ys[i * CHUNK..]);
+                out.iter_mut().zip(x).zip(y).for_each(|((o, x), y)| { o.write(x + y); });
             })
         })
     })??;
@@ -25,16 +27,17 @@ pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
 
 /// `values` (rows of `row.len()`) plus `row` added to every row, in parallel.
 pub(crate) fn add_row(values: &[f32], row: &[f32]) -> Vec<f32> {
-    let mut out = par_zeros(values.len());
-    if !row.is_empty() {
-        let block = row.len() * 64;
-        out.par_chunks_mut(block).zip(values.par_chunks(block)).for_each(|(o, v)| {
-            for (o, v) in o.chunks_exact_mut(row.len()).zip(v.chunks_exact(row.len())) {
-                o.iter_mut().zip(v).zip(row).for_each(|((o, v), r)| *o = v + r);
-            }
-        });
+    if row.is_empty() {
+        return Vec::new();
     }
-    out
+    // Every value must be written: whole rows only.
+    assert!(values.len().is_multiple_of(row.len()), "add_row: {} values are not rows of {}", values.len(), row.len());
+    let block = row.len() * 64;
+    par_init(values.len(), block, |i, out| {
+        for (o, v) in out.chunks_exact_mut(row.len()).zip(values[i * block..].chunks_exact(row.len())) {
+            o.iter_mut().zip(v).zip(row).for_each(|((o, v), r)| { o.write(v + r); });
+        }
+    })
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@ use candle_core::{Result, Tensor, D};
 use rayon::prelude::*;
 
 use super::{cpu_f32, par_zeros, with_cpu_slice};
-use crate::simd::multiversion;
+use crate::simd::{lane_sum, multiversion};
 
 /// `LayerNorm(x [+ residual])` with PyTorch's conventions: biased variance,
 /// `eps` inside the square root.
@@ -59,19 +59,6 @@ multiversion! {
             }
         }
     }
-}
-
-/// `sum(f(v))` over 16 lanes, then across them (a fixed order that
-/// vectorises; a single running sum cannot).
-#[inline(always)]
-fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
-    let mut lanes = [0f32; 16];
-    let chunks = values.chunks_exact(16);
-    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
-    for chunk in chunks {
-        lanes.iter_mut().zip(chunk).for_each(|(l, &v)| *l += f(v));
-    }
-    lanes.iter().sum::<f32>() + tail
 }
 
 #[cfg(test)]

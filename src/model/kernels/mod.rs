@@ -78,7 +78,7 @@ pub(crate) fn repeat_rows(row: &[f32], rows: usize) -> Vec<f32> {
 
 /// A vector of `len` values whose chunks of `chunk` values `init` writes,
 /// in parallel, without zeroing them first. `init` must write every value.
-fn par_init(len: usize, chunk: usize, init: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync) -> Vec<f32> {
+pub(crate) fn par_init(len: usize, chunk: usize, init: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync) -> Vec<f32> {
     use rayon::prelude::*;
     let mut out = Vec::with_capacity(len);
     out.spare_capacity_mut()[..len].par_chunks_mut(chunk.max(1)).enumerate().for_each(|(i, c)| init(i, c));

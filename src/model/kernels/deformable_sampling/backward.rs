@@ -6,7 +6,7 @@
 //! logits, so its scatter into the value gradient needs no synchronisation.
 use rayon::prelude::*;
 
-use super::forward::{bilinear_corners, head_major, softmax_into, HeadSampler, Inputs};
+use super::forward::{bilinear_corners, head_major, pixel, softmax_into, HeadSampler, Inputs};
 use crate::simd::multiversion;
 
 /// Gradients of the three inputs, in their layouts.
@@ -59,7 +59,7 @@ multiversion! {
                 let level_grad = &mut grads.value[head.starts[l] * hd..];
                 for p in 0..points {
                     let k = l * points + p;
-                    let (x, y) = head.pixel(refs[q], shape, offsets, k);
+                    let (x, y) = pixel(refs[q], (shape.1 as f32, shape.0 as f32), offsets, k);
                     let (mut dot, mut dx, mut dy) = (0f32, 0f32, 0f32);
                     for c in bilinear_corners(shape, x, y).into_iter().flatten() {
                         let v = &level[c.token * hd..(c.token + 1) * hd];

@@ -150,9 +150,7 @@ impl Taps {
         let (t00, t01, t10, t11) = (&mut t00[..n], &mut t01[..n], &mut t10[..n], &mut t11[..n]);
         let (w00, w01, w10, w11) = (&mut w00[..n], &mut w01[..n], &mut w10[..n], &mut w11[..n]);
         for k in 0..n {
-            // The pixel as `HeadSampler::pixel` computes it.
-            let x = reference[0] * width[k] - 0.5 + offsets[2 * k];
-            let y = reference[1] * height[k] - 0.5 + offsets[2 * k + 1];
+            let (x, y) = pixel(reference, (width[k], height[k]), offsets, k);
             let (x0, y0) = (x.floor(), y.floor());
             let ([cx0, cx1], [wx0, wx1]) = axis_taps(x0, x - x0, width[k] - 1.0);
             let ([cy0, cy1], [wy0, wy1]) = axis_taps(y0, y - y0, height[k] - 1.0);
@@ -194,13 +192,14 @@ fn axis_taps(floor: f32, t: f32, max: f32) -> ([u32; 2], [f32; 2]) {
     ([cell(floor), cell(next)], [weight(floor, 1.0 - t), weight(next, t)])
 }
 
+/// Pixel `(x, y)` of sample `k` on its level of `width x height` cells:
+/// `(ref + offset / W) * W - 0.5`, without the division.
+#[inline(always)]
+pub(super) fn pixel(reference: [f32; 2], (width, height): (f32, f32), offsets: &[f32], k: usize) -> (f32, f32) {
+    (reference[0] * width - 0.5 + offsets[2 * k], reference[1] * height - 0.5 + offsets[2 * k + 1])
+}
+
 impl HeadSampler<'_> {
-    /// Pixel `(x, y)` of sample `k` (level `l`, point `p`) on its level:
-    /// `(ref + offset / W) * W - 0.5`, without the division.
-    #[inline(always)]
-    pub fn pixel(&self, reference: [f32; 2], (lh, lw): (usize, usize), offsets: &[f32], k: usize) -> (f32, f32) {
-        (reference[0] * lw as f32 - 0.5 + offsets[2 * k], reference[1] * lh as f32 - 0.5 + offsets[2 * k + 1])
-    }
 
     /// This head's values of level `l`, `[H_l * W_l, head_dim]`.
     #[inline(always)]
