@@ -16,13 +16,12 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use crate::simd::multiversion;
 
 /// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.
 const ROWS: usize = 16;
 /// Depth of one tile product (bf16 values in a row of an A tile).
 const DEPTH: usize = 32;
-/// Each task computes a block of `2 * ROWS` rows at a time, `BLOCKS` of them.
+/// Each task of [`accumulate_a_bt`] computes `BLOCKS` blocks of `BLOCK_ROWS` rows.
 const BLOCKS: usize = 4;
 
 /// Which bf16 part of the operands each of the three products uses.
@@ -76,34 +75,70 @@ fn request_tile_data() -> bool {
     false
 }
 
+/// Rows of A (and C) in one block product: two tiles of 16.
+pub const BLOCK_ROWS: usize = 2 * ROWS;
+
 /// `c += a . b^T` for `a` `m x k`, `b` `n x k` (a linear layer's weights),
 /// `c` `m x n`, all row-major; `n` must be a multiple of 32. Computes the
 /// first `m / 32 * 32` rows and returns how many it did (the caller takes
 /// the rest).
 pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32]) -> usize {
-    assert!(
-        n.is_multiple_of(2 * ROWS) && a.len() >= m * k && b.len() >= n * k && c.len() >= m * n,
-        "amx gemm: operand sizes"
-    );
-    let depth = split_depth(k);
-    let packed_b = pack_b(n, k, b);
-    let block = 2 * ROWS;
-    let done = m / block * block;
+    assert!(a.len() >= m * k && c.len() >= m * n, "amx gemm: operand sizes");
+    let packed = PackedB::new(n, k, b);
+    let done = m / BLOCK_ROWS * BLOCK_ROWS;
     c[..done * n]
-        .par_chunks_mut(block * BLOCKS * n)
-        .zip(a[..done * k].par_chunks(block * BLOCKS * k))
+        .par_chunks_mut(BLOCK_ROWS * BLOCKS * n)
+        .zip(a[..done * k].par_chunks(BLOCK_ROWS * BLOCKS * k))
         .for_each(|(c, a)| {
-            let mut split_a = vec![0u16; block * depth];
-            let _tiles = Tiles::configure();
-            for (c, a) in c.chunks_exact_mut(block * n).zip(a.chunks_exact(block * k)) {
-                split_rows(a, k, depth, &mut split_a);
-                // SAFETY: tiles are configured; the block holds 32 rows of `c`
-                // (n columns), `split_a` 32 rows of `depth` values, `packed_b`
-                // n / 16 column blocks of `depth / 32` tiles.
-                unsafe { multiply_block(&split_a, depth, &packed_b, n, c) };
+            let mut blocks = BlockProduct::new(k);
+            for (c, a) in c.chunks_exact_mut(BLOCK_ROWS * n).zip(a.chunks_exact(BLOCK_ROWS * k)) {
+                // SAFETY: `c` holds the block's 32 rows of n values.
+                unsafe { blocks.multiply(a, &packed, Start::Output, c.as_mut_ptr()) };
             }
         });
     done
+}
+
+/// What a block product adds to.
+#[derive(Clone, Copy)]
+pub enum Start<'a> {
+    /// The values in C (`c += a . b^T`).
+    Output,
+    /// A bias row, C's values unread (`c = a . b^T + bias`): the
+    /// accumulators are loaded with a zero row stride, so the bias is never
+    /// copied into C first.
+    Bias(&'a [f32]),
+}
+
+/// 32-row block products on one thread: the thread's tile configuration
+/// and the buffer of A's split rows.
+pub struct BlockProduct {
+    split_a: Vec<u16>,
+    _tiles: Tiles,
+}
+
+impl BlockProduct {
+    /// For A rows of up to `k` values. Configures this thread's tiles: use
+    /// it on the thread that made it (inside one rayon task).
+    pub fn new(k: usize) -> Self {
+        Self { split_a: vec![0; BLOCK_ROWS * split_depth(k)], _tiles: Tiles::configure() }
+    }
+
+    /// `c = start + a . b^T` for 32 rows: `a` `32 x b.k`, `c` `32 x b.n`
+    /// (row-major, row stride `b.n`).
+    ///
+    /// # Safety
+    /// `c` is valid for writes of `32 * b.n` values, and for reads with
+    /// [`Start::Output`]; a [`Start::Bias`] row holds `b.n` values.
+    pub unsafe fn multiply(&mut self, a: &[f32], b: &PackedB, start: Start, c: *mut f32) {
+        let depth = split_depth(b.k);
+        assert!(a.len() >= BLOCK_ROWS * b.k && self.split_a.len() >= BLOCK_ROWS * depth, "amx block: operand sizes");
+        if let Start::Bias(bias) = start {
+            assert!(bias.len() >= b.n, "amx block: bias length");
+        }
+        split_rows(&a[..BLOCK_ROWS * b.k], b.k, depth, &mut self.split_a);
+        multiply_block(&self.split_a, depth, &b.tiles, b.n, start, c);
+    }
 }
 
 /// The depth of the split operands: three products of `k` (rounded up to
@@ -133,17 +168,55 @@ fn part(x: f32, which: Part) -> u16 {
     }
 }
 
-multiversion! {
-    /// Rows of `a` (`k` values each) as split rows of `depth` bf16 values:
-    /// the A parts of the three products, one after another.
-    fn split_rows(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
-        let seg = segment(k);
-        for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
-            for (s, &(which, _)) in PRODUCTS.iter().enumerate() {
-                let dst = &mut dst[s * seg..(s + 1) * seg];
-                dst.iter_mut().zip(row).for_each(|(d, &x)| *d = part(x, which));
-                dst[k..].fill(0);
+/// Rows of `a` (`k` values each) as split rows of `depth` bf16 values:
+/// the A parts of the three products, one after another.
+fn split_rows(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
+    if std::arch::is_x86_feature_detected!("avx512bf16") {
+        // SAFETY: the CPU has the instructions.
+        unsafe { split_rows_avx512(a, k, depth, out) }
+    } else {
+        split_rows_scalar(a, k, depth, out)
+    }
+}
+
+fn split_rows_scalar(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
+    let seg = segment(k);
+    for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
+        for (s, &(which, _)) in PRODUCTS.iter().enumerate() {
+            let dst = &mut dst[s * seg..(s + 1) * seg];
+            dst.iter_mut().zip(row).for_each(|(d, &x)| *d = part(x, which));
+            dst[k..].fill(0);
+        }
+    }
+}
+
+/// [`split_rows_scalar`] 16 values at a time with `vcvtneps2bf16`, which
+/// rounds to nearest even as [`bf16_bits`] does.
+#[target_feature(enable = "avx512f,avx512bf16")]
+fn split_rows_avx512(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
+    use std::arch::x86_64::*;
+    let seg = segment(k);
+    let whole = k / 16 * 16;
+    for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
+        let (hi_hi, rest) = dst.split_at_mut(seg);
+        let (hi_lo, lo_hi) = rest.split_at_mut(seg);
+        for i in (0..whole).step_by(16) {
+            // SAFETY: `i + 16 <= k <= seg`: in bounds of the row and of each part.
+            unsafe {
+                let x = _mm512_loadu_ps(row.as_ptr().add(i));
+                let hi: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(x));
+                let hi_f = _mm512_castsi512_ps(_mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(hi)));
+                let lo: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(_mm512_sub_ps(x, hi_f)));
+                _mm256_storeu_si256(hi_hi.as_mut_ptr().add(i).cast(), hi);
+                _mm256_storeu_si256(hi_lo.as_mut_ptr().add(i).cast(), hi);
+                _mm256_storeu_si256(lo_hi.as_mut_ptr().add(i).cast(), lo);
             }
+        }
+        for i in whole..k {
+            (hi_hi[i], hi_lo[i], lo_hi[i]) = (part(row[i], Part::Hi), part(row[i], Part::Hi), part(row[i], Part::Lo));
+        }
+        for part in [hi_hi, hi_lo, lo_hi] {
+            part[k..].fill(0);
         }
     }
 }
@@ -152,26 +225,32 @@ multiversion! {
 /// `b`) and each 32-deep slice of the split depth, 16 rows of 16 column
 /// pairs, `tile[r][col] = (B'[col][2r], B'[col][2r + 1])` (the VNNI layout
 /// `tdpbf16ps` expects).
-fn pack_b(n: usize, k: usize, b: &[f32]) -> Vec<u16> {
-    let (depth, seg) = (split_depth(k), segment(k));
-    let mut packed = vec![0u16; n * depth];
-    packed
-        .par_chunks_mut(ROWS * depth)
-        .enumerate()
-        .for_each(|(block, dst)| {
+pub struct PackedB {
+    n: usize,
+    k: usize,
+    tiles: Vec<u16>,
+}
+
+impl PackedB {
+    /// `n` must be a multiple of 32.
+    pub fn new(n: usize, k: usize, b: &[f32]) -> Self {
+        assert!(n.is_multiple_of(BLOCK_ROWS) && b.len() >= n * k, "amx gemm: B sizes");
+        let (depth, seg) = (split_depth(k), segment(k));
+        let mut tiles = vec![0u16; n * depth];
+        tiles.par_chunks_mut(ROWS * depth).enumerate().for_each(|(block, dst)| {
             for col in 0..ROWS {
                 let row = &b[(block * ROWS + col) * k..][..k];
                 for (s, &(_, which)) in PRODUCTS.iter().enumerate() {
                     for (i, &x) in row.iter().enumerate() {
                         let d = s * seg + i;
                         let (tile, within) = (d / DEPTH, d % DEPTH);
-                        dst[tile * ROWS * DEPTH + (within / 2) * DEPTH + col * 2 + within % 2] =
-                            part(x, which);
+                        dst[tile * ROWS * DEPTH + (within / 2) * DEPTH + col * 2 + within % 2] = part(x, which);
                     }
                 }
             }
         });
-    packed
+        Self { n, k, tiles }
+    }
 }
 
 /// The tile configuration of this thread, released when dropped: eight
@@ -201,26 +280,32 @@ impl Drop for Tiles {
     }
 }
 
-/// `c[32 x n] += A'[32 x depth] . B'` for one block of 32 rows.
+/// `c[32 x n] = start + A'[32 x depth] . B'` for one block of 32 rows.
 ///
 /// # Safety
-/// Tiles configured by [`Tiles::configure`] on this thread; operand sizes
-/// as in [`accumulate_a_bt`].
-unsafe fn multiply_block(split_a: &[u16], depth: usize, packed_b: &[u16], n: usize, c: &mut [f32]) {
+/// Tiles configured by [`Tiles::configure`] on this thread; `split_a` holds
+/// 32 rows of `depth` values, `packed_b` n / 16 column blocks of `depth /
+/// 32` tiles; `c` and `start` as in [`BlockProduct::multiply`].
+unsafe fn multiply_block(split_a: &[u16], depth: usize, packed_b: &[u16], n: usize, start: Start, c: *mut f32) {
     let (a_stride, c_stride, b_stride) = (depth * 2, n * 4, DEPTH * 2);
     let a0 = split_a.as_ptr();
     let a1 = a0.add(ROWS * depth);
     for col in (0..n).step_by(2 * ROWS) {
-        let c00 = c.as_mut_ptr().add(col);
+        let c00 = c.add(col);
         let c10 = c00.add(ROWS * n);
         let b0 = packed_b.as_ptr().add(col * depth);
         let b1 = b0.add(ROWS * depth);
+        let (s00, s01, s10, s11, ss) = match start {
+            Start::Output => (c00.cast_const(), c00.add(ROWS).cast_const(), c10.cast_const(), c10.add(ROWS).cast_const(), c_stride),
+            // Row stride 0: every row of the accumulator is the bias.
+            Start::Bias(bias) => (bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), 0),
+        };
         asm!(
-            "tileloadd tmm0, [{c00} + {cs}*1]",
-            "tileloadd tmm1, [{c01} + {cs}*1]",
-            "tileloadd tmm2, [{c10} + {cs}*1]",
-            "tileloadd tmm3, [{c11} + {cs}*1]",
-            c00 = in(reg) c00, c01 = in(reg) c00.add(ROWS), c10 = in(reg) c10, c11 = in(reg) c10.add(ROWS), cs = in(reg) c_stride,
+            "tileloadd tmm0, [{s00} + {ss}*1]",
+            "tileloadd tmm1, [{s01} + {ss}*1]",
+            "tileloadd tmm2, [{s10} + {ss}*1]",
+            "tileloadd tmm3, [{s11} + {ss}*1]",
+            s00 = in(reg) s00, s01 = in(reg) s01, s10 = in(reg) s10, s11 = in(reg) s11, ss = in(reg) ss,
             options(nostack, readonly),
         );
         for t in 0..depth / DEPTH {
@@ -264,6 +349,45 @@ mod tests {
                 ((hi + lo) - x).abs() <= x.abs() * 2f32.powi(-16),
                 "{x}: {hi} + {lo}"
             );
+        }
+    }
+
+    #[test]
+    fn vector_split_is_the_scalar_split() {
+        if !std::arch::is_x86_feature_detected!("avx512bf16") {
+            eprintln!("no AVX512-BF16 on this CPU: the scalar split serves");
+            return;
+        }
+        let k = 45; // two vectors and a tail, padded to 64
+        let a: Vec<f32> = (0..3 * k).map(|i| ((i * 7919) % 97) as f32 / 9.7 - 5.0 + 1e-4 * i as f32).collect();
+        let depth = split_depth(k);
+        let (mut scalar, mut vector) = (vec![1u16; 3 * depth], vec![2u16; 3 * depth]);
+        split_rows_scalar(&a, k, depth, &mut scalar);
+        // SAFETY: checked above.
+        unsafe { split_rows_avx512(&a, k, depth, &mut vector) };
+        assert_eq!(scalar, vector);
+    }
+
+    #[test]
+    fn bias_start_ignores_the_output() {
+        if !available() {
+            eprintln!("no AMX on this CPU: the AVX-512 path serves every product");
+            return;
+        }
+        let (n, k) = (64, 40);
+        let a: Vec<f32> = (0..BLOCK_ROWS * k).map(|i| ((i * 31) % 17) as f32 / 17.0 - 0.5).collect();
+        let b: Vec<f32> = (0..n * k).map(|i| ((i * 13) % 11) as f32 / 11.0 - 0.5).collect();
+        let bias: Vec<f32> = (0..n).map(|j| j as f32).collect();
+        let packed = PackedB::new(n, k, &b);
+        let mut c = vec![f32::NAN; BLOCK_ROWS * n];
+        let mut blocks = BlockProduct::new(k);
+        // SAFETY: `c` holds 32 rows of n values; the bias n values.
+        unsafe { blocks.multiply(&a, &packed, Start::Bias(&bias), c.as_mut_ptr()) };
+        for i in 0..BLOCK_ROWS {
+            for j in 0..n {
+                let exact: f32 = (0..k).map(|p| a[i * k + p] * b[j * k + p]).sum::<f32>() + bias[j];
+                assert!((c[i * n + j] - exact).abs() < 1e-4, "({i}, {j}): {} vs {exact}", c[i * n + j]);
+            }
         }
     }
 

@@ -12,6 +12,10 @@
 #[cfg(target_arch = "x86_64")]
 pub mod amx;
 
+use rayon::prelude::*;
+
+use crate::model::kernels::repeat_rows;
+
 /// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
 /// `k x n`, stored as `b` (`k x n`) or, with `b_transposed`, as `n x k`.
 ///
@@ -30,12 +34,131 @@ pub fn sgemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: b
 /// [`sgemm`] on the `gemm` crate's fp32 kernels.
 #[allow(clippy::too_many_arguments)]
 pub fn sgemm_fp32(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: bool, c: &mut [f32], alpha: f32, beta: f32) {
+    let threads = rayon::current_num_threads();
+    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    gemm_crate(parallelism, m, n, k, a, b, b_transposed, c, alpha, beta)
+}
+
+/// One linear layer's weights: `weight` `n x k` (PyTorch's layout), `bias` `n`.
+#[derive(Clone, Copy)]
+pub struct LinearWeights<'a> {
+    pub weight: &'a [f32],
+    pub bias: &'a [f32],
+}
+
+impl LinearWeights<'_> {
+    fn outputs(&self) -> usize {
+        self.bias.len()
+    }
+
+    fn inputs(&self) -> usize {
+        self.weight.len() / self.bias.len().max(1)
+    }
+}
+
+/// An in-place operation on a block of a layer's output rows (an
+/// activation), applied while the block is in cache.
+pub type Epilogue<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
+
+/// Output rows a task computes before its epilogue: as many 32-row AMX
+/// blocks as keep a layer's output of a few hundred values in L2.
+const TASK_ROWS: usize = 4 * 32;
+
+/// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`.
+///
+/// On AMX each task's accumulators start from the bias (so the output is
+/// written once, never pre-filled) and the epilogue runs on the task's
+/// rows while they are in cache.
+pub fn linear(x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
+    let (n, k) = (layer.outputs(), layer.inputs());
+    let m = x.len() / k.max(1);
+    #[cfg(target_arch = "x86_64")]
+    if amx_fits(m, n) {
+        let packed = amx::PackedB::new(n, k, layer.weight);
+        return per_task(m, n, |first, out| {
+            let mut blocks = amx::BlockProduct::new(k);
+            linear_rows(&mut blocks, &x[first * k..][..out.len() / n * k], layer, &packed, out);
+            epilogue(out);
+        });
+    }
+    let mut out = repeat_rows(layer.bias, m);
+    sgemm_fp32(m, n, k, x, layer.weight, true, &mut out, 1.0, 1.0);
+    out.par_chunks_mut(TASK_ROWS * n).for_each(epilogue);
+    out
+}
+
+/// The transformer's feed-forward network, `second(activation(first(x)))`.
+///
+/// On AMX each 32-row block goes through both layers at once, so the wide
+/// hidden activations (`rows x ffn_dim`) only ever exist a block at a time,
+/// in cache: no pass over memory fills, activates or re-reads them.
+pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, second: LinearWeights) -> Vec<f32> {
+    let (k, hidden, n) = (first.inputs(), first.outputs(), second.outputs());
+    let m = x.len() / k.max(1);
+    #[cfg(target_arch = "x86_64")]
+    if amx_fits(m, hidden) && amx_fits(m, n) {
+        let (packed_first, packed_second) = (amx::PackedB::new(hidden, k, first.weight), amx::PackedB::new(n, hidden, second.weight));
+        return per_task(m, n, |first_row, out| {
+            let mut blocks = amx::BlockProduct::new(k.max(hidden));
+            let mut inner = vec![0f32; amx::BLOCK_ROWS * hidden];
+            let x = &x[first_row * k..][..out.len() / n * k];
+            for (x, out) in x.chunks(amx::BLOCK_ROWS * k).zip(out.chunks_mut(amx::BLOCK_ROWS * n)) {
+                let inner = &mut inner[..x.len() / k * hidden];
+                linear_rows(&mut blocks, x, first, &packed_first, inner);
+                activation(inner);
+                linear_rows(&mut blocks, inner, second, &packed_second, out);
+            }
+        });
+    }
+    linear(&linear(x, first, activation), second, &|_| {})
+}
+
+/// Whether AMX serves a linear layer of `n` outputs over `m` rows.
+#[cfg(target_arch = "x86_64")]
+fn amx_fits(m: usize, n: usize) -> bool {
+    n.is_multiple_of(amx::BLOCK_ROWS) && m >= amx::BLOCK_ROWS && amx::available()
+}
+
+#[cfg(target_arch = "x86_64")]
+/// `m x n` values computed in parallel tasks of [`TASK_ROWS`] rows:
+/// `task(first_row, rows)` must write every value of its rows.
+fn per_task(m: usize, n: usize, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
+    let mut out = Vec::with_capacity(m * n);
+    out.spare_capacity_mut()[..m * n].par_chunks_mut(TASK_ROWS * n).enumerate().for_each(|(i, rows)| {
+        // SAFETY: every task writes all its values before reading any
+        // (tile stores, bias rows), so no uninitialised value is ever read.
+        let rows = unsafe { &mut *(rows as *mut [std::mem::MaybeUninit<f32>] as *mut [f32]) };
+        task(i * TASK_ROWS, rows)
+    });
+    // SAFETY: the tasks wrote all `m * n` values.
+    unsafe { out.set_len(m * n) };
+    out
+}
+
+/// `out = x . W^T + b` on this thread: whole 32-row blocks on AMX, the
+/// remaining rows on the `gemm` crate.
+#[cfg(target_arch = "x86_64")]
+fn linear_rows(blocks: &mut amx::BlockProduct, x: &[f32], layer: LinearWeights, packed: &amx::PackedB, out: &mut [f32]) {
+    let (n, k) = (layer.outputs(), layer.inputs());
+    let rows = x.len() / k;
+    let whole = rows / amx::BLOCK_ROWS * amx::BLOCK_ROWS;
+    for (x, out) in x[..whole * k].chunks_exact(amx::BLOCK_ROWS * k).zip(out.chunks_exact_mut(amx::BLOCK_ROWS * n)) {
+        // SAFETY: `out` holds the block's 32 rows of n values; the bias n values.
+        unsafe { blocks.multiply(x, packed, amx::Start::Bias(layer.bias), out.as_mut_ptr()) };
+    }
+    let rest = &mut out[whole * n..rows * n];
+    for row in rest.chunks_exact_mut(n) {
+        row.copy_from_slice(layer.bias);
+    }
+    gemm_crate(gemm::Parallelism::None, rows - whole, n, k, &x[whole * k..], layer.weight, true, rest, 1.0, 1.0);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gemm_crate(parallelism: gemm::Parallelism, m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: bool, c: &mut [f32], alpha: f32, beta: f32) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "sgemm: operand sizes");
     if m == 0 || n == 0 {
         return;
     }
-    let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     let (b_cs, b_rs) = if b_transposed { (k as isize, 1) } else { (1, n as isize) };
     // SAFETY: the asserted lengths cover row-major a (m x k), c
     // (m x n) and b under the strides above; gemm reads c only when beta != 0.
@@ -59,6 +182,32 @@ mod tests {
             }
         }
         c
+    }
+
+    fn values(len: usize, seed: usize) -> Vec<f32> {
+        (0..len).map(|i| ((i * seed) % 97) as f32 / 97.0 - 0.5).collect()
+    }
+
+    /// `x . W^T + b`, row by row.
+    fn naive_linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
+        let k = w.len() / b.len();
+        x.chunks_exact(k).flat_map(|row| w.chunks_exact(k).zip(b).map(|(wr, bj)| bj + row.iter().zip(wr).map(|(p, q)| p * q).sum::<f32>())).collect()
+    }
+
+    #[test]
+    fn linear_and_feed_forward_agree_with_the_definition() {
+        // 165 rows: whole tasks, a partial task and a partial 32-row block.
+        let (m, k, hidden, n) = (165, 40, 64, 32);
+        let x = values(m * k, 7919);
+        let (w1, b1, w2, b2) = (values(hidden * k, 104729), values(hidden, 31), values(n * hidden, 613), values(n, 17));
+        let (first, second) = (LinearWeights { weight: &w1, bias: &b1 }, LinearWeights { weight: &w2, bias: &b2 });
+        let relu = |v: &mut [f32]| v.iter_mut().for_each(|x| *x = x.max(0.0));
+        let mut want_hidden = naive_linear(&x, &w1, &b1);
+        relu(&mut want_hidden);
+        let want = naive_linear(&want_hidden, &w2, &b2);
+        let close = |got: &[f32], want: &[f32]| got.len() == want.len() && got.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-4);
+        assert!(close(&linear(&x, first, &relu), &want_hidden), "linear");
+        assert!(close(&feed_forward(&x, first, &relu, second), &want), "feed_forward");
     }
 
     #[test]

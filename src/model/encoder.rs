@@ -1,7 +1,7 @@
 //! The deformable transformer encoder: post-norm layers of multi-scale
 //! deformable self-attention and a feed-forward network, over the tokens of
 //! all feature levels at once.
-use candle_core::{Module, Result, Tensor};
+use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::architecture::EncoderArch;
@@ -10,7 +10,7 @@ use super::deformable_attention::MsDeformAttn;
 use super::kernels::deformable_sampling::DeformableLayout;
 use super::kernels::elementwise::add;
 use super::kernels::transpose::transposed;
-use super::layers::{Epilogue, LayerNorm, Linear};
+use super::layers::{feed_forward, Epilogue, LayerNorm, Linear};
 use crate::profile;
 
 const EPS: f32 = 1e-5;
@@ -43,8 +43,7 @@ impl EncoderLayer {
             Activation::Relu => Epilogue::Relu,
             Activation::Gelu => Epilogue::Gelu,
         };
-        let hidden = profile::stage("encoder > ffn linear1 + activation", || self.linear1.forward_then(&src, epilogue))?;
-        let out = profile::stage("encoder > ffn linear2", || self.linear2.forward(&hidden))?;
+        let out = profile::stage("encoder > feed-forward", || feed_forward(&src, &self.linear1, epilogue, &self.linear2))?;
         profile::stage("encoder > norms", || self.norm2.forward_sum(&src, &out))
     }
 }

@@ -2,13 +2,13 @@
 use candle_core::{DType, Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
-use super::kernels::activation::{gelu_erf_inplace, relu_inplace};
+use super::kernels::activation::{gelu_erf_serial, relu_serial};
 use super::kernels::convolution::conv2d_nchw;
 use super::kernels::elementwise::add_row;
 use super::kernels::layer_norm::layer_norm_cpu;
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
-use super::kernels::{cpu_f32, repeat_rows, use_cpu_kernels, with_cpu_slice};
-use crate::gemm::sgemm;
+use super::kernels::{cpu_f32, use_cpu_kernels, with_cpu_slice};
+use crate::gemm::{self, sgemm, LinearWeights};
 
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
 #[derive(Debug, Clone)]
@@ -192,6 +192,42 @@ pub enum Epilogue {
     Gelu,
 }
 
+impl Epilogue {
+    /// In place, on a block of output rows (CPU).
+    fn apply(self, block: &mut [f32]) {
+        match self {
+            Epilogue::None => {}
+            Epilogue::Relu => relu_serial(block),
+            Epilogue::Gelu => gelu_erf_serial(block),
+        }
+    }
+
+    fn on_tensor(self, y: Tensor) -> Result<Tensor> {
+        match self {
+            Epilogue::None => Ok(y),
+            Epilogue::Relu => y.relu(),
+            Epilogue::Gelu => y.gelu_erf(),
+        }
+    }
+}
+
+/// A transformer's feed-forward network, `second(activation(first(x)))`
+/// over the last dimension. On CPU the two layers run block by block
+/// ([`gemm::feed_forward`]), so the wide hidden layer is never stored whole.
+pub fn feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &Linear) -> Result<Tensor> {
+    if !use_cpu_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias]) {
+        return second.forward(&first.forward_then(x, activation)?);
+    }
+    let mut dims = x.dims().to_vec();
+    *dims.last_mut().expect("non-empty") = second.weight.dim(0)?;
+    let out = with_cpu_slice(x, |xs| {
+        first.with_weights(|w1| {
+            second.with_weights(|w2| gemm::feed_forward(xs, w1, &|block| activation.apply(block), w2))
+        })
+    })???;
+    Tensor::from_vec(out, dims, x.device())
+}
+
 /// `nn.Linear`: `x @ W^T + b` over the last dimension. On CPU one sgemm
 /// that starts from the bias, then the activation in place.
 #[derive(Debug, Clone)]
@@ -214,23 +250,17 @@ impl Linear {
         *out_dims.last_mut().expect("non-empty") = c_out;
         if !use_cpu_kernels(&[x, &self.weight, &self.bias]) {
             let y = x.reshape((rows, c_in))?.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?;
-            let y = match epilogue {
-                Epilogue::None => y,
-                Epilogue::Relu => y.relu()?,
-                Epilogue::Gelu => y.gelu_erf()?,
-            };
-            return y.reshape(out_dims);
+            return epilogue.on_tensor(y)?.reshape(out_dims);
         }
-        let mut out = with_cpu_slice(&self.bias, |b| repeat_rows(b, rows))?;
-        with_cpu_slice(x, |xs| {
-            with_cpu_slice(&self.weight, |w| sgemm(rows, c_out, c_in, xs, w, true, &mut out, 1.0, 1.0))
+        let out = with_cpu_slice(x, |xs| {
+            self.with_weights(|layer| gemm::linear(xs, layer, &|block| epilogue.apply(block)))
         })??;
-        match epilogue {
-            Epilogue::None => {}
-            Epilogue::Relu => relu_inplace(&mut out),
-            Epilogue::Gelu => gelu_erf_inplace(&mut out),
-        }
         Tensor::from_vec(out, out_dims, x.device())
+    }
+
+    /// This layer's CPU weights, borrowed.
+    fn with_weights<R>(&self, f: impl FnOnce(LinearWeights) -> R) -> Result<R> {
+        with_cpu_slice(&self.weight, |weight| with_cpu_slice(&self.bias, |bias| f(LinearWeights { weight, bias })))?
     }
 
     /// `residual + scale * (x W^T + b)`, ConvNeXt's layer scale and residual

@@ -1,8 +1,6 @@
 //! Element-wise activations on CPU buffers: the exact (erf) GELU that
 //! ConvNeXt and the encoder use, vectorised, since candle's `gelu_erf`
 //! calls libm's erf one value at a time.
-use rayon::prelude::*;
-
 use crate::simd::{exp, multiversion};
 
 /// `erf` by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), branch-free.
@@ -18,21 +16,18 @@ fn erf(x: f32) -> f32 {
 }
 
 multiversion! {
-    fn gelu_chunk(values: &mut [f32]) {
+    /// GELU (erf form, as PyTorch's default `nn.GELU`) in place, on this
+    /// thread (the caller runs it on blocks of a layer's output).
+    pub fn gelu_erf_serial(values: &mut [f32]) {
         for v in values.iter_mut() {
             *v = 0.5 * *v * (1.0 + erf(*v * std::f32::consts::FRAC_1_SQRT_2));
         }
     }
 }
 
-/// GELU (erf form, as PyTorch's default `nn.GELU`) in place, in parallel.
-pub fn gelu_erf_inplace(values: &mut [f32]) {
-    values.par_chunks_mut(1 << 14).for_each(gelu_chunk);
-}
-
-/// ReLU in place, in parallel.
-pub fn relu_inplace(values: &mut [f32]) {
-    values.par_chunks_mut(1 << 14).for_each(|c| c.iter_mut().for_each(|v| *v = v.max(0.0)));
+/// ReLU in place on this thread.
+pub fn relu_serial(values: &mut [f32]) {
+    values.iter_mut().for_each(|v| *v = v.max(0.0));
 }
 
 #[cfg(test)]
@@ -43,7 +38,7 @@ mod tests {
     fn gelu_matches_the_erf_definition() {
         let xs: Vec<f32> = (-1200..=1200).map(|i| i as f32 * 0.01).collect();
         let mut ys = xs.clone();
-        gelu_erf_inplace(&mut ys);
+        gelu_erf_serial(&mut ys);
         let dev = candle_core::Device::Cpu;
         let reference = candle_core::Tensor::new(xs.as_slice(), &dev).unwrap().gelu_erf().unwrap().to_vec1::<f32>().unwrap();
         for ((x, y), r) in xs.iter().zip(&ys).zip(&reference) {

@@ -6,8 +6,8 @@
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::{par_zeros, repeat_rows, use_cpu_kernels, with_cpu_slice};
-use crate::gemm::sgemm;
+use super::{par_zeros, use_cpu_kernels, with_cpu_slice};
+use crate::gemm::{linear, LinearWeights};
 use crate::simd::multiversion;
 
 /// `x`: `[1, H, W, C]`; `weight`: `[O, C, k, k]`, `bias`: `[O]`; stride `k`,
@@ -31,9 +31,10 @@ fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> 
     let o = weight.dim(0)?;
     let (oh, ow) = (h / k, w / k);
     let patches = with_cpu_slice(x, |xs| gather_patches(xs, (h, w, c), k))?;
-    let mut out = with_cpu_slice(bias, |b| repeat_rows(b, oh * ow))?;
     // Patch order (c, ky, kx) matches the weight's [O, C, k, k] layout.
-    with_cpu_slice(weight, |wt| sgemm(oh * ow, o, c * k * k, &patches, wt, true, &mut out, 1.0, 1.0))?;
+    let out = with_cpu_slice(weight, |weight| {
+        with_cpu_slice(bias, |bias| linear(&patches, LinearWeights { weight, bias }, &|_| {}))
+    })??;
     Tensor::from_vec(out, (1, oh, ow, o), x.device())
 }
 
