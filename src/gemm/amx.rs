@@ -6,8 +6,9 @@
 //! A bf16 value keeps 8 bits of an f32's 24, so each f32 is split into
 //! `hi = bf16(x)` and `lo = bf16(x - hi)`, which together keep 16 bits, and
 //! `a . b` is computed as `hi_a . hi_b + hi_a . lo_b + lo_a . hi_b` (the
-//! "bf16x3" scheme of Henry et al., 2019): one bf16 product over three
-//! times the depth, relative error ~1e-5 per product instead of fp32's 6e-8.
+//! "bf16x3" scheme of Henry et al., 2019): three bf16 products into the
+//! same accumulators, relative error ~1e-5 per product instead of fp32's
+//! 6e-8. An operand is stored split as its hi part, then its lo part.
 //!
 //! The instructions are written with `asm!`: Rust's AMX intrinsics and
 //! feature detection are not stable.
@@ -24,12 +25,8 @@ const DEPTH: usize = 32;
 /// Each task of [`accumulate_a_bt`] computes `BLOCKS` blocks of `BLOCK_ROWS` rows.
 const BLOCKS: usize = 4;
 
-/// Which bf16 part of the operands each of the three products uses.
-const PRODUCTS: [(Part, Part); 3] = [
-    (Part::Hi, Part::Hi),
-    (Part::Hi, Part::Lo),
-    (Part::Lo, Part::Hi),
-];
+/// The bf16 parts of a split operand, in their order along its depth.
+const PARTS: [Part; 2] = [Part::Hi, Part::Lo];
 
 #[derive(Clone, Copy)]
 enum Part {
@@ -141,10 +138,10 @@ impl BlockProduct {
     }
 }
 
-/// The depth of the split operands: three products of `k` (rounded up to
-/// whole tiles; the padding is zero).
+/// The depth of a split operand: its two parts, each `k` rounded up to
+/// whole tiles (the padding is zero).
 fn split_depth(k: usize) -> usize {
-    PRODUCTS.len() * segment(k)
+    PARTS.len() * segment(k)
 }
 
 /// The depth of one product's part: `k` rounded up to whole tiles.
@@ -169,7 +166,7 @@ fn part(x: f32, which: Part) -> u16 {
 }
 
 /// Rows of `a` (`k` values each) as split rows of `depth` bf16 values:
-/// the A parts of the three products, one after another.
+/// the hi part, then the lo part.
 fn split_rows(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
     if std::arch::is_x86_feature_detected!("avx512bf16") {
         // SAFETY: the CPU has the instructions.
@@ -182,7 +179,7 @@ fn split_rows(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
 fn split_rows_scalar(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
     let seg = segment(k);
     for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
-        for (s, &(which, _)) in PRODUCTS.iter().enumerate() {
+        for (s, &which) in PARTS.iter().enumerate() {
             let dst = &mut dst[s * seg..(s + 1) * seg];
             dst.iter_mut().zip(row).for_each(|(d, &x)| *d = part(x, which));
             dst[k..].fill(0);
@@ -198,8 +195,7 @@ fn split_rows_avx512(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
     let seg = segment(k);
     let whole = k / 16 * 16;
     for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
-        let (hi_hi, rest) = dst.split_at_mut(seg);
-        let (hi_lo, lo_hi) = rest.split_at_mut(seg);
+        let (hi_part, lo_part) = dst.split_at_mut(seg);
         for i in (0..whole).step_by(16) {
             // SAFETY: `i + 16 <= k <= seg`: in bounds of the row and of each part.
             unsafe {
@@ -207,15 +203,14 @@ fn split_rows_avx512(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
                 let hi: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(x));
                 let hi_f = _mm512_castsi512_ps(_mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(hi)));
                 let lo: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(_mm512_sub_ps(x, hi_f)));
-                _mm256_storeu_si256(hi_hi.as_mut_ptr().add(i).cast(), hi);
-                _mm256_storeu_si256(hi_lo.as_mut_ptr().add(i).cast(), hi);
-                _mm256_storeu_si256(lo_hi.as_mut_ptr().add(i).cast(), lo);
+                _mm256_storeu_si256(hi_part.as_mut_ptr().add(i).cast(), hi);
+                _mm256_storeu_si256(lo_part.as_mut_ptr().add(i).cast(), lo);
             }
         }
         for i in whole..k {
-            (hi_hi[i], hi_lo[i], lo_hi[i]) = (part(row[i], Part::Hi), part(row[i], Part::Hi), part(row[i], Part::Lo));
+            (hi_part[i], lo_part[i]) = (part(row[i], Part::Hi), part(row[i], Part::Lo));
         }
-        for part in [hi_hi, hi_lo, lo_hi] {
+        for part in [hi_part, lo_part] {
             part[k..].fill(0);
         }
     }
@@ -240,7 +235,7 @@ impl PackedB {
         tiles.par_chunks_mut(ROWS * depth).enumerate().for_each(|(block, dst)| {
             for col in 0..ROWS {
                 let row = &b[(block * ROWS + col) * k..][..k];
-                for (s, &(_, which)) in PRODUCTS.iter().enumerate() {
+                for (s, &which) in PARTS.iter().enumerate() {
                     for (i, &x) in row.iter().enumerate() {
                         let d = s * seg + i;
                         let (tile, within) = (d / DEPTH, d % DEPTH);
@@ -308,18 +303,36 @@ unsafe fn multiply_block(split_a: &[u16], depth: usize, packed_b: &[u16], n: usi
             s00 = in(reg) s00, s01 = in(reg) s01, s10 = in(reg) s10, s11 = in(reg) s11, ss = in(reg) ss,
             options(nostack, readonly),
         );
-        for t in 0..depth / DEPTH {
+        // Per 32-deep slice, the three products in the order that reloads
+        // fewest tiles: lo_a.hi_b, then (new A) hi_a.hi_b, then (new B)
+        // hi_a.lo_b: 8 tile loads for 12 products instead of 12. Tile loads,
+        // not products, bound this loop.
+        let (a_lo, b_lo) = (depth / 2, depth / 2 / DEPTH * ROWS * DEPTH);
+        for t in 0..depth / 2 / DEPTH {
+            let (a0, a1, b0, b1) = (a0.add(t * DEPTH), a1.add(t * DEPTH), b0.add(t * ROWS * DEPTH), b1.add(t * ROWS * DEPTH));
             asm!(
-                "tileloadd tmm4, [{a0} + {as}*1]",
-                "tileloadd tmm5, [{a1} + {as}*1]",
+                "tileloadd tmm4, [{a0l} + {as}*1]",
+                "tileloadd tmm5, [{a1l} + {as}*1]",
                 "tileloadd tmm6, [{b0} + {bs}*1]",
                 "tileloadd tmm7, [{b1} + {bs}*1]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
-                a0 = in(reg) a0.add(t * DEPTH), a1 = in(reg) a1.add(t * DEPTH), as = in(reg) a_stride,
-                b0 = in(reg) b0.add(t * ROWS * DEPTH), b1 = in(reg) b1.add(t * ROWS * DEPTH), bs = in(reg) b_stride,
+                "tileloadd tmm4, [{a0} + {as}*1]",
+                "tileloadd tmm5, [{a1} + {as}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                "tileloadd tmm6, [{b0l} + {bs}*1]",
+                "tileloadd tmm7, [{b1l} + {bs}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                a0 = in(reg) a0, a1 = in(reg) a1, a0l = in(reg) a0.add(a_lo), a1l = in(reg) a1.add(a_lo), as = in(reg) a_stride,
+                b0 = in(reg) b0, b1 = in(reg) b1, b0l = in(reg) b0.add(b_lo), b1l = in(reg) b1.add(b_lo), bs = in(reg) b_stride,
                 options(nostack, readonly),
             );
         }
