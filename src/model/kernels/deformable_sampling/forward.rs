@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 use super::super::par_zeros;
 use super::DeformableLayout;
-use crate::simd::{exp, multiversion};
+use crate::simd::{exp, lane_max, lane_sum, multiversion};
 
 /// Slices of one call, row-major: `value` `[tokens, heads * head_dim]`,
 /// `offsets` `[tokens, heads * levels * points * 2]` (pixels of each level),
@@ -239,13 +239,16 @@ pub(super) fn bilinear_corners((lh, lw): (usize, usize), x: f32, y: f32) -> [Opt
     ]
 }
 
+/// Every query and head runs one over its `levels * points` logits, so the
+/// reductions go over lanes ([`lane_max`], [`lane_sum`]): as serial chains
+/// they took a quarter of the kernel's time.
 #[inline(always)]
 pub(super) fn softmax_into(logits: &[f32], out: &mut [f32]) {
-    let max = logits.iter().copied().fold(f32::NEG_INFINITY, |m, l| if l > m { l } else { m });
+    let max = lane_max(logits);
     // Separate loops, so that the exponentials vectorise.
     for (o, l) in out.iter_mut().zip(logits) {
         *o = exp(l - max);
     }
-    let sum: f32 = out.iter().sum();
-    out.iter_mut().for_each(|o| *o /= sum);
+    let inverse = 1.0 / lane_sum(out, |v| v);
+    out.iter_mut().for_each(|o| *o *= inverse);
 }
