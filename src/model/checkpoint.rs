@@ -16,6 +16,7 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
+use rayon::prelude::*;
 use safetensors::tensor::{Dtype, SafeTensors, View};
 
 use super::pickle::{NodeId, Pickle, PickleError, Value};
@@ -780,8 +781,10 @@ impl Checkpoint {
         };
         let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(invalid)?;
         let file = SafeTensors::deserialize(bytes).map_err(invalid)?;
-        let mut tensors = BTreeMap::new();
-        for (name, view) in file.iter() {
+        // Decoded in parallel: a full-size model is ~100 MB of values, and
+        // this ran alone on the main thread before any of the network's work.
+        let views: Vec<_> = file.iter().collect();
+        let tensors = views.into_par_iter().map(|(name, view)| {
             let element = Element::from_safetensors(view.dtype()).ok_or_else(|| CheckpointError::UnsupportedDtype {
                 path: path.to_owned(),
                 name: name.to_owned(),
@@ -794,8 +797,8 @@ impl Checkpoint {
             };
             let layout = StridedLayout::contiguous(view.shape().to_vec()).map_err(bad)?;
             let tensor = materialise(view.data(), element, &layout).map_err(|e| bad(e.to_string()))?;
-            tensors.insert(name.to_owned(), tensor);
-        }
+            Ok((name.to_owned(), tensor))
+        }).collect::<Result<BTreeMap<_, _>, CheckpointError>>()?;
         let embedded_config = match metadata.metadata().as_ref().and_then(|m| m.get(CONFIG_METADATA_KEY)) {
             Some(json) => Some(serde_json::from_str(json).map_err(|e| CheckpointError::Config {
                 path: path.to_owned(),
