@@ -87,11 +87,9 @@ pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &m
         .par_chunks_mut(BLOCK_ROWS * BLOCKS * n)
         .zip(a[..done * k].par_chunks(BLOCK_ROWS * BLOCKS * k))
         .for_each(|(c, a)| {
-            let mut blocks = BlockProduct::new(k);
-            for (c, a) in c.chunks_exact_mut(BLOCK_ROWS * n).zip(a.chunks_exact(BLOCK_ROWS * k)) {
-                // SAFETY: `c` holds the block's 32 rows of n values.
-                unsafe { blocks.multiply(a, &packed, Start::Output, c.as_mut_ptr()) };
-            }
+            let mut blocks = BlockProduct::new(k, a.len() / k);
+            // SAFETY: `c` holds the task's rows of n values.
+            unsafe { blocks.multiply(a, &packed, Start::Output, c.as_mut_ptr()) };
         });
     done
 }
@@ -107,34 +105,34 @@ pub enum Start<'a> {
     Bias(&'a [f32]),
 }
 
-/// 32-row block products on one thread: the thread's tile configuration
-/// and the buffer of A's split rows.
+/// Products of whole 32-row blocks on one thread: the thread's tile
+/// configuration and the buffer of A's split rows.
 pub struct BlockProduct {
     split_a: Vec<u16>,
     _tiles: Tiles,
 }
 
 impl BlockProduct {
-    /// For A rows of up to `k` values. Configures this thread's tiles: use
-    /// it on the thread that made it (inside one rayon task).
-    pub fn new(k: usize) -> Self {
-        Self { split_a: vec![0; BLOCK_ROWS * split_depth(k)], _tiles: Tiles::configure() }
+    /// For up to `rows` A rows of up to `k` values. Configures this
+    /// thread's tiles: use it on the thread that made it (inside one rayon task).
+    pub fn new(k: usize, rows: usize) -> Self {
+        Self { split_a: vec![0; rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS * split_depth(k)], _tiles: Tiles::configure() }
     }
 
-    /// `c = start + a . b^T` for 32 rows: `a` `32 x b.k`, `c` `32 x b.n`
-    /// (row-major, row stride `b.n`).
+    /// `c = start + a . b^T` for the rows of `a` (`rows x b.k`, `rows` a
+    /// multiple of 32); `c` `rows x b.n` (row-major, row stride `b.n`).
     ///
     /// # Safety
-    /// `c` is valid for writes of `32 * b.n` values, and for reads with
+    /// `c` is valid for writes of `rows * b.n` values, and for reads with
     /// [`Start::Output`]; a [`Start::Bias`] row holds `b.n` values.
     pub unsafe fn multiply(&mut self, a: &[f32], b: &PackedB, start: Start, c: *mut f32) {
-        let depth = split_depth(b.k);
-        assert!(a.len() >= BLOCK_ROWS * b.k && self.split_a.len() >= BLOCK_ROWS * depth, "amx block: operand sizes");
+        let (depth, rows) = (split_depth(b.k), a.len() / b.k);
+        assert!(rows.is_multiple_of(BLOCK_ROWS) && self.split_a.len() >= rows * depth, "amx block: operand sizes");
         if let Start::Bias(bias) = start {
             assert!(bias.len() >= b.n, "amx block: bias length");
         }
-        split_rows(&a[..BLOCK_ROWS * b.k], b.k, depth, &mut self.split_a);
-        multiply_block(&self.split_a, depth, &b.tiles, b.n, start, c);
+        split_rows(a, b.k, depth, &mut self.split_a);
+        multiply_block(&self.split_a[..rows * depth], depth, &b.tiles, b.n, start, c);
     }
 }
 
@@ -275,17 +273,30 @@ impl Drop for Tiles {
     }
 }
 
-/// `c[32 x n] = start + A'[32 x depth] . B'` for one block of 32 rows.
+/// `c[rows x n] = start + A'[rows x depth] . B'`, 32 x 32 blocks of C at a
+/// time. Column blocks outermost: one block of B (32 columns, ~32 KB) stays
+/// in L1 while every row block of A uses it, instead of all of B (~1 MB)
+/// streaming through L2 for each 32 rows.
 ///
 /// # Safety
 /// Tiles configured by [`Tiles::configure`] on this thread; `split_a` holds
 /// 32 rows of `depth` values, `packed_b` n / 16 column blocks of `depth /
 /// 32` tiles; `c` and `start` as in [`BlockProduct::multiply`].
 unsafe fn multiply_block(split_a: &[u16], depth: usize, packed_b: &[u16], n: usize, start: Start, c: *mut f32) {
-    let (a_stride, c_stride, b_stride) = (depth * 2, n * 4, DEPTH * 2);
-    let a0 = split_a.as_ptr();
-    let a1 = a0.add(ROWS * depth);
     for col in (0..n).step_by(2 * ROWS) {
+        for block in 0..split_a.len() / (BLOCK_ROWS * depth) {
+            let a = split_a.as_ptr().add(block * BLOCK_ROWS * depth);
+            multiply_tile_block(a, depth, packed_b, n, start, c.add(block * BLOCK_ROWS * n), col);
+        }
+    }
+}
+
+/// One 32 x 32 block of C: rows 0..32 of `c`, columns `col..col + 32`.
+#[inline(always)]
+unsafe fn multiply_tile_block(a0: *const u16, depth: usize, packed_b: &[u16], n: usize, start: Start, c: *mut f32, col: usize) {
+    let (a_stride, c_stride, b_stride) = (depth * 2, n * 4, DEPTH * 2);
+    let a1 = a0.add(ROWS * depth);
+    {
         let c00 = c.add(col);
         let c10 = c00.add(ROWS * n);
         let b0 = packed_b.as_ptr().add(col * depth);
@@ -393,7 +404,7 @@ mod tests {
         let bias: Vec<f32> = (0..n).map(|j| j as f32).collect();
         let packed = PackedB::new(n, k, &b);
         let mut c = vec![f32::NAN; BLOCK_ROWS * n];
-        let mut blocks = BlockProduct::new(k);
+        let mut blocks = BlockProduct::new(k, BLOCK_ROWS);
         // SAFETY: `c` holds 32 rows of n values; the bias n values.
         unsafe { blocks.multiply(&a, &packed, Start::Bias(&bias), c.as_mut_ptr()) };
         for i in 0..BLOCK_ROWS {

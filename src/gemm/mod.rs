@@ -76,7 +76,7 @@ pub fn linear(x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
     if amx_fits(m, n) {
         let packed = amx::PackedB::new(n, k, layer.weight);
         return per_task(m, n, |first, out| {
-            let mut blocks = amx::BlockProduct::new(k);
+            let mut blocks = amx::BlockProduct::new(k, TASK_ROWS);
             linear_rows(&mut blocks, &x[first * k..][..out.len() / n * k], layer, &packed, out);
             epilogue(out);
         });
@@ -99,7 +99,7 @@ pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, secon
     if amx_fits(m, hidden) && amx_fits(m, n) {
         let (packed_first, packed_second) = (amx::PackedB::new(hidden, k, first.weight), amx::PackedB::new(n, hidden, second.weight));
         return per_task(m, n, |first_row, out| {
-            let mut blocks = amx::BlockProduct::new(k.max(hidden));
+            let mut blocks = amx::BlockProduct::new(k.max(hidden), amx::BLOCK_ROWS);
             let mut inner = vec![0f32; amx::BLOCK_ROWS * hidden];
             let x = &x[first_row * k..][..out.len() / n * k];
             for (x, out) in x.chunks(amx::BLOCK_ROWS * k).zip(out.chunks_mut(amx::BLOCK_ROWS * n)) {
@@ -142,10 +142,8 @@ fn linear_rows(blocks: &mut amx::BlockProduct, x: &[f32], layer: LinearWeights, 
     let (n, k) = (layer.outputs(), layer.inputs());
     let rows = x.len() / k;
     let whole = rows / amx::BLOCK_ROWS * amx::BLOCK_ROWS;
-    for (x, out) in x[..whole * k].chunks_exact(amx::BLOCK_ROWS * k).zip(out.chunks_exact_mut(amx::BLOCK_ROWS * n)) {
-        // SAFETY: `out` holds the block's 32 rows of n values; the bias n values.
-        unsafe { blocks.multiply(x, packed, amx::Start::Bias(layer.bias), out.as_mut_ptr()) };
-    }
+    // SAFETY: `out` holds `rows` rows of n values; the bias n values.
+    unsafe { blocks.multiply(&x[..whole * k], packed, amx::Start::Bias(layer.bias), out.as_mut_ptr()) };
     let rest = &mut out[whole * n..rows * n];
     for row in rest.chunks_exact_mut(n) {
         row.copy_from_slice(layer.bias);
