@@ -6,6 +6,7 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
+use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
     (0..runs).map(|_| { let t = Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::INFINITY, f64::min)
@@ -29,5 +30,11 @@ fn main() -> candle_core::Result<()> {
     let fast = best_of(3, || { depthwise_conv_nhwc(&x, &w, &b, 3).unwrap(); });
     let slow = best_of(1, || { depthwise_conv_nhwc_ops(&x, &w, &b, 3).unwrap(); });
     println!("depthwise 7x7, 168 x 256 x 96 (NHWC): kernel {fast:.3} s, candle grouped conv {slow:.3} s");
+
+    // The descriptor map's upsampling: level 1 (1/8) to level 0 (1/4).
+    let level = Tensor::randn(0f32, 1.0, (1, 256, 84, 128), &dev)?;
+    let fast = best_of(3, || { resize_bilinear_cpu(&level, 168, 256, false).unwrap(); });
+    let slow = best_of(1, || { level.upsample_bilinear2d(168, 256, false).unwrap(); });
+    println!("bilinear 2x upsampling, 256 x 84 x 128: kernel {fast:.3} s, candle {slow:.3} s");
     Ok(())
 }

@@ -5,6 +5,7 @@ use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
 use super::{par_zeros, with_cpu_slice};
+use crate::simd::multiversion;
 
 /// One output cell's interpolation along an axis: the two source cells and
 /// the weight of the second.
@@ -45,14 +46,34 @@ pub fn resize_bilinear_cpu(x: &Tensor, h: usize, w: usize, align_corners: bool) 
     Tensor::from_vec(out, (n, c, h, w), x.device())
 }
 
-fn resize_plane(src: &[f32], w_in: usize, rows: &[LinearTap], cols: &[LinearTap], dst: &mut [f32]) {
-    for (dst_row, row) in dst.chunks_exact_mut(cols.len()).zip(rows) {
-        let (top, bottom) = (&src[row.first * w_in..][..w_in], &src[row.second * w_in..][..w_in]);
-        for (d, col) in dst_row.iter_mut().zip(cols) {
-            let upper = top[col.first] * (1.0 - col.t) + top[col.second] * col.t;
-            let lower = bottom[col.first] * (1.0 - col.t) + bottom[col.second] * col.t;
-            *d = upper * (1.0 - row.t) + lower * row.t;
+multiversion! {
+    /// One plane: each source row is interpolated along x once, into one of
+    /// two lines (consecutive source rows alternate), and every output row
+    /// blends two lines along y. Interpolating along x per output row
+    /// instead repeated that gather twice for each of them.
+    fn resize_plane(src: &[f32], w_in: usize, rows: &[LinearTap], cols: &[LinearTap], dst: &mut [f32]) {
+        let w = cols.len();
+        let mut lines = [vec![0f32; w], vec![0f32; w]];
+        let mut held = [usize::MAX; 2];
+        for (dst_row, row) in dst.chunks_exact_mut(w).zip(rows) {
+            for r in [row.first, row.second] {
+                if held[r % 2] != r {
+                    interpolate_row(&src[r * w_in..][..w_in], cols, &mut lines[r % 2]);
+                    held[r % 2] = r;
+                }
+            }
+            let (top, bottom) = (&lines[row.first % 2], &lines[row.second % 2]);
+            for ((d, &upper), &lower) in dst_row.iter_mut().zip(top).zip(bottom) {
+                *d = upper * (1.0 - row.t) + lower * row.t;
+            }
         }
+    }
+}
+
+#[inline(always)]
+fn interpolate_row(src: &[f32], cols: &[LinearTap], line: &mut [f32]) {
+    for (v, col) in line.iter_mut().zip(cols) {
+        *v = src[col.first] * (1.0 - col.t) + src[col.second] * col.t;
     }
 }
 
