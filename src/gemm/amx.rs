@@ -1,8 +1,9 @@
 //! Matrix products on Intel AMX tiles, with single-precision accuracy
 //! recovered from bfloat16 parts.
 //!
-//! AMX multiplies bf16 tiles into fp32 accumulators at ~1.8 TFLOP/s a core
-//! on this CPU (a `tdpbf16ps` loop), against ~110 GFLOP/s for fp32 AVX-512.
+//! AMX multiplies bf16 tiles into fp32 accumulators at 2.0-2.9 TFLOP/s a
+//! core on this CPU (a `tdpbf16ps` loop without loads), against ~110
+//! GFLOP/s for fp32 AVX-512.
 //! A bf16 value keeps 8 bits of an f32's 24, so each f32 is split into
 //! `hi = bf16(x)` and `lo = bf16(x - hi)`, which together keep 16 bits, and
 //! `a . b` is computed as `hi_a . hi_b + hi_a . lo_b + lo_a . hi_b` (the

@@ -3,8 +3,8 @@
 //! `gemm` crate's AVX-512 (`x86-v4`) kernels.
 //!
 //! Measured with `cargo bench --bench gemm` on the encoder's shapes (58k
-//! tokens x 256 -> 1024 etc., 2 threads, one run): AMX 245-336 GFLOP/s (in
-//! fp32 operations), the `gemm` crate 201-266, candle's matmul 139-252;
+//! tokens x 256 -> 1024 etc., 2 threads, one run): AMX 322-409 GFLOP/s (in
+//! fp32 operations), the `gemm` crate 198-243, candle's matmul 139-252;
 //! earlier, Debian's OpenBLAS 0.3.21 gave 15-17 as detected on this virtual
 //! CPU and 60-88 with OPENBLAS_CORETYPE=SkylakeX. The encoder's linear
 //! layers are most of RDD's arithmetic, so they call this directly.
