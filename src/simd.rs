@@ -77,11 +77,21 @@ pub fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     lanes.iter().sum::<f32>() + tail
 }
 
+/// The larger of `a` and `b`, `a` unless `b > a` (one `vmaxps`, unlike
+/// `f32::max`, whose NaN rule does not vectorise).
+#[inline(always)]
+pub fn max(a: f32, b: f32) -> f32 {
+    if b > a {
+        b
+    } else {
+        a
+    }
+}
+
 /// The largest of `values` (negative infinity for none), over 16 lanes
 /// then across them, so that it vectorises as [`lane_sum`] does.
 #[inline(always)]
 pub fn lane_max(values: &[f32]) -> f32 {
-    let max = |a: f32, b: f32| if b > a { b } else { a };
     let mut lanes = [f32::NEG_INFINITY; 16];
     let chunks = values.chunks_exact(16);
     let tail = chunks.remainder().iter().fold(f32::NEG_INFINITY, |m, &v| max(m, v));

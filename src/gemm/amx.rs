@@ -18,13 +18,13 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
+use super::TASK_ROWS;
+
 
 /// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.
 const ROWS: usize = 16;
 /// Depth of one tile product (bf16 values in a row of an A tile).
 const DEPTH: usize = 32;
-/// Each task of [`accumulate_a_bt`] computes `BLOCKS` blocks of `BLOCK_ROWS` rows.
-const BLOCKS: usize = 4;
 
 /// The bf16 parts of a split operand, in their order along its depth.
 const PARTS: [Part; 2] = [Part::Hi, Part::Lo];
@@ -85,8 +85,8 @@ pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &m
     let packed = PackedB::new(n, k, b);
     let done = m / BLOCK_ROWS * BLOCK_ROWS;
     c[..done * n]
-        .par_chunks_mut(BLOCK_ROWS * BLOCKS * n)
-        .zip(a[..done * k].par_chunks(BLOCK_ROWS * BLOCKS * k))
+        .par_chunks_mut(TASK_ROWS * n)
+        .zip(a[..done * k].par_chunks(TASK_ROWS * k))
         .for_each(|(c, a)| {
             let mut blocks = BlockProduct::new(k, a.len() / k);
             // SAFETY: `c` holds the task's rows of n values.

@@ -13,19 +13,10 @@
 //! the same order per lane, so all of them return bit-identical results: the
 //! matches do not depend on the CPU the program runs on.
 
-use crate::simd::{exp, lane_sum, multiversion};
+use crate::simd::{exp, lane_max, lane_sum, max, multiversion};
 
 /// Lanes of every reduction: one AVX-512 register of f32.
 const LANES: usize = 16;
-
-#[inline(always)]
-fn max(a: f32, b: f32) -> f32 {
-    if b > a {
-        b
-    } else {
-        a
-    }
-}
 
 #[inline(always)]
 fn reduce_max(lanes: [f32; LANES], tail: &[f32]) -> f32 {
@@ -38,15 +29,7 @@ fn reduce_max(lanes: [f32; LANES], tail: &[f32]) -> f32 {
 multiversion! {
     /// The largest value of a non-empty row.
     pub fn row_max(row: &[f32]) -> f32 {
-        let mut lanes = [f32::NEG_INFINITY; LANES];
-        let chunks = row.chunks_exact(LANES);
-        let tail = chunks.remainder();
-        for chunk in chunks {
-            for (lane, &x) in lanes.iter_mut().zip(chunk) {
-                *lane = max(*lane, x);
-            }
-        }
-        reduce_max(lanes, tail)
+        lane_max(row)
     }
 }
 

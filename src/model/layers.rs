@@ -228,8 +228,9 @@ pub fn feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &L
     Tensor::from_vec(out, dims, x.device())
 }
 
-/// `nn.Linear`: `x @ W^T + b` over the last dimension. On CPU one sgemm
-/// that starts from the bias, then the activation in place.
+/// `nn.Linear`: `x @ W^T + b` over the last dimension. On CPU one
+/// [`gemm::linear`]: the product starts from the bias, and the activation
+/// runs on each block of output rows while it is in cache.
 #[derive(Debug, Clone)]
 pub struct Linear {
     weight: Tensor,
