@@ -114,3 +114,14 @@ mod tests {
         }
     }
 }
+
+/// Asks for the cache lines of `data` ahead of their use, where the
+/// hardware prefetcher cannot guess the pattern (a no-op elsewhere).
+#[inline(always)]
+pub fn prefetch(data: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    for line in data.chunks(16) {
+        // SAFETY: a prefetch never faults; the address is inside `data`.
+        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(line.as_ptr().cast()) }
+    }
+}

@@ -33,7 +33,7 @@ pub(super) fn backward(inputs: &Inputs, grad_out: &[f32]) -> Gradients {
     let per_head: Vec<HeadGradients> = (0..heads)
         .into_par_iter()
         .map(|h| {
-            let plane = &planes[h * tokens * head_dim..(h + 1) * tokens * head_dim];
+            let plane = planes.plane(h);
             let head = HeadSampler { layout: inputs.layout, starts: &starts, plane, head_dim, head: h };
             head_backward(&head, &refs, inputs, grad_out)
         })

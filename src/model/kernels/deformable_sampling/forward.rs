@@ -5,7 +5,7 @@ use rayon::prelude::*;
 
 use super::super::par_zeros;
 use super::DeformableLayout;
-use crate::simd::{exp, lane_max, lane_sum, multiversion};
+use crate::simd::{exp, lane_max, lane_sum, multiversion, prefetch};
 
 /// Slices of one call, row-major: `value` `[tokens, heads * head_dim]`,
 /// `offsets` `[tokens, heads * levels * points * 2]` (pixels of each level),
@@ -43,8 +43,8 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
     let refs = inputs.layout.reference_points();
     let starts = inputs.layout.level_starts();
     let mut out = par_zeros(tokens * d);
-    for (h, plane) in planes.chunks_exact(tokens * head_dim).enumerate() {
-        let head = HeadSampler { layout: inputs.layout, starts: &starts, plane, head_dim, head: h };
+    for h in 0..inputs.layout.heads {
+        let head = HeadSampler { layout: inputs.layout, starts: &starts, plane: planes.plane(h), head_dim, head: h };
         out.par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
             sample_rows(&head, chunk * QUERY_CHUNK, rows, &refs, inputs.offsets, inputs.logits);
         });
@@ -54,16 +54,39 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
 
 const QUERY_CHUNK: usize = 256;
 
-/// `[tokens, heads, head_dim]` to `[heads, tokens, head_dim]`.
-pub(super) fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize) -> Vec<f32> {
-    let mut out = par_zeros(v.len());
-    out.par_chunks_mut(tokens * head_dim).enumerate().for_each(|(h, plane)| {
+/// How many queries ahead a head's offsets and logits are prefetched: a
+/// head reads 1/heads of each row, a stride the hardware does not follow.
+const PREFETCH_QUERIES: usize = 4;
+
+/// The values `[heads, tokens, head_dim]`, starting on a cache line, so
+/// that a token's channels of one head (128 bytes for 32 channels) fill
+/// whole lines: a gather then never loads across a line boundary.
+pub(super) struct HeadPlanes {
+    values: Vec<f32>,
+    start: usize,
+    plane: usize,
+}
+
+impl HeadPlanes {
+    /// Head `h`'s values, `[tokens, head_dim]`.
+    pub fn plane(&self, h: usize) -> &[f32] {
+        &self.values[self.start + h * self.plane..][..self.plane]
+    }
+}
+
+/// `[tokens, heads, head_dim]` to [`HeadPlanes`].
+pub(super) fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize) -> HeadPlanes {
+    const LINE: usize = 64 / size_of::<f32>();
+    let mut values = par_zeros(v.len() + LINE);
+    let start = values.as_ptr().align_offset(64).min(LINE);
+    let plane = tokens * head_dim;
+    values[start..start + v.len()].par_chunks_mut(plane).enumerate().for_each(|(h, plane)| {
         for t in 0..tokens {
             let src = &v[(t * heads + h) * head_dim..][..head_dim];
             plane[t * head_dim..(t + 1) * head_dim].copy_from_slice(src);
         }
     });
-    out
+    HeadPlanes { values, start, plane }
 }
 
 /// Reads one head's samples for a range of queries.
@@ -102,6 +125,11 @@ fn sample_rows_with<const B: usize>(head: &HeadSampler, first: usize, rows: &mut
     for (i, row) in rows.chunks_exact_mut(hd * heads).enumerate() {
         let q = first + i;
         let at = (q * heads + head.head) * lp;
+        let ahead = at + PREFETCH_QUERIES * heads * lp;
+        if ahead + lp <= logits.len() {
+            prefetch(&logits[ahead..ahead + lp]);
+            prefetch(&offsets[ahead * 2..(ahead + lp) * 2]);
+        }
         softmax_into(&logits[at..at + lp], &mut weights);
         taps.locate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights);
         let dst = &mut row[head.head * hd..(head.head + 1) * hd];
@@ -126,6 +154,8 @@ struct Taps {
     width: Vec<f32>,
     height: Vec<f32>,
     start: Vec<u32>,
+    /// Tokens of all levels: every corner's token is below it.
+    tokens: usize,
 }
 
 impl Taps {
@@ -137,7 +167,8 @@ impl Taps {
         let height = levels.iter().map(|&l| layout.shapes[l].0 as f32).collect();
         let start = levels.iter().map(|&l| head.starts[l] as u32).collect();
         let samples = levels.len();
-        Self { token: std::array::from_fn(|_| vec![0; samples]), weight: std::array::from_fn(|_| vec![0.0; samples]), width, height, start }
+        let tokens = layout.tokens();
+        Self { token: std::array::from_fn(|_| vec![0; samples]), weight: std::array::from_fn(|_| vec![0.0; samples]), width, height, start, tokens }
     }
 
     /// Corners in the order top-left, top-right, bottom-left, bottom-right.
@@ -166,10 +197,17 @@ impl Taps {
     /// partial sum per corner so that the products do not wait on each other.
     #[inline(always)]
     fn gather<const B: usize>(&self, plane: &[f32], head_dim: usize, from: usize) -> [f32; B] {
+        let n = self.width.len();
+        assert!(from + B <= head_dim && plane.len() >= self.tokens * head_dim);
+        let (tokens, weights) = (self.token.each_ref().map(|t| &t[..n]), self.weight.each_ref().map(|w| &w[..n]));
         let mut partial = [[0f32; B]; 4];
-        for k in 0..self.width.len() {
+        for k in 0..n {
             for (c, sum) in partial.iter_mut().enumerate() {
-                let (w, row) = (self.weight[c][k], &plane[self.token[c][k] as usize * head_dim + from..][..B]);
+                let at = tokens[c][k] as usize * head_dim + from;
+                // SAFETY: `locate` clamps every corner onto its level, so
+                // `tokens[c][k] < self.tokens`, and `from + B <= head_dim`.
+                let row = unsafe { plane.get_unchecked(at..at + B) };
+                let w = weights[c][k];
                 for (s, v) in sum.iter_mut().zip(row) {
                     *s = w.mul_add(*v, *s);
                 }

@@ -119,11 +119,12 @@ mod tests {
     use super::*;
     use candle_core::{Device, Var};
 
-    /// A small layout whose offsets of a few cells send some samples outside.
-    fn inputs() -> Result<(DeformableLayout, Var, Var, Var)> {
+    /// A small layout whose offsets of a few cells send some samples
+    /// outside; two heads of `d / 2` channels.
+    fn inputs(d: usize) -> Result<(DeformableLayout, Var, Var, Var)> {
         let dev = Device::Cpu;
         let layout = DeformableLayout { shapes: vec![(6, 5), (3, 3), (2, 1)], heads: 2, points: 3 };
-        let (t, d) = (layout.tokens(), 8);
+        let t = layout.tokens();
         let value = Var::randn(0f32, 1.0, (t, d), &dev)?;
         let offsets = Var::randn(0f32, 2.0, (t, 2 * 3 * 3 * 2), &dev)?;
         let logits = Var::randn(0f32, 1.0, (t, 2 * 3 * 3), &dev)?;
@@ -136,17 +137,20 @@ mod tests {
 
     #[test]
     fn cpu_kernel_matches_tensor_ops() -> Result<()> {
-        let (layout, value, offsets, logits) = inputs()?;
-        let fast = deformable_sampling_cpu(&value, &offsets, &logits, &layout)?;
-        let slow = deformable_sampling_ops(&value, &offsets, &logits, &layout)?;
-        let diff = max_abs_diff(&fast, &slow)?;
-        assert!(diff < 1e-5, "max difference {diff}");
+        // Heads of 4 channels (the generic path) and of 32 (the full-size model's).
+        for d in [8, 64] {
+            let (layout, value, offsets, logits) = inputs(d)?;
+            let fast = deformable_sampling_cpu(&value, &offsets, &logits, &layout)?;
+            let slow = deformable_sampling_ops(&value, &offsets, &logits, &layout)?;
+            let diff = max_abs_diff(&fast, &slow)?;
+            assert!(diff < 1e-5, "head_dim {}: max difference {diff}", d / 2);
+        }
         Ok(())
     }
 
     #[test]
     fn cpu_backward_matches_autograd_of_tensor_ops() -> Result<()> {
-        let (layout, value, offsets, logits) = inputs()?;
+        let (layout, value, offsets, logits) = inputs(8)?;
         // A loss that weighs every output element differently.
         let weights = Tensor::randn(0f32, 1.0, value.shape(), value.device())?;
         let loss = |out: Tensor| (out * &weights)?.sum_all();
