@@ -164,8 +164,18 @@ fn part(x: f32, which: Part) -> u16 {
     }
 }
 
-/// Rows of `a` (`k` values each) as split rows of `depth` bf16 values:
-/// the hi part, then the lo part.
+/// Where value `d` of split row `r` goes in A's tiled layout: each group
+/// of 16 rows is a run of whole tiles (16 rows x 32 values, 1 KB), one per
+/// 32-deep slice of the split depth. A tile load then reads 16 consecutive
+/// cache lines; from split rows laid end to end it read lines a row (1-4
+/// KB) apart, which share a few L1 sets.
+#[inline(always)]
+fn tiled(r: usize, d: usize, depth: usize) -> usize {
+    (r / ROWS * depth + d / DEPTH * DEPTH) * ROWS + r % ROWS * DEPTH + d % DEPTH
+}
+
+/// Rows of `a` (`k` values each) split into `depth` bf16 values each (the
+/// hi part, then the lo part), in the [`tiled`] layout.
 fn split_rows(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
     if std::arch::is_x86_feature_detected!("avx512bf16") {
         // SAFETY: the CPU has the instructions.
@@ -177,11 +187,11 @@ fn split_rows(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
 
 fn split_rows_scalar(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
     let seg = segment(k);
-    for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
+    for (r, row) in a.chunks_exact(k).enumerate() {
         for (s, &which) in PARTS.iter().enumerate() {
-            let dst = &mut dst[s * seg..(s + 1) * seg];
-            dst.iter_mut().zip(row).for_each(|(d, &x)| *d = part(x, which));
-            dst[k..].fill(0);
+            for i in 0..seg {
+                out[tiled(r, s * seg + i, depth)] = row.get(i).map_or(0, |&x| part(x, which));
+            }
         }
     }
 }
@@ -193,24 +203,25 @@ fn split_rows_avx512(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
     use std::arch::x86_64::*;
     let seg = segment(k);
     let whole = k / 16 * 16;
-    for (row, dst) in a.chunks_exact(k).zip(out.chunks_exact_mut(depth)) {
-        let (hi_part, lo_part) = dst.split_at_mut(seg);
+    assert!(out.len() >= (a.len() / k).div_ceil(ROWS) * ROWS * depth, "amx split: output size");
+    for (r, row) in a.chunks_exact(k).enumerate() {
         for i in (0..whole).step_by(16) {
-            // SAFETY: `i + 16 <= k <= seg`: in bounds of the row and of each part.
+            // 16 values from a multiple of 16 stay inside one 32-deep slice.
+            let (hi_at, lo_at) = (tiled(r, i, depth), tiled(r, seg + i, depth));
+            // SAFETY: `i + 16 <= k`; both runs of 16 lie inside row r's tiles, inside `out`.
             unsafe {
                 let x = _mm512_loadu_ps(row.as_ptr().add(i));
                 let hi: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(x));
                 let hi_f = _mm512_castsi512_ps(_mm512_slli_epi32::<16>(_mm512_cvtepu16_epi32(hi)));
                 let lo: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(_mm512_sub_ps(x, hi_f)));
-                _mm256_storeu_si256(hi_part.as_mut_ptr().add(i).cast(), hi);
-                _mm256_storeu_si256(lo_part.as_mut_ptr().add(i).cast(), lo);
+                _mm256_storeu_si256(out.as_mut_ptr().add(hi_at).cast(), hi);
+                _mm256_storeu_si256(out.as_mut_ptr().add(lo_at).cast(), lo);
             }
         }
-        for i in whole..k {
-            (hi_part[i], lo_part[i]) = (part(row[i], Part::Hi), part(row[i], Part::Lo));
-        }
-        for part in [hi_part, lo_part] {
-            part[k..].fill(0);
+        for i in whole..seg {
+            let x = row.get(i).copied();
+            out[tiled(r, i, depth)] = x.map_or(0, |x| part(x, Part::Hi));
+            out[tiled(r, seg + i, depth)] = x.map_or(0, |x| part(x, Part::Lo));
         }
     }
 }
@@ -281,8 +292,9 @@ impl Drop for Tiles {
 ///
 /// # Safety
 /// Tiles configured by [`Tiles::configure`] on this thread; `split_a` holds
-/// 32 rows of `depth` values, `packed_b` n / 16 column blocks of `depth /
-/// 32` tiles; `c` and `start` as in [`BlockProduct::multiply`].
+/// whole 32-row blocks of split rows of `depth` values ([`tiled`]),
+/// `packed_b` n / 16 column blocks of `depth / 32` tiles; `c` and `start`
+/// as in [`BlockProduct::multiply`].
 unsafe fn multiply_block(split_a: &[u16], depth: usize, packed_b: &[u16], n: usize, start: Start, c: *mut f32) {
     for col in (0..n).step_by(2 * ROWS) {
         for block in 0..split_a.len() / (BLOCK_ROWS * depth) {
@@ -295,7 +307,8 @@ unsafe fn multiply_block(split_a: &[u16], depth: usize, packed_b: &[u16], n: usi
 /// One 32 x 32 block of C: rows 0..32 of `c`, columns `col..col + 32`.
 #[inline(always)]
 unsafe fn multiply_tile_block(a0: *const u16, depth: usize, packed_b: &[u16], n: usize, start: Start, c: *mut f32, col: usize) {
-    let (a_stride, c_stride, b_stride) = (depth * 2, n * 4, DEPTH * 2);
+    // A and B tiles alike are 16 rows of 64 bytes, back to back.
+    let (a_stride, c_stride, b_stride) = (DEPTH * 2, n * 4, DEPTH * 2);
     let a1 = a0.add(ROWS * depth);
     {
         let c00 = c.add(col);
@@ -319,9 +332,10 @@ unsafe fn multiply_tile_block(a0: *const u16, depth: usize, packed_b: &[u16], n:
         // fewest tiles: lo_a.hi_b, then (new A) hi_a.hi_b, then (new B)
         // hi_a.lo_b: 8 tile loads for 12 products instead of 12. Tile loads,
         // not products, bound this loop.
-        let (a_lo, b_lo) = (depth / 2, depth / 2 / DEPTH * ROWS * DEPTH);
+        let lo = depth / 2 / DEPTH * ROWS * DEPTH;
         for t in 0..depth / 2 / DEPTH {
-            let (a0, a1, b0, b1) = (a0.add(t * DEPTH), a1.add(t * DEPTH), b0.add(t * ROWS * DEPTH), b1.add(t * ROWS * DEPTH));
+            let tile = t * ROWS * DEPTH;
+            let (a0, a1, b0, b1) = (a0.add(tile), a1.add(tile), b0.add(tile), b1.add(tile));
             asm!(
                 "tileloadd tmm4, [{a0l} + {as}*1]",
                 "tileloadd tmm5, [{a1l} + {as}*1]",
@@ -343,8 +357,8 @@ unsafe fn multiply_tile_block(a0: *const u16, depth: usize, packed_b: &[u16], n:
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
-                a0 = in(reg) a0, a1 = in(reg) a1, a0l = in(reg) a0.add(a_lo), a1l = in(reg) a1.add(a_lo), as = in(reg) a_stride,
-                b0 = in(reg) b0, b1 = in(reg) b1, b0l = in(reg) b0.add(b_lo), b1l = in(reg) b1.add(b_lo), bs = in(reg) b_stride,
+                a0 = in(reg) a0, a1 = in(reg) a1, a0l = in(reg) a0.add(lo), a1l = in(reg) a1.add(lo), as = in(reg) a_stride,
+                b0 = in(reg) b0, b1 = in(reg) b1, b0l = in(reg) b0.add(lo), b1l = in(reg) b1.add(lo), bs = in(reg) b_stride,
                 options(nostack, readonly),
             );
         }
@@ -386,7 +400,8 @@ mod tests {
         let k = 45; // two vectors and a tail, padded to 64
         let a: Vec<f32> = (0..3 * k).map(|i| ((i * 7919) % 97) as f32 / 9.7 - 5.0 + 1e-4 * i as f32).collect();
         let depth = split_depth(k);
-        let (mut scalar, mut vector) = (vec![1u16; 3 * depth], vec![2u16; 3 * depth]);
+        // Three rows fill the first three rows of each of their tiles.
+        let (mut scalar, mut vector) = (vec![1u16; ROWS * depth], vec![1u16; ROWS * depth]);
         split_rows_scalar(&a, k, depth, &mut scalar);
         // SAFETY: checked above.
         unsafe { split_rows_avx512(&a, k, depth, &mut vector) };
