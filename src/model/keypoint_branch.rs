@@ -45,7 +45,9 @@ impl Block {
 pub struct LegacyKeypointBranch {
     blocks: [Block; 4],
     reducers: [Conv2d; 4],
-    head: Conv2d,
+    /// The head (a 1x1 convolution over the four reduced maps, concatenated)
+    /// as one 1x1 convolution per map.
+    heads: [Conv2d; 4],
 }
 
 impl LegacyKeypointBranch {
@@ -54,10 +56,12 @@ impl LegacyKeypointBranch {
         let quarter = hidden / 4;
         let block = |i: usize, c_in: usize| Block::new(vb.pp(format!("block{}", i + 1)), c_in, dims[i], i > 0);
         let reducer = |i: usize| Conv2d::new(vb.pp(format!("conv{}", i + 1)), dims[i], quarter, 1, 1, 0, false);
+        let head = Conv2d::new(vb.pp("convhead2.0"), 4 * quarter, 1, 1, 1, 0, false)?;
+        let head_of = |i: usize| -> Result<Conv2d> { Ok(Conv2d { weight: head.weight.narrow(1, i * quarter, quarter)?.contiguous()?, ..head.clone() }) };
         Ok(Self {
             blocks: [block(0, 3)?, block(1, dims[0])?, block(2, dims[1])?, block(3, dims[2])?],
             reducers: [reducer(0)?, reducer(1)?, reducer(2)?, reducer(3)?],
-            head: Conv2d::new(vb.pp("convhead2.0"), 4 * quarter, 1, 1, 1, 0, false)?,
+            heads: [head_of(0)?, head_of(1)?, head_of(2)?, head_of(3)?],
         })
     }
 
@@ -68,15 +72,18 @@ impl LegacyKeypointBranch {
         let x2 = self.blocks[1].forward(&x1.max_pool2d(2)?)?;
         let x3 = self.blocks[2].forward(&x2.max_pool2d(4)?)?;
         let x4 = self.blocks[3].forward(&x3.max_pool2d(4)?)?;
-        let fused = [x1, x2, x3, x4]
-            .iter()
-            .zip(&self.reducers)
-            .map(|(x, r)| {
-                let y = r.forward(x)?.relu()?;
-                if y.dim(2)? == h { Ok(y) } else { resize_bilinear(&y, h, w, true) }
-            })
-            .collect::<Result<Vec<_>>>()?;
-        candle_nn::ops::sigmoid(&self.head.forward(&Tensor::cat(&fused, 1)?)?)
+        // The reference upsamples each reduced map (16 channels) to full
+        // resolution, concatenates them and applies the head. Upsampling and
+        // the head are both linear, so each map's share of the head is taken
+        // first, at its own resolution, and only that one channel upsampled:
+        // the same sum without four full-resolution 16-channel maps.
+        let mut logits = Tensor::zeros((1, 1, h, w), x.dtype(), x.device())?;
+        for ((x, reducer), head) in [x1, x2, x3, x4].iter().zip(&self.reducers).zip(&self.heads) {
+            let share = head.forward(&reducer.forward(x)?.relu()?)?;
+            let share = if share.dim(2)? == h { share } else { resize_bilinear(&share, h, w, true)? };
+            logits = (logits + share)?;
+        }
+        candle_nn::ops::sigmoid(&logits)
     }
 }
 
