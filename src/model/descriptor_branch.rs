@@ -124,7 +124,7 @@ impl DescriptorBranch {
     }
 
     fn encode(&self, backbone: Vec<Tensor>) -> Result<DescriptorOutput> {
-        let levels = self.project(&backbone[4 - self.backbone_levels..])?;
+        let levels = profile::stage("input projections", || self.project(&backbone[4 - self.backbone_levels..]))?;
         let positions = match &self.encoder {
             Some(_) => levels.iter().map(|s| sine_position_encoding(self.d_model, s.dim(2)?, s.dim(3)?, s.device())).collect::<Result<Vec<_>>>()?,
             None => Vec::new(),
@@ -133,8 +133,8 @@ impl DescriptorBranch {
             Some(encoder) => encoder.forward(&levels, &positions)?,
             None => levels,
         };
-        let descriptor_map = upsample_and_sum(&encoded)?;
-        let matchability = self.matchability.forward(&descriptor_map)?;
+        let descriptor_map = profile::stage("descriptor map", || upsample_and_sum(&encoded))?;
+        let matchability = profile::stage("matchability", || self.matchability.forward(&descriptor_map))?;
         Ok(DescriptorOutput { backbone, positions, descriptor_map, matchability })
     }
 

@@ -5,6 +5,7 @@ use candle_nn::VarBuilder;
 use super::kernels::activation::{gelu_erf_serial, relu_serial};
 use super::kernels::convolution::conv2d_nchw;
 use super::kernels::elementwise::add_row;
+use super::kernels::group_norm::group_norm_cpu;
 use super::kernels::layer_norm::layer_norm_cpu;
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
 use super::kernels::{cpu_f32, use_cpu_kernels, with_cpu_slice};
@@ -107,6 +108,9 @@ impl GroupNorm {
 
 impl Module for GroupNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if use_cpu_kernels(&[x, &self.weight, &self.bias]) {
+            return group_norm_cpu(x, self.groups, &self.weight, &self.bias, 1e-5);
+        }
         let (n, c, h, w) = x.dims4()?;
         let g = x.reshape((n, self.groups, (c / self.groups) * h * w))?;
         let mean = g.mean_keepdim(D::Minus1)?;

@@ -1,0 +1,70 @@
+//! GroupNorm on NCHW, on CPU: each group (contiguous in NCHW) in parallel,
+//! two passes over it, instead of candle's seven single-threaded passes.
+use candle_core::{Result, Tensor};
+use rayon::prelude::*;
+
+use super::{cpu_f32, par_zeros, with_cpu_slice};
+use crate::simd::{lane_sum, multiversion};
+
+/// `nn.GroupNorm(groups, C)` with PyTorch's conventions: biased variance,
+/// `eps` inside the square root, a per-channel affine map after.
+pub fn group_norm_cpu(x: &Tensor, groups: usize, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
+    let (_, c, h, w) = x.dims4()?;
+    if groups == 0 || !c.is_multiple_of(groups) {
+        candle_core::bail!("group norm: {c} channels do not split into {groups} groups");
+    }
+    let (weight, bias) = (cpu_f32(weight)?, cpu_f32(bias)?);
+    let (channels, plane) = (c / groups, h * w);
+    let mut out = par_zeros(x.elem_count());
+    with_cpu_slice(x, |xs| {
+        out.par_chunks_mut(channels * plane).zip(xs.par_chunks(channels * plane)).enumerate().for_each(|(i, (out, xs))| {
+            let first = (i % groups) * channels;
+            let affine = (&weight[first..first + channels], &bias[first..first + channels]);
+            normalise_group(xs, plane, affine, eps, out);
+        })
+    })?;
+    Tensor::from_vec(out, x.shape(), x.device())
+}
+
+multiversion! {
+    fn normalise_group(xs: &[f32], plane: usize, affine: (&[f32], &[f32]), eps: f32, out: &mut [f32]) {
+        let (weight, bias) = affine;
+        let n = xs.len() as f64;
+        let mean = (sum(xs, |v| v) / n) as f32;
+        let inv = 1.0 / ((sum(xs, |v| (v - mean) * (v - mean)) / n) as f32 + eps).sqrt();
+        for ((o, x), (w, b)) in out.chunks_exact_mut(plane).zip(xs.chunks_exact(plane)).zip(weight.iter().zip(bias)) {
+            let (scale, shift) = (inv * w, b - mean * inv * w);
+            o.iter_mut().zip(x).for_each(|(o, x)| *o = x * scale + shift);
+        }
+    }
+}
+
+/// `sum f(v)` over a group of up to millions of values: f32 lanes over
+/// chunks, the chunks' sums in f64, so the error does not grow with the size.
+#[inline(always)]
+fn sum(values: &[f32], f: impl Fn(f32) -> f32 + Copy) -> f64 {
+    values.chunks(4096).map(|chunk| lane_sum(chunk, f) as f64).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn matches_the_definition() -> Result<()> {
+        let dev = Device::Cpu;
+        let x = Tensor::randn(0.5f32, 2.0, (2, 12, 5, 7), &dev)?;
+        let (w, b) = (Tensor::randn(1f32, 0.2, 12, &dev)?, Tensor::randn(0f32, 0.2, 12, &dev)?);
+        let got = group_norm_cpu(&x, 4, &w, &b, 1e-5)?;
+        // Each group of 3 channels normalised over its 3 x 5 x 7 values.
+        let g = x.reshape((2, 4, 3 * 5 * 7))?;
+        let centred = g.broadcast_sub(&g.mean_keepdim(2)?)?;
+        let var = centred.sqr()?.mean_keepdim(2)?;
+        let want = centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?.reshape((2, 12, 5, 7))?;
+        let want = want.broadcast_mul(&w.reshape((1, 12, 1, 1))?)?.broadcast_add(&b.reshape((1, 12, 1, 1))?)?;
+        let diff = (got - want)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        assert!(diff < 1e-5, "max difference {diff}");
+        Ok(())
+    }
+}
