@@ -9,7 +9,7 @@
 use candle_core::{Device, Result, Tensor};
 use rayon::prelude::*;
 
-use super::{par_zeros, use_cpu_kernels, with_cpu_slice};
+use super::{par_init, par_zeros, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 
 /// Geometry of one convolution.
@@ -51,6 +51,9 @@ pub fn conv2d_nchw(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, pa
 fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape) -> Vec<f32> {
     let taps = s.c_in * s.k * s.k;
     let plane = s.h_out * s.w_out;
+    if s.k == 1 && s.stride == 1 && s.padding == 0 {
+        return pointwise(x, weight, bias, n, c_out, s.c_in, plane);
+    }
     let rows_per_tile = (TILE_FLOATS / (taps * s.w_out).max(1)).clamp(1, s.h_out);
     let mut out = par_zeros(n * c_out * plane);
     let mut patches = vec![0f32; taps * rows_per_tile * s.w_out];
@@ -68,6 +71,16 @@ fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: 
                 out[c * plane + y0 * s.w_out..][..cols].copy_from_slice(row);
             }
         }
+    }
+    out
+}
+
+/// A 1x1 convolution: its patches are the image itself, so each image is
+/// one GEMM `[c_out, c_in] . [c_in, H * W]` onto the bias, with no copy.
+fn pointwise(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, c_in: usize, plane: usize) -> Vec<f32> {
+    let mut out = par_init(n * c_out * plane, plane, |i, row| row.iter_mut().for_each(|v| { v.write(bias[i % c_out]); }));
+    for (image, out) in x.chunks_exact(c_in * plane).zip(out.chunks_exact_mut(c_out * plane)) {
+        sgemm(c_out, plane, c_in, weight, image, false, out, 1.0, 1.0);
     }
     out
 }
@@ -102,8 +115,8 @@ mod tests {
     fn agrees_with_candles_conv2d() -> Result<()> {
         let dev = Device::Cpu;
         // (c_in, c_out, h, w, k, stride, padding): the keypoint branch's 3x3,
-        // ResNet's 7x7 stride-2 stem, a strided 1x1, odd sizes.
-        for (c_in, c_out, h, w, k, stride, padding) in [(3, 8, 17, 23, 3, 1, 1), (8, 16, 9, 12, 3, 1, 1), (3, 5, 21, 18, 7, 2, 3), (6, 4, 11, 13, 1, 2, 0), (4, 3, 5, 6, 3, 2, 1)] {
+        // ResNet's 7x7 stride-2 stem, a 1x1 and a strided 1x1, odd sizes.
+        for (c_in, c_out, h, w, k, stride, padding) in [(3, 8, 17, 23, 3, 1, 1), (7, 5, 9, 11, 1, 1, 0), (8, 16, 9, 12, 3, 1, 1), (3, 5, 21, 18, 7, 2, 3), (6, 4, 11, 13, 1, 2, 0), (4, 3, 5, 6, 3, 2, 1)] {
             let x = Tensor::randn(0f32, 1.0, (2, c_in, h, w), &dev)?;
             let weight = Tensor::randn(0f32, 1.0, (c_out, c_in, k, k), &dev)?;
             let bias = Tensor::randn(0f32, 1.0, c_out, &dev)?;
