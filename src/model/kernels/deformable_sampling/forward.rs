@@ -130,8 +130,8 @@ fn sample_rows_with<const B: usize>(head: &HeadSampler, first: usize, rows: &mut
             prefetch(&logits[ahead..ahead + lp]);
             prefetch(&offsets[ahead * 2..(ahead + lp) * 2]);
         }
-        softmax_into(&logits[at..at + lp], &mut weights);
-        taps.locate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights);
+        let normaliser = exponentials_into(&logits[at..at + lp], &mut weights);
+        taps.locate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, normaliser);
         let dst = &mut row[head.head * hd..(head.head + 1) * hd];
         for (block, out) in dst.chunks_exact_mut(B).enumerate() {
             out.copy_from_slice(&taps.gather::<B>(head.plane, hd, block * B));
@@ -173,7 +173,8 @@ impl Taps {
 
     /// Corners in the order top-left, top-right, bottom-left, bottom-right.
     #[inline(always)]
-    fn locate(&mut self, reference: [f32; 2], offsets: &[f32], attention: &[f32]) {
+    /// `attention`: the softmax's numerators, `normaliser` one over their sum.
+    fn locate(&mut self, reference: [f32; 2], offsets: &[f32], attention: &[f32], normaliser: f32) {
         let n = self.width.len();
         let (width, height, start, offsets, attention) = (&self.width[..n], &self.height[..n], &self.start[..n], &offsets[..2 * n], &attention[..n]);
         let [t00, t01, t10, t11] = &mut self.token;
@@ -188,7 +189,7 @@ impl Taps {
             let row_width = width[k] as u32;
             let (row0, row1) = (start[k] + cy0 * row_width, start[k] + cy1 * row_width);
             (t00[k], t01[k], t10[k], t11[k]) = (row0 + cx0, row0 + cx1, row1 + cx0, row1 + cx1);
-            let a = attention[k];
+            let a = attention[k] * normaliser;
             (w00[k], w01[k], w10[k], w11[k]) = (a * wy0 * wx0, a * wy0 * wx1, a * wy1 * wx0, a * wy1 * wx1);
         }
     }
@@ -282,11 +283,19 @@ pub(super) fn bilinear_corners((lh, lw): (usize, usize), x: f32, y: f32) -> [Opt
 /// they took a quarter of the kernel's time.
 #[inline(always)]
 pub(super) fn softmax_into(logits: &[f32], out: &mut [f32]) {
+    let inverse = exponentials_into(logits, out);
+    out.iter_mut().for_each(|o| *o *= inverse);
+}
+
+/// The softmax's numerators `exp(l - max)` into `out`; returns one over
+/// their sum, the factor that normalises them (the forward pass folds it
+/// into the bilinear weights instead of a pass of its own).
+#[inline(always)]
+fn exponentials_into(logits: &[f32], out: &mut [f32]) -> f32 {
     let max = lane_max(logits);
     // Separate loops, so that the exponentials vectorise.
     for (o, l) in out.iter_mut().zip(logits) {
         *o = exp(l - max);
     }
-    let inverse = 1.0 / lane_sum(out, |v| v);
-    out.iter_mut().for_each(|o| *o *= inverse);
+    1.0 / lane_sum(out, |v| v)
 }
