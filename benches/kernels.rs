@@ -6,6 +6,7 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
+use rdd_colmap::model::kernels::activation::gelu_erf_serial;
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
@@ -36,5 +37,14 @@ fn main() -> candle_core::Result<()> {
     let fast = best_of(3, || { resize_bilinear_cpu(&level, 168, 256, false).unwrap(); });
     let slow = best_of(1, || { level.upsample_bilinear2d(168, 256, false).unwrap(); });
     println!("bilinear 2x upsampling, 256 x 84 x 128: kernel {fast:.3} s, candle {slow:.3} s");
+
+    // GELU on one feed-forward block (32 rows x 1024, in cache) on one
+    // thread, as the fused feed-forward runs it; 900 blocks are one encoder
+    // layer's share of a thread.
+    let hidden = Tensor::randn(0f32, 1.0, 32 * 1024, &dev)?;
+    let mut values = hidden.to_vec1::<f32>()?;
+    let fast = best_of(3, || (0..900).for_each(|_| gelu_erf_serial(&mut values)));
+    let slow = best_of(1, || (0..900).for_each(|_| { hidden.gelu_erf().unwrap(); }));
+    println!("GELU (erf), 900 blocks of 32 x 1024 on one thread: kernel {fast:.4} s, candle {slow:.3} s");
     Ok(())
 }
