@@ -45,9 +45,8 @@ impl Block {
 pub struct LegacyKeypointBranch {
     blocks: [Block; 4],
     reducers: [Conv2d; 4],
-    /// The head (a 1x1 convolution over the four reduced maps, concatenated)
-    /// as one 1x1 convolution per map.
-    heads: [Conv2d; 4],
+    /// A 1x1 convolution over the four reduced maps, concatenated.
+    head: Conv2d,
 }
 
 impl LegacyKeypointBranch {
@@ -56,12 +55,10 @@ impl LegacyKeypointBranch {
         let quarter = hidden / 4;
         let block = |i: usize, c_in: usize| Block::new(vb.pp(format!("block{}", i + 1)), c_in, dims[i], i > 0);
         let reducer = |i: usize| Conv2d::new(vb.pp(format!("conv{}", i + 1)), dims[i], quarter, 1, 1, 0, false);
-        let head = Conv2d::new(vb.pp("convhead2.0"), 4 * quarter, 1, 1, 1, 0, false)?;
-        let head_of = |i: usize| -> Result<Conv2d> { Ok(Conv2d { weight: head.weight.narrow(1, i * quarter, quarter)?.contiguous()?, ..head.clone() }) };
         Ok(Self {
             blocks: [block(0, 3)?, block(1, dims[0])?, block(2, dims[1])?, block(3, dims[2])?],
             reducers: [reducer(0)?, reducer(1)?, reducer(2)?, reducer(3)?],
-            heads: [head_of(0)?, head_of(1)?, head_of(2)?, head_of(3)?],
+            head: Conv2d::new(vb.pp("convhead2.0"), 4 * quarter, 1, 1, 1, 0, false)?,
         })
     }
 
@@ -78,8 +75,13 @@ impl LegacyKeypointBranch {
         // first, at its own resolution, and only that one channel upsampled:
         // the same sum without four full-resolution 16-channel maps.
         let mut logits = Tensor::zeros((1, 1, h, w), x.dtype(), x.device())?;
-        for ((x, reducer), head) in [x1, x2, x3, x4].iter().zip(&self.reducers).zip(&self.heads) {
-            let share = head.forward(&reducer.forward(x)?.relu()?)?;
+        for (i, (x, reducer)) in [x1, x2, x3, x4].iter().zip(&self.reducers).enumerate() {
+            let reduced = reducer.forward(x)?.relu()?;
+            // This map's slice of the head's weights, taken at every call so
+            // that training updates reach it.
+            let c = reduced.dim(1)?;
+            let head = Conv2d { weight: self.head.weight.narrow(1, i * c, c)?.contiguous()?, ..self.head.clone() };
+            let share = head.forward(&reduced)?;
             let share = if share.dim(2)? == h { share } else { resize_bilinear(&share, h, w, true)? };
             logits = (logits + share)?;
         }
