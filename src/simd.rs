@@ -101,6 +101,17 @@ pub fn lane_max(values: &[f32]) -> f32 {
     lanes.iter().fold(tail, |m, &v| max(m, v))
 }
 
+/// Asks for the cache lines of `data` ahead of their use, where the
+/// hardware prefetcher cannot guess the pattern (a no-op elsewhere).
+#[inline(always)]
+pub fn prefetch(data: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    for line in data.chunks(16) {
+        // SAFETY: a prefetch never faults; the address is inside `data`.
+        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(line.as_ptr().cast()) }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -112,16 +123,5 @@ mod tests {
             let rel = ((exp(x) as f64 - (x as f64).exp()) / (x as f64).exp()).abs();
             assert!(rel < 1e-6, "exp({x}) rel error {rel}");
         }
-    }
-}
-
-/// Asks for the cache lines of `data` ahead of their use, where the
-/// hardware prefetcher cannot guess the pattern (a no-op elsewhere).
-#[inline(always)]
-pub fn prefetch(data: &[f32]) {
-    #[cfg(target_arch = "x86_64")]
-    for line in data.chunks(16) {
-        // SAFETY: a prefetch never faults; the address is inside `data`.
-        unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(line.as_ptr().cast()) }
     }
 }

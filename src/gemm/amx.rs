@@ -20,7 +20,6 @@ use rayon::prelude::*;
 
 use super::TASK_ROWS;
 
-
 /// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.
 const ROWS: usize = 16;
 /// Depth of one tile product (bf16 values in a row of an A tile).
@@ -310,67 +309,65 @@ unsafe fn multiply_tile_block(a0: *const u16, depth: usize, packed_b: &[u16], n:
     // A and B tiles alike are 16 rows of 64 bytes, back to back.
     let (a_stride, c_stride, b_stride) = (DEPTH * 2, n * 4, DEPTH * 2);
     let a1 = a0.add(ROWS * depth);
-    {
-        let c00 = c.add(col);
-        let c10 = c00.add(ROWS * n);
-        let b0 = packed_b.as_ptr().add(col * depth);
-        let b1 = b0.add(ROWS * depth);
-        let (s00, s01, s10, s11, ss) = match start {
-            Start::Output => (c00.cast_const(), c00.add(ROWS).cast_const(), c10.cast_const(), c10.add(ROWS).cast_const(), c_stride),
-            // Row stride 0: every row of the accumulator is the bias.
-            Start::Bias(bias) => (bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), 0),
-        };
+    let c00 = c.add(col);
+    let c10 = c00.add(ROWS * n);
+    let b0 = packed_b.as_ptr().add(col * depth);
+    let b1 = b0.add(ROWS * depth);
+    let (s00, s01, s10, s11, ss) = match start {
+        Start::Output => (c00.cast_const(), c00.add(ROWS).cast_const(), c10.cast_const(), c10.add(ROWS).cast_const(), c_stride),
+        // Row stride 0: every row of the accumulator is the bias.
+        Start::Bias(bias) => (bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), 0),
+    };
+    asm!(
+        "tileloadd tmm0, [{s00} + {ss}*1]",
+        "tileloadd tmm1, [{s01} + {ss}*1]",
+        "tileloadd tmm2, [{s10} + {ss}*1]",
+        "tileloadd tmm3, [{s11} + {ss}*1]",
+        s00 = in(reg) s00, s01 = in(reg) s01, s10 = in(reg) s10, s11 = in(reg) s11, ss = in(reg) ss,
+        options(nostack, readonly),
+    );
+    // Per 32-deep slice, the three products in the order that reloads
+    // fewest tiles: lo_a.hi_b, then (new A) hi_a.hi_b, then (new B)
+    // hi_a.lo_b: 8 tile loads for 12 products instead of 12. Tile loads,
+    // not products, bound this loop.
+    let lo = depth / 2 / DEPTH * ROWS * DEPTH;
+    for t in 0..depth / 2 / DEPTH {
+        let tile = t * ROWS * DEPTH;
+        let (a0, a1, b0, b1) = (a0.add(tile), a1.add(tile), b0.add(tile), b1.add(tile));
         asm!(
-            "tileloadd tmm0, [{s00} + {ss}*1]",
-            "tileloadd tmm1, [{s01} + {ss}*1]",
-            "tileloadd tmm2, [{s10} + {ss}*1]",
-            "tileloadd tmm3, [{s11} + {ss}*1]",
-            s00 = in(reg) s00, s01 = in(reg) s01, s10 = in(reg) s10, s11 = in(reg) s11, ss = in(reg) ss,
+            "tileloadd tmm4, [{a0l} + {as}*1]",
+            "tileloadd tmm5, [{a1l} + {as}*1]",
+            "tileloadd tmm6, [{b0} + {bs}*1]",
+            "tileloadd tmm7, [{b1} + {bs}*1]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "tileloadd tmm4, [{a0} + {as}*1]",
+            "tileloadd tmm5, [{a1} + {as}*1]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "tileloadd tmm6, [{b0l} + {bs}*1]",
+            "tileloadd tmm7, [{b1l} + {bs}*1]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            a0 = in(reg) a0, a1 = in(reg) a1, a0l = in(reg) a0.add(lo), a1l = in(reg) a1.add(lo), as = in(reg) a_stride,
+            b0 = in(reg) b0, b1 = in(reg) b1, b0l = in(reg) b0.add(lo), b1l = in(reg) b1.add(lo), bs = in(reg) b_stride,
             options(nostack, readonly),
         );
-        // Per 32-deep slice, the three products in the order that reloads
-        // fewest tiles: lo_a.hi_b, then (new A) hi_a.hi_b, then (new B)
-        // hi_a.lo_b: 8 tile loads for 12 products instead of 12. Tile loads,
-        // not products, bound this loop.
-        let lo = depth / 2 / DEPTH * ROWS * DEPTH;
-        for t in 0..depth / 2 / DEPTH {
-            let tile = t * ROWS * DEPTH;
-            let (a0, a1, b0, b1) = (a0.add(tile), a1.add(tile), b0.add(tile), b1.add(tile));
-            asm!(
-                "tileloadd tmm4, [{a0l} + {as}*1]",
-                "tileloadd tmm5, [{a1l} + {as}*1]",
-                "tileloadd tmm6, [{b0} + {bs}*1]",
-                "tileloadd tmm7, [{b1} + {bs}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                "tileloadd tmm4, [{a0} + {as}*1]",
-                "tileloadd tmm5, [{a1} + {as}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                "tileloadd tmm6, [{b0l} + {bs}*1]",
-                "tileloadd tmm7, [{b1l} + {bs}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                a0 = in(reg) a0, a1 = in(reg) a1, a0l = in(reg) a0.add(lo), a1l = in(reg) a1.add(lo), as = in(reg) a_stride,
-                b0 = in(reg) b0, b1 = in(reg) b1, b0l = in(reg) b0.add(lo), b1l = in(reg) b1.add(lo), bs = in(reg) b_stride,
-                options(nostack, readonly),
-            );
-        }
-        asm!(
-            "tilestored [{c00} + {cs}*1], tmm0",
-            "tilestored [{c01} + {cs}*1], tmm1",
-            "tilestored [{c10} + {cs}*1], tmm2",
-            "tilestored [{c11} + {cs}*1], tmm3",
-            c00 = in(reg) c00, c01 = in(reg) c00.add(ROWS), c10 = in(reg) c10, c11 = in(reg) c10.add(ROWS), cs = in(reg) c_stride,
-            options(nostack),
-        );
     }
+    asm!(
+        "tilestored [{c00} + {cs}*1], tmm0",
+        "tilestored [{c01} + {cs}*1], tmm1",
+        "tilestored [{c10} + {cs}*1], tmm2",
+        "tilestored [{c11} + {cs}*1], tmm3",
+        c00 = in(reg) c00, c01 = in(reg) c00.add(ROWS), c10 = in(reg) c10, c11 = in(reg) c10.add(ROWS), cs = in(reg) c_stride,
+        options(nostack),
+    );
 }
 
 #[cfg(test)]
