@@ -9,7 +9,9 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::architecture::KeypointArch;
+use super::kernels::convolution::reduce_relu_score;
 use super::layers::{normalize_rgb, resize_bilinear, BatchNormKind, Conv2d};
+use crate::profile;
 
 const MEAN: [f32; 3] = [0.430, 0.411, 0.296];
 const STD: [f32; 3] = [0.213, 0.156, 0.143];
@@ -65,23 +67,30 @@ impl LegacyKeypointBranch {
     pub fn forward(&self, image: &Tensor) -> Result<Tensor> {
         let x = normalize_rgb(image, MEAN, STD)?;
         let (h, w) = (x.dim(2)?, x.dim(3)?);
-        let x1 = self.blocks[0].forward(&x)?;
-        let x2 = self.blocks[1].forward(&x1.max_pool2d(2)?)?;
-        let x3 = self.blocks[2].forward(&x2.max_pool2d(4)?)?;
-        let x4 = self.blocks[3].forward(&x3.max_pool2d(4)?)?;
+        let x1 = profile::stage("keypoint branch > block 1 (full size)", || self.blocks[0].forward(&x))?;
+        let x2 = profile::stage("keypoint branch > block 2 (1/2)", || self.blocks[1].forward(&x1.max_pool2d(2)?))?;
+        let x3 = profile::stage("keypoint branch > blocks 3, 4", || self.blocks[2].forward(&x2.max_pool2d(4)?))?;
+        let x4 = profile::stage("keypoint branch > blocks 3, 4", || self.blocks[3].forward(&x3.max_pool2d(4)?))?;
         // The reference upsamples each reduced map (16 channels) to full
         // resolution, concatenates them and applies the head. Upsampling and
         // the head are both linear, so each map's share of the head is taken
         // first, at its own resolution, and only that one channel upsampled:
         // the same sum without four full-resolution 16-channel maps.
-        let mut logits = Tensor::zeros((1, 1, h, w), x.dtype(), x.device())?;
-        for (i, (x, reducer)) in [x1, x2, x3, x4].iter().zip(&self.reducers).enumerate() {
-            let reduced = reducer.forward(x)?.relu()?;
+        profile::stage("keypoint branch > head", || self.head_logits([x1, x2, x3, x4], (h, w)))
+    }
+
+    /// The head's logits at full resolution, map by map (see `forward`), through the sigmoid.
+    fn head_logits(&self, maps: [Tensor; 4], (h, w): (usize, usize)) -> Result<Tensor> {
+        let mut logits = Tensor::zeros((1, 1, h, w), maps[0].dtype(), maps[0].device())?;
+        for (i, (x, reducer)) in maps.iter().zip(&self.reducers).enumerate() {
             // This map's slice of the head's weights, taken at every call so
             // that training updates reach it.
-            let c = reduced.dim(1)?;
-            let head = Conv2d { weight: self.head.weight.narrow(1, i * c, c)?.contiguous()?, ..self.head.clone() };
-            let share = head.forward(&reduced)?;
+            let c = reducer.weight.dim(0)?;
+            let head = self.head.weight.narrow(1, i * c, c)?.contiguous()?;
+            let share = match reduce_relu_score(x, &reducer.weight, &head)? {
+                Some(share) => share,
+                None => Conv2d { weight: head, ..self.head.clone() }.forward(&reducer.forward(x)?.relu()?)?,
+            };
             let share = if share.dim(2)? == h { share } else { resize_bilinear(&share, h, w, true)? };
             logits = (logits + share)?;
         }

@@ -11,6 +11,7 @@ use rayon::prelude::*;
 
 use super::{par_init, par_zeros, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
+use crate::simd::multiversion;
 
 /// Geometry of one convolution.
 #[derive(Debug, Clone, Copy)]
@@ -54,6 +55,9 @@ fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: 
     if s.k == 1 && s.stride == 1 && s.padding == 0 {
         return pointwise(x, weight, bias, n, c_out, s.c_in, plane);
     }
+    if s.stride == 1 && c_out <= DIRECT_MAX_OUTPUTS {
+        return direct(x, weight, bias, n, c_out, s);
+    }
     let rows_per_tile = (TILE_FLOATS / (taps * s.w_out).max(1)).clamp(1, s.h_out);
     let mut out = par_zeros(n * c_out * plane);
     let mut patches = vec![0f32; taps * rows_per_tile * s.w_out];
@@ -85,6 +89,116 @@ fn pointwise(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, c_
     out
 }
 
+/// Output channels up to which a stride-1 convolution runs [`direct`]ly.
+const DIRECT_MAX_OUTPUTS: usize = 32;
+
+/// A stride-1 convolution with few output channels (the keypoint branch's
+/// 3x3 blocks at full and half resolution: 3-16 channels in, 8-16 out),
+/// computed as shifted row updates. im2col would copy every input pixel
+/// `k * k` times for a product of only 8-16 rows, and took 0.2 s there.
+fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape) -> Vec<f32> {
+    let plane = s.h_out * s.w_out;
+    let image_len = s.c_in * s.h * s.w;
+    let taps = s.c_in * s.k * s.k;
+    par_init(n * c_out * plane, s.w_out, |row, out| {
+        // SAFETY: every value of the row is written before any is read.
+        let out = unsafe { &mut *(out as *mut [std::mem::MaybeUninit<f32>] as *mut [f32]) };
+        let (image, c, y) = (row / (c_out * s.h_out), row / s.h_out % c_out, row % s.h_out);
+        out.fill(bias[c]);
+        direct_row(&x[image * image_len..][..image_len], &weight[c * taps..][..taps], s, y, out);
+    })
+}
+
+multiversion! {
+    /// Output row `y` of one output channel: for every input channel and
+    /// tap, the input row shifted by the tap, times its weight, added to
+    /// `out` (which holds the bias); columns off the input read zero.
+    fn direct_row(image: &[f32], weight: &[f32], s: &Shape, y: usize, out: &mut [f32]) {
+        let (k, pad) = (s.k, s.padding);
+        for ci in 0..s.c_in {
+            for ky in 0..k {
+                let Some(iy) = (y + ky).checked_sub(pad).filter(|&iy| iy < s.h) else { continue };
+                let src = &image[(ci * s.h + iy) * s.w..][..s.w];
+                for kx in 0..k {
+                    let tap = weight[(ci * k + ky) * k + kx];
+                    // Output column x reads input column x + kx - pad.
+                    let first = pad.saturating_sub(kx);
+                    let end = (s.w + pad).saturating_sub(kx).min(s.w_out);
+                    if first >= end {
+                        continue;
+                    }
+                    let src = &src[first + kx - pad..end + kx - pad];
+                    for (o, &v) in out[first..end].iter_mut().zip(src) {
+                        *o = tap.mul_add(v, *o);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Pixels a task of [`reduce_relu_score`] computes.
+const SCORE_CHUNK: usize = 1024;
+
+/// `head . relu(reducer . x)` at every pixel: a 1x1 convolution,
+/// ReLU, and a 1x1 convolution to one channel, both without bias (the
+/// keypoint head's share of one reduced map). `x` `[n, c_in, h, w]`,
+/// `reducer` `[c_mid, c_in, 1, 1]`, `head` `[1, c_mid, 1, 1]`; returns
+/// `[n, 1, h, w]`, or `None` where the CPU kernel does not apply.
+///
+/// The `c_mid`-channel map between the two exists a chunk at a time: at
+/// full resolution it is 44 MB, and the three passes over it (candle's
+/// matmul, ReLU, the head) took 0.08 s.
+pub fn reduce_relu_score(x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<Option<Tensor>> {
+    if !use_cpu_kernels(&[x, reducer, head]) {
+        return Ok(None);
+    }
+    let (n, c_in, h, w) = x.dims4()?;
+    let c_mid = reducer.dim(0)?;
+    if reducer.elem_count() != c_mid * c_in || head.elem_count() != c_mid {
+        candle_core::bail!("reduce_relu_score: input [{n}, {c_in}, {h}, {w}] does not fit reducer {:?} and head {:?}", reducer.dims(), head.dims());
+    }
+    let plane = h * w;
+    let out = with_cpu_slice(x, |xs| {
+        with_cpu_slice(reducer, |rs| {
+            with_cpu_slice(head, |hs| {
+                par_init(n * plane, SCORE_CHUNK, |task, out| {
+                    // SAFETY: `score_pixels` writes every value before reading any.
+                    let out = unsafe { &mut *(out as *mut [std::mem::MaybeUninit<f32>] as *mut [f32]) };
+                    // A chunk may straddle images: one run of pixels per image.
+                    let (mut at, mut rest) = (task * SCORE_CHUNK, out);
+                    while !rest.is_empty() {
+                        let (image, p) = (at / plane, at % plane);
+                        let (run, tail) = rest.split_at_mut((plane - p).min(rest.len()));
+                        score_pixels(&xs[image * c_in * plane..][..c_in * plane], plane, p, rs, hs, run);
+                        at += run.len();
+                        rest = tail;
+                    }
+                })
+            })
+        })
+    })???;
+    Ok(Some(Tensor::from_vec(out, (n, 1, h, w), &Device::Cpu)?))
+}
+multiversion! {
+    /// [`reduce_relu_score`] for pixels `p..p + out.len()` of one image
+    /// (`c_in` planes of `plane` pixels), one reduced channel at a time.
+    fn score_pixels(image: &[f32], plane: usize, p: usize, reducer: &[f32], head: &[f32], out: &mut [f32]) {
+        let c_in = image.len() / plane;
+        let mut reduced = [0f32; SCORE_CHUNK];
+        let reduced = &mut reduced[..out.len()];
+        out.fill(0.0);
+        for (weights, &h) in reducer.chunks_exact(c_in).zip(head) {
+            reduced.fill(0.0);
+            for (ci, &wt) in weights.iter().enumerate() {
+                let src = &image[ci * plane + p..][..reduced.len()];
+                reduced.iter_mut().zip(src).for_each(|(r, &v)| *r = wt.mul_add(v, *r));
+            }
+            out.iter_mut().zip(reduced.iter()).for_each(|(o, &r)| *o = h.mul_add(r.max(0.0), *o));
+        }
+    }
+}
+
 /// The patches of output rows `y0..y0 + rows`: row `(c, ky, kx)` holds the
 /// input pixels that tap `(ky, kx)` of channel `c` reads, zero outside.
 fn im2col(image: &[f32], s: &Shape, y0: usize, rows: usize, patches: &mut [f32]) {
@@ -112,11 +226,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn reduce_relu_score_is_two_convolutions_and_a_relu() -> Result<()> {
+        let dev = Device::Cpu;
+        // 3 x 700 pixels: chunks straddle the images.
+        let (n, c_in, c_mid, h, w) = (3, 5, 7, 20, 35);
+        let x = Tensor::randn(0f32, 1.0, (n, c_in, h, w), &dev)?;
+        let reducer = Tensor::randn(0f32, 1.0, (c_mid, c_in, 1, 1), &dev)?;
+        let head = Tensor::randn(0f32, 1.0, (1, c_mid, 1, 1), &dev)?;
+        let ours = reduce_relu_score(&x, &reducer, &head)?.expect("the CPU kernel applies");
+        let candle = x.conv2d(&reducer, 0, 1, 1, 1)?.relu()?.conv2d(&head, 0, 1, 1, 1)?;
+        assert_eq!(ours.dims(), candle.dims());
+        let diff = (ours - candle)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        assert!(diff < 1e-4, "max difference {diff}");
+        Ok(())
+    }
+
+    #[test]
     fn agrees_with_candles_conv2d() -> Result<()> {
         let dev = Device::Cpu;
-        // (c_in, c_out, h, w, k, stride, padding): the keypoint branch's 3x3,
+        // (c_in, c_out, h, w, k, stride, padding): the keypoint branch's 3x3
+        // (direct), a 3x3 with 40 outputs (im2col), a 5x5 with less padding than k / 2,
         // ResNet's 7x7 stride-2 stem, a 1x1 and a strided 1x1, odd sizes.
-        for (c_in, c_out, h, w, k, stride, padding) in [(3, 8, 17, 23, 3, 1, 1), (7, 5, 9, 11, 1, 1, 0), (8, 16, 9, 12, 3, 1, 1), (3, 5, 21, 18, 7, 2, 3), (6, 4, 11, 13, 1, 2, 0), (4, 3, 5, 6, 3, 2, 1)] {
+        for (c_in, c_out, h, w, k, stride, padding) in [(3, 8, 17, 23, 3, 1, 1), (5, 40, 9, 10, 3, 1, 1), (4, 6, 8, 9, 5, 1, 1), (7, 5, 9, 11, 1, 1, 0), (8, 16, 9, 12, 3, 1, 1), (3, 5, 21, 18, 7, 2, 3), (6, 4, 11, 13, 1, 2, 0), (4, 3, 5, 6, 3, 2, 1)] {
             let x = Tensor::randn(0f32, 1.0, (2, c_in, h, w), &dev)?;
             let weight = Tensor::randn(0f32, 1.0, (c_out, c_in, k, k), &dev)?;
             let bias = Tensor::randn(0f32, 1.0, c_out, &dev)?;
