@@ -9,7 +9,7 @@ use super::config::Activation;
 use super::deformable_attention::MsDeformAttn;
 use super::kernels::deformable_sampling::DeformableLayout;
 use super::kernels::elementwise::add;
-use super::kernels::transpose::transposed;
+use super::kernels::transpose::{tokens_of_levels, transposed};
 use super::layers::{feed_forward, Epilogue, LayerNorm, Linear};
 use crate::profile;
 
@@ -68,15 +68,8 @@ impl DeformableEncoder {
     pub fn forward(&self, srcs: &[Tensor], pos: &[Tensor]) -> Result<Vec<Tensor>> {
         let shapes = srcs.iter().map(|s| Ok((s.dim(2)?, s.dim(3)?))).collect::<Result<Vec<_>>>()?;
         let layout = DeformableLayout { shapes: shapes.clone(), heads: self.heads, points: self.points };
-        // `[1, d, H, W]` to `[H * W, d]`.
-        let tokens = |t: &Tensor| -> Result<Tensor> { transposed(&t.squeeze(0)?.flatten_from(1)?) };
-        let mut src = Tensor::cat(&srcs.iter().map(tokens).collect::<Result<Vec<_>>>()?, 0)?.contiguous()?;
-        let lvl_pos = pos
-            .iter()
-            .enumerate()
-            .map(|(l, p)| tokens(p)?.broadcast_add(&self.level_embed.get(l)?))
-            .collect::<Result<Vec<_>>>()?;
-        let lvl_pos = Tensor::cat(&lvl_pos, 0)?.contiguous()?;
+        let mut src = tokens_of_levels(srcs, None)?;
+        let lvl_pos = tokens_of_levels(pos, Some(&self.level_embed))?;
         for layer in &self.layers {
             src = layer.forward(&src, &lvl_pos, &layout)?;
         }
