@@ -75,19 +75,20 @@ impl Dkd {
 /// max_pool2d with -inf padding).
 fn max_pool(values: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     let mut rows = vec![0f32; values.len()];
-    for y in 0..h {
-        for x in 0..w {
+    rows.par_chunks_mut(w).zip(values.par_chunks(w)).for_each(|(out, row)| {
+        for (x, o) in out.iter_mut().enumerate() {
             let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
-            rows[y * w + x] = values[y * w + a..=y * w + b].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            *o = row[a..=b].iter().copied().fold(f32::NEG_INFINITY, f32::max);
         }
-    }
+    });
     let mut out = vec![0f32; values.len()];
-    for y in 0..h {
+    out.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
         let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
-        for x in 0..w {
-            out[y * w + x] = (a..=b).map(|yy| rows[yy * w + x]).fold(f32::NEG_INFINITY, f32::max);
+        out.fill(f32::NEG_INFINITY);
+        for row in rows[a * w..(b + 1) * w].chunks_exact(w) {
+            out.iter_mut().zip(row).for_each(|(o, &v)| *o = o.max(v));
         }
-    }
+    });
     out
 }
 
@@ -122,9 +123,14 @@ pub(crate) fn remove_border(values: &mut [f32], w: usize, h: usize, r: usize) {
 }
 
 /// Indices of the `k` largest values, largest first (ties: lower index first).
+///
+/// After NMS most of a score map is zero: when at least `k` values rank
+/// above +0, only those are ranked (the same result, without ordering the
+/// whole map's indices).
 pub(crate) fn top_k(values: &[f32], k: usize) -> Vec<usize> {
     let k = k.min(values.len());
-    let mut idx: Vec<usize> = (0..values.len()).collect();
+    let above_zero: Vec<usize> = (0..values.len()).filter(|&i| values[i].total_cmp(&0.0).is_gt()).collect();
+    let mut idx = if above_zero.len() >= k { above_zero } else { (0..values.len()).collect() };
     let order = |a: &usize, b: &usize| values[*b].total_cmp(&values[*a]).then(a.cmp(b));
     if k < idx.len() {
         idx.select_nth_unstable_by(k, order);
@@ -150,6 +156,15 @@ mod tests {
         // The 23 zeros of the window weigh exp(-10) each, pulling x slightly towards 7.
         assert!((x - 7.5).abs() < 1e-3 && x < 7.5 && (y - 6.0).abs() < 1e-4, "{x} {y}");
         assert!((d.scores[0] - 1.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn top_k_ranks_above_zero_values_first_and_fills_with_the_rest() {
+        let values = [0.0, 3.0, -1.0, 0.5, 0.0, 3.0, -0.0];
+        assert_eq!(top_k(&values, 2), vec![1, 5]);
+        // Fewer than k above zero: zeros next, lower index first, then negatives.
+        assert_eq!(top_k(&values, 6), vec![1, 5, 3, 0, 4, 6]);
+        assert_eq!(top_k(&values, 10), vec![1, 5, 3, 0, 4, 6, 2]);
     }
 
     #[test]

@@ -6,7 +6,8 @@ use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
 use super::dkd::{top_k, Dkd, ScoreMap};
-use super::kernels::cpu_f32;
+use super::kernels::transpose::transpose;
+use super::kernels::{cpu_f32, with_cpu_slice};
 use super::kernels::point_sampling::{bicubic, image_to_map, ChannelsLast};
 use super::layers::resize_bilinear;
 use super::rdd::{Rdd, RddMaps};
@@ -112,8 +113,8 @@ impl DescriptorSampler {
     /// L2-normalise over channels (F.normalize) and go channels-last.
     fn new(descriptor_map: &Tensor, frame: (usize, usize)) -> Result<Self> {
         let (_, dim, height, width) = descriptor_map.dims4()?;
-        let hwc = descriptor_map.squeeze(0)?.permute((1, 2, 0))?;
-        let mut map = cpu_f32(&hwc)?;
+        // Our parallel transpose: candle's strided copy of the 44 MB map ran on one thread.
+        let mut map = with_cpu_slice(descriptor_map, |xs| transpose(xs, dim, height * width))?;
         map.par_chunks_mut(dim).for_each(normalize);
         Ok(Self { map, height, width, dim, frame })
     }

@@ -22,7 +22,7 @@ pub fn transposed(x: &Tensor) -> Result<Tensor> {
 }
 
 /// `x` `[rows, cols]` as `[cols, rows]`.
-fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+pub(crate) fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(rows * cols);
     transpose_into(x, rows, cols, None, &mut out.spare_capacity_mut()[..rows * cols]);
     // SAFETY: `transpose_into` wrote all `rows * cols` values.
