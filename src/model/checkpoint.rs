@@ -763,11 +763,18 @@ fn materialise(bytes: &[u8], element: Element, layout: &StridedLayout) -> candle
 // safetensors
 // ---------------------------------------------------------------------------
 
+/// Reads the file through a memory map: reading a full-size model (135 MB)
+/// into a buffer first took ~0.1 s of copying and page faults on one thread.
 fn load_safetensors(path: &Path) -> Result<Checkpoint, CheckpointError> {
-    let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+    let io_error = |source| CheckpointError::Io {
         path: path.to_owned(),
         source,
-    })?;
+    };
+    let file = File::open(path).map_err(io_error)?;
+    // SAFETY: the map is read only while decoding, into tensors of our own;
+    // as with any memory map, another process truncating the file meanwhile
+    // would fault, which a checkpoint being loaded does not expect.
+    let bytes = unsafe { memmap2::MmapOptions::new().populate().map(&file) }.map_err(io_error)?;
     Checkpoint::from_safetensors_bytes(&bytes, path)
 }
 
