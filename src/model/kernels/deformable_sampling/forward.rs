@@ -134,28 +134,34 @@ fn sample_rows_with<const B: usize>(head: &HeadSampler, first: usize, rows: &mut
         taps.locate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, normaliser);
         let dst = &mut row[head.head * hd..(head.head + 1) * hd];
         for (block, out) in dst.chunks_exact_mut(B).enumerate() {
-            out.copy_from_slice(&taps.gather::<B>(head.plane, hd, block * B));
+            out.copy_from_slice(&taps.gather::<B>(head.plane, block * B));
         }
     }
 }
 
-/// The bilinear taps of one query and head: for every sample its four
-/// corners' tokens on the head's plane and their weights, the attention
-/// weight included. A corner outside the map gets weight 0 and a clamped
-/// token, so that every sample takes the same branch-free path.
+/// The bilinear taps of one query and head: for every sample where its
+/// four corners' values start on the head's plane and their weights, the
+/// attention weight included. A corner outside the map gets weight 0 and a
+/// clamped token, so that every sample takes the same branch-free path.
 ///
 /// Locating all samples in one flat loop first, and reading the values
 /// after, lets the coordinate arithmetic vectorise: done corner by corner
 /// with bounds tests it took two thirds of the kernel's time.
 struct Taps {
-    token: [Vec<u32>; 4],
+    /// A corner's token times the head's channels (computed here, in the
+    /// vectorised loop, rather than once per corner in the gather).
+    at: [Vec<u32>; 4],
     weight: [Vec<f32>; 4],
-    /// Per sample: its level's width and height, and first token.
+    /// Per sample: its level's width and height, the width as a token
+    /// stride (converting the float in the loop kept it from vectorising),
+    /// and the level's first token.
     width: Vec<f32>,
     height: Vec<f32>,
+    row_width: Vec<u32>,
     start: Vec<u32>,
     /// Tokens of all levels: every corner's token is below it.
     tokens: usize,
+    head_dim: u32,
 }
 
 impl Taps {
@@ -165,10 +171,13 @@ impl Taps {
         let levels: Vec<usize> = (0..layout.levels()).flat_map(per_sample).collect();
         let width = levels.iter().map(|&l| layout.shapes[l].1 as f32).collect();
         let height = levels.iter().map(|&l| layout.shapes[l].0 as f32).collect();
+        let row_width = levels.iter().map(|&l| layout.shapes[l].1 as u32).collect();
         let start = levels.iter().map(|&l| head.starts[l] as u32).collect();
         let samples = levels.len();
         let tokens = layout.tokens();
-        Self { token: std::array::from_fn(|_| vec![0; samples]), weight: std::array::from_fn(|_| vec![0.0; samples]), width, height, start, tokens }
+        assert!(u32::try_from(tokens * head.head_dim).is_ok(), "deformable sampling: a head plane of more than 2^32 values");
+        let (at, weight) = (std::array::from_fn(|_| vec![0; samples]), std::array::from_fn(|_| vec![0.0; samples]));
+        Self { at, weight, width, height, row_width, start, tokens, head_dim: head.head_dim as u32 }
     }
 
     /// Corners in the order top-left, top-right, bottom-left, bottom-right.
@@ -176,8 +185,10 @@ impl Taps {
     /// `attention`: the softmax's numerators, `normaliser` one over their sum.
     fn locate(&mut self, reference: [f32; 2], offsets: &[f32], attention: &[f32], normaliser: f32) {
         let n = self.width.len();
-        let (width, height, start, offsets, attention) = (&self.width[..n], &self.height[..n], &self.start[..n], &offsets[..2 * n], &attention[..n]);
-        let [t00, t01, t10, t11] = &mut self.token;
+        let (width, height, row_width, start) = (&self.width[..n], &self.height[..n], &self.row_width[..n], &self.start[..n]);
+        let (offsets, attention) = (&offsets[..2 * n], &attention[..n]);
+        let hd = self.head_dim;
+        let [t00, t01, t10, t11] = &mut self.at;
         let [w00, w01, w10, w11] = &mut self.weight;
         let (t00, t01, t10, t11) = (&mut t00[..n], &mut t01[..n], &mut t10[..n], &mut t11[..n]);
         let (w00, w01, w10, w11) = (&mut w00[..n], &mut w01[..n], &mut w10[..n], &mut w11[..n]);
@@ -186,9 +197,8 @@ impl Taps {
             let (x0, y0) = (x.floor(), y.floor());
             let ([cx0, cx1], [wx0, wx1]) = axis_taps(x0, x - x0, width[k] - 1.0);
             let ([cy0, cy1], [wy0, wy1]) = axis_taps(y0, y - y0, height[k] - 1.0);
-            let row_width = width[k] as u32;
-            let (row0, row1) = (start[k] + cy0 * row_width, start[k] + cy1 * row_width);
-            (t00[k], t01[k], t10[k], t11[k]) = (row0 + cx0, row0 + cx1, row1 + cx0, row1 + cx1);
+            let (row0, row1) = (start[k] + cy0 * row_width[k], start[k] + cy1 * row_width[k]);
+            (t00[k], t01[k], t10[k], t11[k]) = ((row0 + cx0) * hd, (row0 + cx1) * hd, (row1 + cx0) * hd, (row1 + cx1) * hd);
             let a = attention[k] * normaliser;
             (w00[k], w01[k], w10[k], w11[k]) = (a * wy0 * wx0, a * wy0 * wx1, a * wy1 * wx0, a * wy1 * wx1);
         }
@@ -197,16 +207,16 @@ impl Taps {
     /// The weighted sum of channels `from..from + B` over every tap, one
     /// partial sum per corner so that the products do not wait on each other.
     #[inline(always)]
-    fn gather<const B: usize>(&self, plane: &[f32], head_dim: usize, from: usize) -> [f32; B] {
-        let n = self.width.len();
+    fn gather<const B: usize>(&self, plane: &[f32], from: usize) -> [f32; B] {
+        let (n, head_dim) = (self.width.len(), self.head_dim as usize);
         assert!(from + B <= head_dim && plane.len() >= self.tokens * head_dim);
-        let (tokens, weights) = (self.token.each_ref().map(|t| &t[..n]), self.weight.each_ref().map(|w| &w[..n]));
+        let (starts, weights) = (self.at.each_ref().map(|t| &t[..n]), self.weight.each_ref().map(|w| &w[..n]));
         let mut partial = [[0f32; B]; 4];
         for k in 0..n {
             for (c, sum) in partial.iter_mut().enumerate() {
-                let at = tokens[c][k] as usize * head_dim + from;
+                let at = starts[c][k] as usize + from;
                 // SAFETY: `locate` clamps every corner onto its level, so
-                // `tokens[c][k] < self.tokens`, and `from + B <= head_dim`.
+                // its token is below `self.tokens`, and `from + B <= head_dim`.
                 let row = unsafe { plane.get_unchecked(at..at + B) };
                 let w = weights[c][k];
                 for (s, v) in sum.iter_mut().zip(row) {
