@@ -27,4 +27,27 @@ fn main() {
         let cand = flop / best_of(5, || { ta.matmul(&tb).unwrap(); });
         println!("{name:<20} {ours:>14.1} {fp32:>14.1} {cand:>14.1}");
     }
+    pack_weights();
 }
+
+/// Splitting and packing every linear layer's weights into AMX tiles, as
+/// each call does: ConvNeXt-tiny's pointwise layers (stage 3: nine blocks
+/// of 384 -> 1536 -> 384) are most of the model's values.
+#[cfg(target_arch = "x86_64")]
+fn pack_weights() {
+    if !gemm::amx::available() {
+        return;
+    }
+    let (n, k) = (1536, 384);
+    let w: Vec<f32> = (0..n * k).map(|i| (i % 11) as f32 * 0.01 - 0.05).collect();
+    let s = best_of(5, || {
+        for _ in 0..9 {
+            std::hint::black_box(gemm::amx::PackedB::new(n, k, &w));
+            std::hint::black_box(gemm::amx::PackedB::new(k, n, &w));
+        }
+    });
+    println!("packing B, ConvNeXt stage 3's pointwise weights (10.6 M values): {:.1} ms", s * 1e3);
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn pack_weights() {}

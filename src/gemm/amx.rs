@@ -237,18 +237,23 @@ pub struct PackedB {
 
 impl PackedB {
     /// `n` must be a multiple of 32.
+    ///
+    /// Each block of 16 rows of `b` is split as A's rows are ([`split_rows`],
+    /// vectorised), which puts 32 depth values of a row in a tile row; a
+    /// B tile is that tile with its pairs of values transposed.
     pub fn new(n: usize, k: usize, b: &[f32]) -> Self {
         assert!(n.is_multiple_of(BLOCK_ROWS) && b.len() >= n * k, "amx gemm: B sizes");
-        let (depth, seg) = (split_depth(k), segment(k));
+        let depth = split_depth(k);
         let mut tiles = vec![0u16; n * depth];
         tiles.par_chunks_mut(ROWS * depth).enumerate().for_each(|(block, dst)| {
-            for col in 0..ROWS {
-                let row = &b[(block * ROWS + col) * k..][..k];
-                for (s, &which) in PARTS.iter().enumerate() {
-                    for (i, &x) in row.iter().enumerate() {
-                        let d = s * seg + i;
-                        let (tile, within) = (d / DEPTH, d % DEPTH);
-                        dst[tile * ROWS * DEPTH + (within / 2) * DEPTH + col * 2 + within % 2] = part(x, which);
+            let mut rows = vec![0u16; ROWS * depth];
+            split_rows(&b[block * ROWS * k..][..ROWS * k], k, depth, &mut rows);
+            for (src, dst) in rows.chunks_exact(ROWS * DEPTH).zip(dst.chunks_exact_mut(ROWS * DEPTH)) {
+                // Pair p of row `col` goes to row p, pair `col`.
+                for col in 0..ROWS {
+                    for p in 0..DEPTH / 2 {
+                        let (from, to) = (col * DEPTH + 2 * p, p * DEPTH + 2 * col);
+                        dst[to..to + 2].copy_from_slice(&src[from..from + 2]);
                     }
                 }
             }
