@@ -14,7 +14,7 @@ pub mod amx;
 
 use rayon::prelude::*;
 
-use crate::model::kernels::{par_init, repeat_rows};
+use crate::model::kernels::{par_overwrite, repeat_rows};
 
 /// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
 /// `k x n`, stored as `b` (`k x n`) or, with `b_transposed`, as `n x k`.
@@ -123,12 +123,9 @@ fn amx_fits(m: usize, n: usize) -> bool {
 /// `task(first_row, rows)` must write every value of its rows.
 #[cfg(target_arch = "x86_64")]
 fn per_task(m: usize, n: usize, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
-    par_init(m * n, TASK_ROWS * n, |i, rows| {
-        // SAFETY: every task writes all its values before reading any
-        // (tile stores, bias rows), so no uninitialised value is ever read.
-        let rows = unsafe { &mut *(rows as *mut [std::mem::MaybeUninit<f32>] as *mut [f32]) };
-        task(i * TASK_ROWS, rows)
-    })
+    // SAFETY: every task writes all its values before reading any (tile
+    // stores, bias rows), so no uninitialised value is ever read.
+    unsafe { par_overwrite(m * n, TASK_ROWS * n, |i, rows| task(i * TASK_ROWS, rows)) }
 }
 
 /// `out = x . W^T + b` on this thread: whole 32-row blocks on AMX, the

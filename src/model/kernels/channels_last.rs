@@ -4,9 +4,8 @@
 //! downsampling) is a patch gather plus one GEMM; the depthwise 7x7 runs
 //! over contiguous channel vectors.
 use candle_core::{Result, Tensor};
-use rayon::prelude::*;
 
-use super::{par_zeros, use_cpu_kernels, with_cpu_slice};
+use super::{par_overwrite, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::{linear, LinearWeights};
 use crate::simd::multiversion;
 
@@ -42,21 +41,22 @@ fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> 
 fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec<f32> {
     let (oh, ow) = (h / k, w / k);
     let len = c * k * k;
-    let mut patches = par_zeros(oh * ow * len);
-    patches.par_chunks_mut(ow * len).enumerate().for_each(|(oy, row)| {
-        for ox in 0..ow {
-            let patch = &mut row[ox * len..(ox + 1) * len];
-            for ky in 0..k {
-                for kx in 0..k {
-                    let px = &xs[((oy * k + ky) * w + ox * k + kx) * c..][..c];
-                    for (ch, v) in px.iter().enumerate() {
-                        patch[ch * k * k + ky * k + kx] = *v;
+    // SAFETY: every value of a row of patches is copied from the input, none read.
+    unsafe {
+        par_overwrite(oh * ow * len, ow * len, |oy, row| {
+            for ox in 0..ow {
+                let patch = &mut row[ox * len..(ox + 1) * len];
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let px = &xs[((oy * k + ky) * w + ox * k + kx) * c..][..c];
+                        for (ch, v) in px.iter().enumerate() {
+                            patch[ch * k * k + ky * k + kx] = *v;
+                        }
                     }
                 }
             }
-        }
-    });
-    patches
+        })
+    }
 }
 
 /// Depthwise `K x K` convolution, stride 1, zero padding `pad`, on `[1, H,
@@ -92,11 +92,9 @@ fn depthwise_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usiz
         t
     })?;
     let biases = with_cpu_slice(bias, |b| b.to_vec())?;
-    let mut out = par_zeros(h * w * c);
-    with_cpu_slice(x, |xs| {
-        out.par_chunks_mut(w * c).enumerate().for_each(|(y, row)| {
-            depthwise_row(xs, (h, w, c), &taps, k, pad, &biases, y, row);
-        })
+    let out = with_cpu_slice(x, |xs| {
+        // SAFETY: `depthwise_row` starts every pixel from the bias.
+        unsafe { par_overwrite(h * w * c, w * c, |y, row| depthwise_row(xs, (h, w, c), &taps, k, pad, &biases, y, row)) }
     })?;
     Tensor::from_vec(out, (1, h, w, c), x.device())
 }

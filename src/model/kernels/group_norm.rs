@@ -1,9 +1,8 @@
 //! GroupNorm on NCHW, on CPU: each group (contiguous in NCHW) in parallel,
 //! two passes over it, instead of candle's seven single-threaded passes.
 use candle_core::{Result, Tensor};
-use rayon::prelude::*;
 
-use super::{cpu_f32, par_zeros, with_cpu_slice};
+use super::{cpu_f32, par_overwrite, with_cpu_slice};
 use crate::simd::{lane_sum, multiversion};
 
 /// `nn.GroupNorm(groups, C)` with PyTorch's conventions: biased variance,
@@ -15,13 +14,15 @@ pub fn group_norm_cpu(x: &Tensor, groups: usize, weight: &Tensor, bias: &Tensor,
     }
     let (weight, bias) = (cpu_f32(weight)?, cpu_f32(bias)?);
     let (channels, plane) = (c / groups, h * w);
-    let mut out = par_zeros(x.elem_count());
-    with_cpu_slice(x, |xs| {
-        out.par_chunks_mut(channels * plane).zip(xs.par_chunks(channels * plane)).enumerate().for_each(|(i, (out, xs))| {
-            let first = (i % groups) * channels;
-            let affine = (&weight[first..first + channels], &bias[first..first + channels]);
-            normalise_group(xs, plane, affine, eps, out);
-        })
+    let out = with_cpu_slice(x, |xs| {
+        // SAFETY: `normalise_group` writes every value of its group, reading only `xs`.
+        unsafe {
+            par_overwrite(xs.len(), channels * plane, |i, out| {
+                let first = (i % groups) * channels;
+                let affine = (&weight[first..first + channels], &bias[first..first + channels]);
+                normalise_group(&xs[i * channels * plane..][..channels * plane], plane, affine, eps, out);
+            })
+        }
     })?;
     Tensor::from_vec(out, x.shape(), x.device())
 }

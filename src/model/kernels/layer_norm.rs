@@ -3,9 +3,8 @@
 //! so that the sum is never a tensor of its own. candle's fused op runs on
 //! the calling thread only.
 use candle_core::{Result, Tensor, D};
-use rayon::prelude::*;
 
-use super::{cpu_f32, par_zeros, with_cpu_slice};
+use super::{cpu_f32, par_overwrite, with_cpu_slice};
 use crate::simd::{lane_sum, multiversion};
 
 /// `LayerNorm(x [+ residual])` with PyTorch's conventions: biased variance,
@@ -16,20 +15,19 @@ pub fn layer_norm_cpu(x: &Tensor, residual: Option<&Tensor>, weight: &Tensor, bi
         candle_core::bail!("layer norm: residual {:?} does not match input {:?}", residual.map(Tensor::shape), x.shape());
     }
     let affine = Affine { weight: &cpu_f32(weight)?, bias: &cpu_f32(bias)?, eps };
-    let mut out = par_zeros(x.elem_count());
-    let mut run = |xs: &[f32], rs: Option<&[f32]>| {
-        out.par_chunks_mut(d * ROWS).enumerate().for_each(|(i, block)| {
-            let at = i * d * ROWS;
-            let rs = rs.map(|r| &r[at..at + block.len()]);
-            normalise_rows(&xs[at..at + block.len()], rs, &affine, block);
-        })
-    };
-    with_cpu_slice(x, |xs| match residual {
-        Some(r) => with_cpu_slice(r, |rs| run(xs, Some(rs))),
-        None => {
-            run(xs, None);
-            Ok(())
+    let run = |xs: &[f32], rs: Option<&[f32]>| {
+        // SAFETY: `normalise_rows` writes each row (input plus residual) before reading it.
+        unsafe {
+            par_overwrite(xs.len(), d * ROWS, |i, block| {
+                let at = i * d * ROWS;
+                let rs = rs.map(|r| &r[at..at + block.len()]);
+                normalise_rows(&xs[at..at + block.len()], rs, &affine, block);
+            })
         }
+    };
+    let out = with_cpu_slice(x, |xs| match residual {
+        Some(r) => with_cpu_slice(r, |rs| run(xs, Some(rs))),
+        None => Ok(run(xs, None)),
     })??;
     Tensor::from_vec(out, x.shape(), x.device())
 }

@@ -77,6 +77,17 @@ pub(crate) fn repeat_rows(row: &[f32], rows: usize) -> Vec<f32> {
     })
 }
 
+/// [`par_init`] for kernels written over `&mut [f32]`: a vector of `len`
+/// values whose chunks of `chunk` values `fill` overwrites in parallel,
+/// with no zeroing pass first (which took 2-3% of an extraction's time).
+///
+/// # Safety
+/// `fill` writes every value of its chunk before it reads any.
+pub(crate) unsafe fn par_overwrite(len: usize, chunk: usize, fill: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
+    // SAFETY: the caller's `fill` never reads a value it has not written.
+    par_init(len, chunk, |i, c| fill(i, unsafe { &mut *(c as *mut [MaybeUninit<f32>] as *mut [f32]) }))
+}
+
 /// A vector of `len` values whose chunks of `chunk` values `init` writes,
 /// in parallel, without zeroing them first. `init` must write every value.
 pub(crate) fn par_init(len: usize, chunk: usize, init: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync) -> Vec<f32> {

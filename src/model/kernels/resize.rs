@@ -2,9 +2,8 @@
 //! (candle's op computes the same taps, one plane after another on the
 //! calling thread: 0.6 s of a full-size extraction, while the workers idle).
 use candle_core::{Result, Tensor};
-use rayon::prelude::*;
 
-use super::{par_zeros, with_cpu_slice};
+use super::{par_overwrite, with_cpu_slice};
 use crate::simd::multiversion;
 
 /// One output cell's interpolation along an axis: the two source cells and
@@ -39,9 +38,9 @@ pub(crate) fn linear_taps(size_in: usize, size_out: usize, align_corners: bool) 
 pub fn resize_bilinear_cpu(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
     let (n, c, h_in, w_in) = x.dims4()?;
     let (rows, cols) = (linear_taps(h_in, h, align_corners), linear_taps(w_in, w, align_corners));
-    let mut out = par_zeros(n * c * h * w);
-    with_cpu_slice(x, |xs| {
-        out.par_chunks_mut(h * w).zip(xs.par_chunks(h_in * w_in)).for_each(|(dst, src)| resize_plane(src, w_in, &rows, &cols, dst));
+    let out = with_cpu_slice(x, |xs| {
+        // SAFETY: `resize_plane` writes every output row from the source lines.
+        unsafe { par_overwrite(n * c * h * w, h * w, |p, dst| resize_plane(&xs[p * h_in * w_in..][..h_in * w_in], w_in, &rows, &cols, dst)) }
     })?;
     Tensor::from_vec(out, (n, c, h, w), x.device())
 }

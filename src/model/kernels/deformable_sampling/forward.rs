@@ -77,15 +77,20 @@ impl HeadPlanes {
 /// `[tokens, heads, head_dim]` to [`HeadPlanes`].
 pub(super) fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize) -> HeadPlanes {
     const LINE: usize = 64 / size_of::<f32>();
-    let mut values = par_zeros(v.len() + LINE);
+    let mut values: Vec<f32> = Vec::with_capacity(v.len() + LINE);
     let start = values.as_ptr().align_offset(64).min(LINE);
     let plane = tokens * head_dim;
-    values[start..start + v.len()].par_chunks_mut(plane).enumerate().for_each(|(h, plane)| {
-        for t in 0..tokens {
+    let (before, rest) = values.spare_capacity_mut()[..v.len() + LINE].split_at_mut(start);
+    let (planes, after) = rest.split_at_mut(v.len());
+    before.iter_mut().chain(after).for_each(|x| { x.write(0.0); });
+    planes.par_chunks_mut(plane).enumerate().for_each(|(h, plane)| {
+        for (t, dst) in plane.chunks_exact_mut(head_dim).enumerate() {
             let src = &v[(t * heads + h) * head_dim..][..head_dim];
-            plane[t * head_dim..(t + 1) * head_dim].copy_from_slice(src);
+            dst.iter_mut().zip(src).for_each(|(d, s)| { d.write(*s); });
         }
     });
+    // SAFETY: the padding and every plane were written above.
+    unsafe { values.set_len(v.len() + LINE) };
     HeadPlanes { values, start, plane }
 }
 
