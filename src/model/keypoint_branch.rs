@@ -10,6 +10,7 @@ use candle_nn::VarBuilder;
 
 use super::architecture::KeypointArch;
 use super::kernels::convolution::reduce_relu_score;
+use super::kernels::pooling::max_pool2d;
 use super::layers::{normalize_rgb, resize_bilinear, BatchNormKind, Conv2d};
 use crate::profile;
 
@@ -68,9 +69,9 @@ impl LegacyKeypointBranch {
         let x = normalize_rgb(image, MEAN, STD)?;
         let (h, w) = (x.dim(2)?, x.dim(3)?);
         let x1 = profile::stage("keypoint branch > block 1 (full size)", || self.blocks[0].forward(&x))?;
-        let x2 = profile::stage("keypoint branch > block 2 (1/2)", || self.blocks[1].forward(&x1.max_pool2d(2)?))?;
-        let x3 = profile::stage("keypoint branch > blocks 3, 4", || self.blocks[2].forward(&x2.max_pool2d(4)?))?;
-        let x4 = profile::stage("keypoint branch > blocks 3, 4", || self.blocks[3].forward(&x3.max_pool2d(4)?))?;
+        let x2 = profile::stage("keypoint branch > block 2 (1/2)", || self.blocks[1].forward(&max_pool2d(&x1, 2)?))?;
+        let x3 = profile::stage("keypoint branch > blocks 3, 4", || self.blocks[2].forward(&max_pool2d(&x2, 4)?))?;
+        let x4 = profile::stage("keypoint branch > blocks 3, 4", || self.blocks[3].forward(&max_pool2d(&x3, 4)?))?;
         // The reference upsamples each reduced map (16 channels) to full
         // resolution, concatenates them and applies the head. Upsampling and
         // the head are both linear, so each map's share of the head is taken

@@ -9,6 +9,7 @@ pub mod elementwise;
 pub mod group_norm;
 pub mod layer_norm;
 pub mod point_sampling;
+pub mod pooling;
 pub mod resize;
 pub mod transpose;
 
@@ -85,7 +86,15 @@ pub(crate) fn repeat_rows(row: &[f32], rows: usize) -> Vec<f32> {
 /// `fill` writes every value of its chunk before it reads any.
 pub(crate) unsafe fn par_overwrite(len: usize, chunk: usize, fill: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
     // SAFETY: the caller's `fill` never reads a value it has not written.
-    par_init(len, chunk, |i, c| fill(i, unsafe { &mut *(c as *mut [MaybeUninit<f32>] as *mut [f32]) }))
+    par_init(len, chunk, |i, c| fill(i, unsafe { assume_written(c) }))
+}
+
+/// Values not yet written, as floats for a kernel to write.
+///
+/// # Safety
+/// The caller writes every value before it reads any.
+pub(crate) unsafe fn assume_written(values: &mut [MaybeUninit<f32>]) -> &mut [f32] {
+    &mut *(values as *mut [MaybeUninit<f32>] as *mut [f32])
 }
 
 /// A vector of `len` values whose chunks of `chunk` values `init` writes,

@@ -3,7 +3,7 @@
 //! sampling locations and bilinear taps fused, with no allocation per query.
 use rayon::prelude::*;
 
-use super::super::par_zeros;
+use super::super::assume_written;
 use super::DeformableLayout;
 use crate::simd::{exp, lane_max, lane_sum, multiversion, prefetch};
 
@@ -42,13 +42,19 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
     let planes = head_major(inputs.value, tokens, inputs.layout.heads, head_dim);
     let refs = inputs.layout.reference_points();
     let starts = inputs.layout.level_starts();
-    let mut out = par_zeros(tokens * d);
+    // Not zeroed first: the heads together write every value (each its
+    // head_dim columns of every row), and none reads any.
+    let mut out = Vec::with_capacity(tokens * d);
     for h in 0..inputs.layout.heads {
         let head = HeadSampler { layout: inputs.layout, starts: &starts, plane: planes.plane(h), head_dim, head: h };
-        out.par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
+        out.spare_capacity_mut()[..tokens * d].par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
+            // SAFETY: `sample_rows` only writes its head's columns.
+            let rows = unsafe { assume_written(rows) };
             sample_rows(&head, chunk * QUERY_CHUNK, rows, &refs, inputs.offsets, inputs.logits);
         });
     }
+    // SAFETY: all heads have written their columns of every row.
+    unsafe { out.set_len(tokens * d) };
     out
 }
 
