@@ -1,18 +1,22 @@
 //! Element-wise activations on CPU buffers: the exact (erf) GELU that
 //! ConvNeXt and the encoder use, vectorised, since candle's `gelu_erf`
 //! calls libm's erf one value at a time.
-use crate::simd::{exp, multiversion};
+use crate::simd::multiversion;
 
-/// `erf` by Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7), branch-free.
+/// `erf` by the rational minimax approximation Eigen and XLA use for f32
+/// (an odd degree-13 over an even degree-8 polynomial, error of a few ulp),
+/// on `x` clamped to [-4, 4], beyond which erf is +-1 in f32. One division
+/// and no exponential: Abramowitz & Stegun 7.1.26 needed both, and took
+/// 5.5% of an extraction's CPU time inside GELU.
 #[inline(always)]
 fn erf(x: f32) -> f32 {
-    const P: f32 = 0.327_591_1;
-    const A: [f32; 5] = [0.254_829_6, -0.284_496_74, 1.421_413_8, -1.453_152_1, 1.061_405_4];
-    let ax = x.abs();
-    let t = 1.0 / (1.0 + P * ax);
-    let poly = ((((A[4] * t + A[3]) * t + A[2]) * t + A[1]) * t + A[0]) * t;
-    let y = 1.0 - poly * exp(-ax * ax);
-    y.copysign(x)
+    const ALPHA: [f32; 7] = [-2.726_142_3e-10, 2.770_681_4e-8, -2.101_024e-6, -5.692_506_4e-5, -7.349_906_3e-4, -2.954_599_8e-3, -1.609_603_3e-2];
+    const BETA: [f32; 5] = [-1.456_607_2e-5, -2.133_740_6e-4, -1.682_827e-3, -7.373_329_2e-3, -1.426_473_9e-2];
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let p = ALPHA.iter().fold(0.0, |p, &a| p * x2 + a);
+    let q = BETA.iter().fold(0.0, |q, &b| q * x2 + b);
+    x * p / q
 }
 
 multiversion! {
