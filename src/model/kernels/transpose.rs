@@ -41,9 +41,11 @@ fn transpose_into(x: &[f32], rows: usize, cols: usize, add: Option<&[f32]>, out:
         let first = strip * STRIP;
         let width = dst.len() / rows;
         for (i, row) in x.chunks_exact(cols).enumerate() {
-            let shift = add.map_or(0.0, |a| a[i]);
-            for (j, &v) in row[first..first + width].iter().enumerate() {
-                dst[j * rows + i].write(v + shift);
+            let row = row[first..first + width].iter().enumerate();
+            // Without `add`, values are copied as they are (adding 0 would turn -0 into +0).
+            match add {
+                Some(a) => row.for_each(|(j, &v)| { dst[j * rows + i].write(v + a[i]); }),
+                None => row.for_each(|(j, &v)| { dst[j * rows + i].write(v); }),
             }
         }
     });
