@@ -182,6 +182,7 @@ pub fn reduce_relu_score(x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<
     })???;
     Ok(Some(Tensor::from_vec(out, (n, 1, h, w), &Device::Cpu)?))
 }
+
 multiversion! {
     /// [`reduce_relu_score`] for pixels `p..p + out.len()` of one image
     /// (`c_in` planes of `plane` pixels), one reduced channel at a time.
