@@ -4,12 +4,11 @@ use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_serial, relu_serial};
 use super::kernels::convolution::conv2d_nchw;
-use super::kernels::elementwise::add_row;
 use super::kernels::group_norm::group_norm_cpu;
 use super::kernels::layer_norm::layer_norm_cpu;
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
 use super::kernels::{cpu_f32, use_cpu_kernels, with_cpu_slice};
-use crate::gemm::{self, sgemm, LinearWeights};
+use crate::gemm::{self, LinearWeights};
 
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
 #[derive(Debug, Clone)]
@@ -222,13 +221,35 @@ pub fn feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &L
     if !use_cpu_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias]) {
         return second.forward(&first.forward_then(x, activation)?);
     }
+    second.with_weights(|w2| cpu_feed_forward(x, first, activation, w2, None))?
+}
+
+/// ConvNeXt's inverted bottleneck with its layer scale and residual
+/// connection, `residual + scale * second(activation(first(x)))`. On CPU
+/// one [`gemm::feed_forward`], `scale` folded into `second`'s rows and the
+/// residual added to each block of output rows while it is in cache: the
+/// 4x-wide hidden layer never reaches memory, and no pass adds the residual.
+pub fn scaled_residual_feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &Linear, scale: &Tensor, residual: &Tensor) -> Result<Tensor> {
+    if !use_cpu_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias, scale, residual]) {
+        return residual + second.forward(&first.forward_then(x, activation)?)?.broadcast_mul(scale)?;
+    }
+    let c_in = second.weight.dim(1)?;
+    let scale = cpu_f32(scale)?;
+    let weight: Vec<f32> = with_cpu_slice(&second.weight, |w| {
+        w.chunks_exact(c_in).zip(&scale).flat_map(|(row, s)| row.iter().map(move |v| v * s)).collect()
+    })?;
+    let bias: Vec<f32> = cpu_f32(&second.bias)?.iter().zip(&scale).map(|(b, s)| b * s).collect();
+    with_cpu_slice(residual, |r| cpu_feed_forward(x, first, activation, LinearWeights { weight: &weight, bias: &bias }, Some(r)))?
+}
+
+/// [`gemm::feed_forward`] on CPU tensors: `x`'s last dimension replaced by
+/// `second`'s outputs.
+fn cpu_feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: LinearWeights, residual: Option<&[f32]>) -> Result<Tensor> {
     let mut dims = x.dims().to_vec();
-    *dims.last_mut().expect("non-empty") = second.weight.dim(0)?;
+    *dims.last_mut().expect("non-empty") = second.bias.len();
     let out = with_cpu_slice(x, |xs| {
-        first.with_weights(|w1| {
-            second.with_weights(|w2| gemm::feed_forward(xs, w1, &|block| activation.apply(block), w2))
-        })
-    })???;
+        first.with_weights(|w1| gemm::feed_forward(xs, w1, &|block| activation.apply(block), second, residual))
+    })??;
     Tensor::from_vec(out, dims, x.device())
 }
 
@@ -266,25 +287,6 @@ impl Linear {
     /// This layer's CPU weights, borrowed.
     fn with_weights<R>(&self, f: impl FnOnce(LinearWeights) -> R) -> Result<R> {
         with_cpu_slice(&self.weight, |weight| with_cpu_slice(&self.bias, |bias| f(LinearWeights { weight, bias })))?
-    }
-
-    /// `residual + scale * (x W^T + b)`, ConvNeXt's layer scale and residual
-    /// connection. On CPU the product accumulates straight onto `residual +
-    /// scale * b` with W's rows scaled, instead of three passes over the
-    /// output (two of them candle's, on one thread).
-    pub fn forward_scaled_residual(&self, x: &Tensor, scale: &Tensor, residual: &Tensor) -> Result<Tensor> {
-        if !use_cpu_kernels(&[x, &self.weight, &self.bias, scale, residual]) {
-            return residual + self.forward(x)?.broadcast_mul(scale)?;
-        }
-        let (c_out, c_in) = self.weight.dims2()?;
-        let (rows, scale) = (x.elem_count() / c_in, cpu_f32(scale)?);
-        let weight: Vec<f32> = with_cpu_slice(&self.weight, |w| {
-            w.chunks_exact(c_in).zip(&scale).flat_map(|(row, s)| row.iter().map(move |v| v * s)).collect()
-        })?;
-        let bias: Vec<f32> = cpu_f32(&self.bias)?.iter().zip(&scale).map(|(b, s)| b * s).collect();
-        let mut out = with_cpu_slice(residual, |r| add_row(r, &bias))?;
-        with_cpu_slice(x, |xs| sgemm(rows, c_out, c_in, xs, &weight, true, &mut out, 1.0, 1.0))?;
-        Tensor::from_vec(out, residual.shape(), x.device())
     }
 }
 

@@ -7,7 +7,7 @@ use candle_nn::VarBuilder;
 
 use crate::model::kernels::channels_last::{depthwise_conv_nhwc, patch_conv_nhwc};
 use crate::model::kernels::transpose::transposed;
-use crate::model::layers::{Epilogue, LayerNorm, Linear};
+use crate::model::layers::{scaled_residual_feed_forward, Epilogue, LayerNorm, Linear};
 use crate::profile;
 
 const EPS: f32 = 1e-6;
@@ -38,8 +38,9 @@ impl Block {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let y = profile::stage("backbone > depthwise 7x7", || depthwise_conv_nhwc(x, &self.dw_weight, &self.dw_bias, 3))?;
         let y = profile::stage("backbone > norms", || self.norm.forward(&y))?;
-        let y = profile::stage("backbone > pwconv1, GELU", || self.pwconv1.forward_then(&y, Epilogue::Gelu))?;
-        profile::stage("backbone > pwconv2, residual", || self.pwconv2.forward_scaled_residual(&y, &self.gamma, x))
+        profile::stage("backbone > pwconv1, GELU, pwconv2, residual", || {
+            scaled_residual_feed_forward(&y, &self.pwconv1, Epilogue::Gelu, &self.pwconv2, &self.gamma, x)
+        })
     }
 }
 
