@@ -14,11 +14,12 @@
 //! The instructions are written with `asm!`: Rust's AMX intrinsics and
 //! feature detection are not stable.
 use std::arch::asm;
+use std::cell::Cell;
 use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use super::TASK_ROWS;
+use super::{with_scratch, TASK_ROWS};
 
 /// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.
 const ROWS: usize = 16;
@@ -87,7 +88,7 @@ pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &m
         .par_chunks_mut(TASK_ROWS * n)
         .zip(a[..done * k].par_chunks(TASK_ROWS * k))
         .for_each(|(c, a)| {
-            let mut blocks = BlockProduct::new(k, a.len() / k);
+            let mut blocks = BlockProduct::new();
             // SAFETY: `c` holds the task's rows of n values.
             unsafe { blocks.multiply(a, &packed, Start::Output, c.as_mut_ptr()) };
         });
@@ -105,18 +106,23 @@ pub enum Start<'a> {
     Bias(&'a [f32]),
 }
 
-/// Products of whole 32-row blocks on one thread: the thread's tile
-/// configuration and the buffer of A's split rows.
+/// Products of whole 32-row blocks on one thread, which holds the tile
+/// configuration while this lives.
 pub struct BlockProduct {
-    split_a: Vec<u16>,
     _tiles: Tiles,
 }
 
+thread_local! {
+    /// Each thread's buffer of A's split rows, kept from one product to the
+    /// next: a fresh, zeroed one per task cost a linear layer 3-5%.
+    static SPLIT_A: Cell<Vec<u16>> = const { Cell::new(Vec::new()) };
+}
+
 impl BlockProduct {
-    /// For up to `rows` A rows of up to `k` values. Configures this
-    /// thread's tiles: use it on the thread that made it (inside one rayon task).
-    pub fn new(k: usize, rows: usize) -> Self {
-        Self { split_a: vec![0; rows.div_ceil(BLOCK_ROWS) * BLOCK_ROWS * split_depth(k)], _tiles: Tiles::configure() }
+    /// Configures this thread's tiles: use it on the thread that made it
+    /// (inside one rayon task).
+    pub fn new() -> Self {
+        Self { _tiles: Tiles::configure() }
     }
 
     /// `c = start + a . b^T` for the rows of `a` (`rows x b.k`, `rows` a
@@ -127,12 +133,14 @@ impl BlockProduct {
     /// [`Start::Output`]; a [`Start::Bias`] row holds `b.n` values.
     pub unsafe fn multiply(&mut self, a: &[f32], b: &PackedB, start: Start, c: *mut f32) {
         let (depth, rows) = (split_depth(b.k), a.len() / b.k);
-        assert!(rows.is_multiple_of(BLOCK_ROWS) && self.split_a.len() >= rows * depth, "amx block: operand sizes");
+        assert!(rows.is_multiple_of(BLOCK_ROWS), "amx block: operand sizes");
         if let Start::Bias(bias) = start {
             assert!(bias.len() >= b.n, "amx block: bias length");
         }
-        split_rows(a, b.k, depth, &mut self.split_a);
-        multiply_block(&self.split_a[..rows * depth], depth, &b.tiles, b.n, start, c);
+        with_scratch(&SPLIT_A, rows * depth, |split_a| {
+            split_rows(a, b.k, depth, split_a);
+            multiply_block(split_a, depth, &b.tiles, b.n, start, c);
+        });
     }
 }
 
@@ -422,7 +430,7 @@ mod tests {
         let bias: Vec<f32> = (0..n).map(|j| j as f32).collect();
         let packed = PackedB::new(n, k, &b);
         let mut c = vec![f32::NAN; BLOCK_ROWS * n];
-        let mut blocks = BlockProduct::new(k, BLOCK_ROWS);
+        let mut blocks = BlockProduct::new();
         // SAFETY: `c` holds 32 rows of n values; the bias n values.
         unsafe { blocks.multiply(&a, &packed, Start::Bias(&bias), c.as_mut_ptr()) };
         for i in 0..BLOCK_ROWS {

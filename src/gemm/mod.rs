@@ -12,6 +12,9 @@
 #[cfg(target_arch = "x86_64")]
 pub mod amx;
 
+use std::cell::Cell;
+use std::thread::LocalKey;
+
 use rayon::prelude::*;
 
 use crate::model::kernels::{par_overwrite, repeat_rows};
@@ -76,7 +79,7 @@ pub fn linear(x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
     if amx_fits(m, n) {
         let packed = amx::PackedB::new(n, k, layer.weight);
         return per_task(m, n, |first, out| {
-            let mut blocks = amx::BlockProduct::new(k, TASK_ROWS);
+            let mut blocks = amx::BlockProduct::new();
             linear_rows(&mut blocks, &x[first * k..][..out.len() / n * k], layer, &packed, out);
             epilogue(out);
         });
@@ -105,11 +108,12 @@ pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, secon
         let (packed_first, packed_second) = (amx::PackedB::new(hidden, k, first.weight), amx::PackedB::new(n, hidden, second.weight));
         return per_task(m, n, |first_row, out| {
             let rows = out.len() / n;
-            let mut blocks = amx::BlockProduct::new(k.max(hidden), rows);
-            let mut inner = vec![0f32; rows * hidden];
-            linear_rows(&mut blocks, &x[first_row * k..][..rows * k], first, &packed_first, &mut inner);
-            activation(&mut inner);
-            linear_rows(&mut blocks, &inner, second, &packed_second, out);
+            let mut blocks = amx::BlockProduct::new();
+            with_scratch(&HIDDEN, rows * hidden, |inner| {
+                linear_rows(&mut blocks, &x[first_row * k..][..rows * k], first, &packed_first, inner);
+                activation(inner);
+                linear_rows(&mut blocks, inner, second, &packed_second, out);
+            });
             if let Some(residual) = residual {
                 add_rows(out, &residual[first_row * n..]);
             }
@@ -125,6 +129,24 @@ pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, secon
 /// `out += residual`, over `out`'s length.
 fn add_rows(out: &mut [f32], residual: &[f32]) {
     out.iter_mut().zip(residual).for_each(|(o, r)| *o += r);
+}
+
+thread_local! {
+    /// Each thread's buffer of a feed-forward task's hidden activations.
+    static HIDDEN: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
+
+/// `f` on the first `len` values of this thread's buffer `scratch`, kept
+/// from one call to the next so that it is allocated and zeroed only as it
+/// grows (the values `f` finds are whatever the last call left).
+fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    let mut buffer = scratch.take();
+    if buffer.len() < len {
+        buffer.resize(len, T::default());
+    }
+    let out = f(&mut buffer[..len]);
+    scratch.set(buffer);
+    out
 }
 
 /// Whether AMX serves a linear layer of `n` outputs over `m` rows.
