@@ -20,6 +20,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use super::{with_scratch, TASK_ROWS};
+use crate::model::kernels::{line_slack, line_start};
 
 /// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.
 const ROWS: usize = 16;
@@ -139,7 +140,7 @@ impl BlockProduct {
         }
         with_scratch(&SPLIT_A, rows * depth, |split_a| {
             split_rows(a, b.k, depth, split_a);
-            multiply_block(split_a, depth, &b.tiles, b.n, start, c);
+            multiply_block(split_a, depth, b.tiles(), b.n, start, c);
         });
     }
 }
@@ -240,7 +241,9 @@ fn split_rows_avx512(a: &[f32], k: usize, depth: usize, out: &mut [u16]) {
 pub struct PackedB {
     n: usize,
     k: usize,
-    tiles: Vec<u16>,
+    /// The tiles from `start` on, which is on a cache line ([`line_start`]).
+    values: Vec<u16>,
+    start: usize,
 }
 
 impl PackedB {
@@ -252,8 +255,9 @@ impl PackedB {
     pub fn new(n: usize, k: usize, b: &[f32]) -> Self {
         assert!(n.is_multiple_of(BLOCK_ROWS) && b.len() >= n * k, "amx gemm: B sizes");
         let depth = split_depth(k);
-        let mut tiles = vec![0u16; n * depth];
-        tiles.par_chunks_mut(ROWS * depth).enumerate().for_each(|(block, dst)| {
+        let mut values = vec![0u16; n * depth + line_slack::<u16>()];
+        let start = line_start(&values);
+        values[start..start + n * depth].par_chunks_mut(ROWS * depth).enumerate().for_each(|(block, dst)| {
             let mut rows = vec![0u16; ROWS * depth];
             split_rows(&b[block * ROWS * k..][..ROWS * k], k, depth, &mut rows);
             for (src, dst) in rows.chunks_exact(ROWS * DEPTH).zip(dst.chunks_exact_mut(ROWS * DEPTH)) {
@@ -266,7 +270,11 @@ impl PackedB {
                 }
             }
         });
-        Self { n, k, tiles }
+        Self { n, k, values, start }
+    }
+
+    fn tiles(&self) -> &[u16] {
+        &self.values[self.start..self.start + self.n * split_depth(self.k)]
     }
 }
 

@@ -17,7 +17,7 @@ use std::thread::LocalKey;
 
 use rayon::prelude::*;
 
-use crate::model::kernels::{par_overwrite, repeat_rows};
+use crate::model::kernels::{line_slack, line_start, par_overwrite, repeat_rows};
 
 /// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
 /// `k x n`, stored as `b` (`k x n`) or, with `b_transposed`, as `n x k`.
@@ -136,15 +136,19 @@ thread_local! {
     static HIDDEN: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
-/// `f` on the first `len` values of this thread's buffer `scratch`, kept
+/// `f` on `len` values of this thread's buffer `scratch`, starting on a
+/// cache line (AMX tiles load 64-byte rows: from a 16-byte aligned start,
+/// each row straddles two lines and the kernel ran several times slower),
+/// kept
 /// from one call to the next so that it is allocated and zeroed only as it
 /// grows (the values `f` finds are whatever the last call left).
 fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
     let mut buffer = scratch.take();
-    if buffer.len() < len {
-        buffer.resize(len, T::default());
+    if buffer.len() < len + line_slack::<T>() {
+        buffer.resize(len + line_slack::<T>(), T::default());
     }
-    let out = f(&mut buffer[..len]);
+    let start = line_start(&buffer);
+    let out = f(&mut buffer[start..start + len]);
     scratch.set(buffer);
     out
 }

@@ -40,6 +40,22 @@ pub(crate) fn use_cpu_kernels(inputs: &[&Tensor]) -> bool {
     inputs.first().is_some_and(|t| cpu_kernels_on(t.device())) && !inputs.iter().any(|t| t.track_op())
 }
 
+/// Bytes of a cache line.
+pub(crate) const LINE_BYTES: usize = 64;
+
+/// Values of type `T` a buffer needs beyond `len` so that a run of `len`
+/// of them can start on a cache line ([`line_start`]).
+pub(crate) const fn line_slack<T>() -> usize {
+    LINE_BYTES / size_of::<T>()
+}
+
+/// Where in `values` the first value on a cache line is: a run of values
+/// read whole lines at a time (AMX tiles, a head's channels of a token)
+/// must start there, or each of its lines straddles two.
+pub(crate) fn line_start<T>(values: &[T]) -> usize {
+    values.as_ptr().align_offset(LINE_BYTES).min(line_slack::<T>())
+}
+
 /// The contiguous f32 values of a CPU tensor, copied out.
 pub(crate) fn cpu_f32(t: &Tensor) -> Result<Vec<f32>> {
     with_cpu_slice(t, |s| s.to_vec())

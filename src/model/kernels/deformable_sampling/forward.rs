@@ -3,7 +3,7 @@
 //! sampling locations and bilinear taps fused, with no allocation per query.
 use rayon::prelude::*;
 
-use super::super::assume_written;
+use super::super::{assume_written, line_slack, line_start};
 use super::DeformableLayout;
 use crate::simd::{exp, lane_max, lane_sum, multiversion, prefetch};
 
@@ -82,11 +82,11 @@ impl HeadPlanes {
 
 /// `[tokens, heads, head_dim]` to [`HeadPlanes`].
 pub(super) fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize) -> HeadPlanes {
-    const LINE: usize = 64 / size_of::<f32>();
-    let mut values: Vec<f32> = Vec::with_capacity(v.len() + LINE);
-    let start = values.as_ptr().align_offset(64).min(LINE);
+    let slack = line_slack::<f32>();
+    let mut values: Vec<f32> = Vec::with_capacity(v.len() + slack);
+    let start = line_start(values.spare_capacity_mut());
     let plane = tokens * head_dim;
-    let (before, rest) = values.spare_capacity_mut()[..v.len() + LINE].split_at_mut(start);
+    let (before, rest) = values.spare_capacity_mut()[..v.len() + slack].split_at_mut(start);
     let (planes, after) = rest.split_at_mut(v.len());
     before.iter_mut().chain(after).for_each(|x| { x.write(0.0); });
     planes.par_chunks_mut(plane).enumerate().for_each(|(h, plane)| {
@@ -96,7 +96,7 @@ pub(super) fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize
         }
     });
     // SAFETY: the padding and every plane were written above.
-    unsafe { values.set_len(v.len() + LINE) };
+    unsafe { values.set_len(v.len() + slack) };
     HeadPlanes { values, start, plane }
 }
 
