@@ -1,7 +1,9 @@
 //! What AMX's instructions cost on this CPU, one thread: a `tdpbf16ps`
 //! (16x16 fp32 += 16x32 . 32x16 bf16), a `tileloadd` (16 rows of 64 bytes)
 //! from L1 and from L2, and the order of loads and products of
-//! `gemm::amx`'s inner loop (8 tile loads per 12 products, operands in L1).
+//! `gemm::amx`'s inner loop (8 tile loads per 12 products, operands in L1),
+//! with its tiles on cache lines and 16 bytes off them (as glibc's
+//! 16-byte aligned buffers had put them).
 //! `cargo bench --bench amx_tiles`.
 //!
 //! The inner loop's bound follows: with the loads' cost well above the
@@ -28,9 +30,10 @@ fn main() {
     unsafe { asm!("ldtilecfg [{0}]", in(reg) config.as_ptr()) };
     let runs = 2_000_000usize;
     let ns_each = |start: Instant, count: usize| start.elapsed().as_secs_f64() / count as f64 * 1e9;
-    // Operands: 1 KB tiles from a 128 KB buffer (L2) or its first 8 KB (L1).
-    let buffer = vec![0u16; 64 * 1024];
-    let tiles = buffer.as_ptr();
+    // Operands: 1 KB tiles from a 128 KB buffer (L2) or its first 8 KB (L1),
+    // starting on a cache line as the kernel's do.
+    let buffer = vec![0u16; 64 * 1024 + 64];
+    let tiles = buffer[buffer.as_ptr().align_offset(64)..].as_ptr();
 
     let start = Instant::now();
     for _ in 0..runs / 4 {
@@ -52,9 +55,12 @@ fn main() {
         println!("tileloadd from {name}: {:.1} ns each", ns_each(start, runs));
     }
 
+    for (name, shift) in [("on a cache line", 0usize), ("16 bytes off a line", 8)] {
+    // SAFETY: still inside `buffer`, which has 64 values to spare.
+    let tiles = unsafe { tiles.add(shift) };
     let start = Instant::now();
     for _ in 0..runs / 12 {
-        // SAFETY: eight tiles inside `buffer`'s first 8 KB.
+        // SAFETY: eight tiles inside `buffer`'s first 8 KB (plus the shift).
         unsafe {
             asm!(
                 "tileloadd tmm4, [{p} + {s}*1]", "tileloadd tmm5, [{p} + {s}*1 + 1024]", "tileloadd tmm6, [{p} + {s}*1 + 2048]", "tileloadd tmm7, [{p} + {s}*1 + 3072]",
@@ -70,9 +76,10 @@ fn main() {
     let per_product = ns_each(start, runs / 12 * 12);
     // A product of the bf16x3 scheme is a third of a 16x16x32 fp32 product.
     println!(
-        "inner-loop order (8 loads, 12 products): {per_product:.1} ns a product = {:.0} GFLOP/s of fp32 work a core",
+        "inner-loop order (8 loads, 12 products), tiles {name}: {per_product:.1} ns a product = {:.0} GFLOP/s of fp32 work a core",
         2.0 * 16.0 * 16.0 * 32.0 / 3.0 / per_product
     );
+    }
     // SAFETY: releases this thread's tile state.
     unsafe { asm!("tilerelease", options(nostack, nomem)) };
 }
