@@ -136,12 +136,11 @@ thread_local! {
     static HIDDEN: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
-/// `f` on `len` values of this thread's buffer `scratch`, starting on a
-/// cache line (AMX tiles load 64-byte rows: from a 16-byte aligned start,
-/// each row straddles two lines and the kernel ran several times slower),
-/// kept
-/// from one call to the next so that it is allocated and zeroed only as it
-/// grows (the values `f` finds are whatever the last call left).
+/// `f` on `len` values of this thread's buffer `scratch`. The buffer is
+/// kept from one call to the next, so it is allocated and zeroed only as
+/// it grows (`f` finds whatever the last call left), and the run starts on
+/// a cache line: AMX tile rows are 64 bytes, and from glibc's 16-byte
+/// alignment each row straddled two lines (the kernel ran 2-3x slower).
 fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
     let mut buffer = scratch.take();
     if buffer.len() < len + line_slack::<T>() {
