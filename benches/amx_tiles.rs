@@ -20,14 +20,9 @@ fn main() {
         println!("no AMX on this CPU (or RDD_COLMAP_GEMM=fp32)");
         return;
     }
-    let mut config = [0u8; 64];
-    config[0] = 1; // palette 1: eight tiles of 16 rows x 64 bytes
-    for t in 0..8 {
-        config[16 + 2 * t] = 64;
-        config[48 + t] = 16;
-    }
-    // SAFETY: a valid configuration; `available` obtained the permission.
-    unsafe { asm!("ldtilecfg [{0}]", in(reg) config.as_ptr()) };
+    // The kernel's own tile configuration (eight tiles of 16 rows x 64
+    // bytes) on this thread, released when it is dropped.
+    let _tiles = rdd_colmap::gemm::amx::BlockProduct::new();
     let runs = 2_000_000usize;
     let ns_each = |start: Instant, count: usize| start.elapsed().as_secs_f64() / count as f64 * 1e9;
     // Operands: 1 KB tiles from a 128 KB buffer (L2) or its first 8 KB (L1),
@@ -80,8 +75,6 @@ fn main() {
         2.0 * 16.0 * 16.0 * 32.0 / 3.0 / per_product
     );
     }
-    // SAFETY: releases this thread's tile state.
-    unsafe { asm!("tilerelease", options(nostack, nomem)) };
 }
 
 #[cfg(not(target_arch = "x86_64"))]
