@@ -15,9 +15,8 @@ pub mod amx;
 use std::cell::Cell;
 use std::thread::LocalKey;
 
-use rayon::prelude::*;
 
-use crate::model::kernels::{line_slack, line_start, par_overwrite, repeat_rows};
+use crate::model::kernels::{line_slack, line_start, par_overwrite};
 
 /// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
 /// `k x n`, stored as `b` (`k x n`) or, with `b_transposed`, as `n x k`.
@@ -67,63 +66,48 @@ pub type Epilogue<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
 /// blocks as keep a layer's output of a few hundred values in L2.
 const TASK_ROWS: usize = 4 * 32;
 
-/// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`.
+/// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`, in
+/// parallel tasks of [`TASK_ROWS`] rows.
 ///
-/// On AMX each task's accumulators start from the bias (so the output is
-/// written once, never pre-filled) and the epilogue runs on the task's
-/// rows while they are in cache.
+/// Each task's products start from the bias (so the output is written
+/// once, never pre-filled) and the epilogue runs on the task's rows while
+/// they are in cache.
 pub fn linear(x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
     let (n, k) = (layer.outputs(), layer.inputs());
     let m = x.len() / k.max(1);
-    #[cfg(target_arch = "x86_64")]
-    if amx_fits(m, n) {
-        let packed = amx::PackedB::new(n, k, layer.weight);
-        return per_task(m, n, |first, out| {
-            let mut blocks = amx::BlockProduct::new();
-            linear_rows(&mut blocks, &x[first * k..][..out.len() / n * k], layer, &packed, out);
-            epilogue(out);
-        });
-    }
-    let mut out = repeat_rows(layer.bias, m);
-    sgemm_fp32(m, n, k, x, layer.weight, true, &mut out, 1.0, 1.0);
-    out.par_chunks_mut(TASK_ROWS * n).for_each(epilogue);
-    out
+    let prepared = Prepared::new(layer, m);
+    per_task(m, n, |first, out| {
+        prepared.rows(&x[first * k..][..out.len() / n * k], out);
+        epilogue(out);
+    })
 }
 
 /// The transformer's feed-forward network, `second(activation(first(x)))`,
 /// plus `residual` (`m x n`, ConvNeXt's skip connection) where given.
 ///
-/// On AMX each task's rows go through both layers at once, so the wide
-/// hidden activations (`rows x ffn_dim`) only ever exist a task at a time,
-/// in L2: no pass over memory fills, activates or re-reads them. A task's
-/// four 32-row blocks share each block of packed weights while it is in L1
-/// (one block at a time streamed all the weights per 32 rows: FFN bench
-/// median 0.197 -> 0.160 s).
+/// Each task's rows go through both layers at once, so the wide hidden
+/// activations (`rows x ffn_dim`) only ever exist a task at a time, in
+/// L2: no pass over memory fills, activates or re-reads them, and no
+/// fresh pages are touched for them. On AMX a task's four 32-row blocks
+/// share each block of packed weights while it is in L1 (one block at a
+/// time streamed all the weights per 32 rows: FFN bench median 0.197 ->
+/// 0.160 s).
 pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, second: LinearWeights, residual: Option<&[f32]>) -> Vec<f32> {
     let (k, hidden, n) = (first.inputs(), first.outputs(), second.outputs());
     let m = x.len() / k.max(1);
     assert!(residual.is_none_or(|r| r.len() == m * n), "feed_forward: residual size");
-    #[cfg(target_arch = "x86_64")]
-    if amx_fits(m, hidden) && amx_fits(m, n) {
-        let (packed_first, packed_second) = (amx::PackedB::new(hidden, k, first.weight), amx::PackedB::new(n, hidden, second.weight));
-        return per_task(m, n, |first_row, out| {
-            let rows = out.len() / n;
-            let mut blocks = amx::BlockProduct::new();
-            with_scratch(&HIDDEN, rows * hidden, |inner| {
-                linear_rows(&mut blocks, &x[first_row * k..][..rows * k], first, &packed_first, inner);
-                activation(inner);
-                linear_rows(&mut blocks, inner, second, &packed_second, out);
-            });
-            if let Some(residual) = residual {
-                add_rows(out, &residual[first_row * n..]);
-            }
+    let (first, second) = (Prepared::new(first, m), Prepared::new(second, m));
+    per_task(m, n, |first_row, out| {
+        let rows = out.len() / n;
+        with_scratch(&HIDDEN, rows * hidden, |inner| {
+            first.rows(&x[first_row * k..][..rows * k], inner);
+            activation(inner);
+            second.rows(inner, out);
         });
-    }
-    let mut out = linear(&linear(x, first, activation), second, &|_| {});
-    if let Some(residual) = residual {
-        out.par_chunks_mut(TASK_ROWS * n).zip(residual.par_chunks(TASK_ROWS * n)).for_each(|(out, residual)| add_rows(out, residual));
-    }
-    out
+        if let Some(residual) = residual {
+            add_rows(out, &residual[first_row * n..]);
+        }
+    })
 }
 
 /// `out += residual`, over `out`'s length.
@@ -152,35 +136,66 @@ fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, 
     out
 }
 
-/// Whether AMX serves a linear layer of `n` outputs over `m` rows.
-#[cfg(target_arch = "x86_64")]
-fn amx_fits(m: usize, n: usize) -> bool {
-    n.is_multiple_of(amx::BLOCK_ROWS) && m >= amx::BLOCK_ROWS && amx::available()
-}
-
 /// `m x n` values computed in parallel tasks of [`TASK_ROWS`] rows:
 /// `task(first_row, rows)` must write every value of its rows.
-#[cfg(target_arch = "x86_64")]
 fn per_task(m: usize, n: usize, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
     // SAFETY: every task writes all its values before reading any (tile
     // stores, bias rows), so no uninitialised value is ever read.
     unsafe { par_overwrite(m * n, TASK_ROWS * n, |i, rows| task(i * TASK_ROWS, rows)) }
 }
 
-/// `out = x . W^T + b` on this thread: whole 32-row blocks on AMX, the
-/// remaining rows on the `gemm` crate.
-#[cfg(target_arch = "x86_64")]
-fn linear_rows(blocks: &mut amx::BlockProduct, x: &[f32], layer: LinearWeights, packed: &amx::PackedB, out: &mut [f32]) {
-    let (n, k) = (layer.outputs(), layer.inputs());
-    let rows = x.len() / k;
-    let whole = rows / amx::BLOCK_ROWS * amx::BLOCK_ROWS;
-    // SAFETY: `out` holds `rows` rows of n values; the bias n values.
-    unsafe { blocks.multiply(&x[..whole * k], packed, amx::Start::Bias(layer.bias), out.as_mut_ptr()) };
-    let rest = &mut out[whole * n..rows * n];
-    for row in rest.chunks_exact_mut(n) {
-        row.copy_from_slice(layer.bias);
+/// A linear layer's weights as a task's products read them: packed into
+/// AMX tiles once per call where the CPU has them, else as given (the
+/// `gemm` crate packs its own panels).
+struct Prepared<'a> {
+    layer: LinearWeights<'a>,
+    #[cfg(target_arch = "x86_64")]
+    tiles: Option<amx::PackedB>,
+}
+
+impl<'a> Prepared<'a> {
+    fn new(layer: LinearWeights<'a>, m: usize) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (n, k) = (layer.outputs(), layer.inputs());
+            let amx_fits = n.is_multiple_of(amx::BLOCK_ROWS) && m >= amx::BLOCK_ROWS && amx::available();
+            Self { layer, tiles: amx_fits.then(|| amx::PackedB::new(n, k, layer.weight)) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = m;
+            Self { layer }
+        }
     }
-    gemm_crate(gemm::Parallelism::None, rows - whole, n, k, &x[whole * k..], layer.weight, true, rest, 1.0, 1.0);
+
+    /// `out = x . W^T + b` on this thread: whole 32-row blocks on AMX
+    /// where there are tiles, the other rows on the `gemm` crate.
+    fn rows(&self, x: &[f32], out: &mut [f32]) {
+        let (n, k) = (self.layer.outputs(), self.layer.inputs());
+        let rows = x.len() / k;
+        let done = self.amx_rows(x, out);
+        let rest = &mut out[done * n..rows * n];
+        for row in rest.chunks_exact_mut(n) {
+            row.copy_from_slice(self.layer.bias);
+        }
+        gemm_crate(gemm::Parallelism::None, rows - done, n, k, &x[done * k..], self.layer.weight, true, rest, 1.0, 1.0);
+    }
+
+    /// The leading whole 32-row blocks of [`Self::rows`] on AMX; returns
+    /// how many rows it computed.
+    #[cfg(target_arch = "x86_64")]
+    fn amx_rows(&self, x: &[f32], out: &mut [f32]) -> usize {
+        let Some(tiles) = &self.tiles else { return 0 };
+        let whole = x.len() / self.layer.inputs() / amx::BLOCK_ROWS * amx::BLOCK_ROWS;
+        // SAFETY: `out` holds the task's rows of n values; the bias n values.
+        unsafe { amx::BlockProduct::new().multiply(&x[..whole * self.layer.inputs()], tiles, amx::Start::Bias(self.layer.bias), out.as_mut_ptr()) };
+        whole
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    fn amx_rows(&self, _x: &[f32], _out: &mut [f32]) -> usize {
+        0
+    }
 }
 
 #[allow(clippy::too_many_arguments)]

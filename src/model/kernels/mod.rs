@@ -82,18 +82,6 @@ pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
     par_init(len, 1 << 16, |_, chunk| chunk.iter_mut().for_each(|v| { v.write(0.0); }))
 }
 
-/// `rows` copies of `row`, back to back (a GEMM's bias start), written in parallel.
-pub(crate) fn repeat_rows(row: &[f32], rows: usize) -> Vec<f32> {
-    if row.is_empty() {
-        return Vec::new();
-    }
-    par_init(rows * row.len(), row.len() * 64, |_, block| {
-        for r in block.chunks_exact_mut(row.len()) {
-            r.iter_mut().zip(row).for_each(|(d, s)| { d.write(*s); });
-        }
-    })
-}
-
 /// [`par_init`] for kernels written over `&mut [f32]`: a vector of `len`
 /// values whose chunks of `chunk` values `fill` overwrites in parallel,
 /// with no zeroing pass first (which took 2-3% of an extraction's time).
