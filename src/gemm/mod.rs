@@ -62,12 +62,27 @@ impl LinearWeights<'_> {
 /// activation), applied while the block is in cache.
 pub type Epilogue<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
 
-/// Output rows a task computes before its epilogue: as many 32-row AMX
+/// Output rows a task computes before its epilogue, on AMX: as many 32-row
 /// blocks as keep a layer's output of a few hundred values in L2.
 const TASK_ROWS: usize = 4 * 32;
 
+/// The same on the `gemm` crate, which packs the weights into its own
+/// panels on every call: with 128 rows a task that cost the FFN bench 10%
+/// (on an AVX2 CPU, two runs: 136-142 GFLOP/s at 128 rows, 153-155 at 256,
+/// 151-160 at 512, 138-146 at 2048).
+const FP32_TASK_ROWS: usize = 512;
+
+/// The rows of one task: [`TASK_ROWS`] where the products run on AMX.
+fn task_rows() -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if amx::available() {
+        return TASK_ROWS;
+    }
+    FP32_TASK_ROWS
+}
+
 /// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`, in
-/// parallel tasks of [`TASK_ROWS`] rows.
+/// parallel tasks of [`task_rows`] rows.
 ///
 /// Each task's products start from the bias (so the output is written
 /// once, never pre-filled) and the epilogue runs on the task's rows while
@@ -136,12 +151,13 @@ fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, 
     out
 }
 
-/// `m x n` values computed in parallel tasks of [`TASK_ROWS`] rows:
+/// `m x n` values computed in parallel tasks of [`task_rows`] rows:
 /// `task(first_row, rows)` must write every value of its rows.
 fn per_task(m: usize, n: usize, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
+    let rows = task_rows();
     // SAFETY: every task writes all its values before reading any (tile
     // stores, bias rows), so no uninitialised value is ever read.
-    unsafe { par_overwrite(m * n, TASK_ROWS * n, |i, rows| task(i * TASK_ROWS, rows)) }
+    unsafe { par_overwrite(m * n, rows * n, |i, out| task(i * rows, out)) }
 }
 
 /// A linear layer's weights as a task's products read them: packed into
@@ -241,8 +257,9 @@ mod tests {
 
     #[test]
     fn linear_and_feed_forward_agree_with_the_definition() {
-        // 165 rows: whole tasks, a partial task and a partial 32-row block.
-        let (m, k, hidden, n) = (165, 40, 64, 32);
+        // 1061 rows: whole tasks (of 128 rows on AMX, 512 otherwise), a
+        // partial task and a partial 32-row block.
+        let (m, k, hidden, n) = (1061, 40, 64, 32);
         let x = values(m * k, 7919);
         let (w1, b1, w2, b2) = (values(hidden * k, 104729), values(hidden, 31), values(n * hidden, 613), values(n, 17));
         let (first, second) = (LinearWeights { weight: &w1, bias: &b1 }, LinearWeights { weight: &w2, bias: &b2 });
