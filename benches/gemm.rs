@@ -31,20 +31,24 @@ fn main() {
     pack_weights();
 }
 
-/// One encoder layer's feed-forward network (256 -> 1024 -> 256 over 58k
-/// tokens, ReLU between), as the encoder calls it: both layers a block of
-/// rows at a time.
+/// Feed-forward networks as the model calls them, both layers a block of
+/// rows at a time: one encoder layer's (256 -> 1024 -> 256 over 58k tokens,
+/// ReLU between) and a block of ConvNeXt-tiny's last stage at 1024 px (672
+/// pixels, 768 -> 3072 -> 768), whose few rows must still be shared evenly
+/// between the threads.
 fn feed_forward() {
-    let (m, k, hidden) = (58_000, 256, 1024);
-    let values = |len: usize, seed: usize| -> Vec<f32> { (0..len).map(|i| ((i * seed) % 97) as f32 / 97.0 - 0.5).collect() };
-    let x = values(m * k, 7919);
-    let (w1, b1, w2, b2) = (values(hidden * k, 31), values(hidden, 17), values(k * hidden, 13), values(k, 11));
-    let relu = |v: &mut [f32]| v.iter_mut().for_each(|x| *x = x.max(0.0));
-    let (first, second) = (gemm::LinearWeights { weight: &w1, bias: &b1 }, gemm::LinearWeights { weight: &w2, bias: &b2 });
-    let s = best_of(5, || {
-        std::hint::black_box(gemm::feed_forward(&x, first, &relu, second, None));
-    });
-    println!("feed-forward {m} x {k} -> {hidden} -> {k}: {:.3} s, {:.1} GFLOP/s", s, 4.0 * (m * k * hidden) as f64 / 1e9 / s);
+    for (m, k, hidden, name) in [(58_000, 256, 1024, "encoder"), (672, 768, 3072, "ConvNeXt stage 4")] {
+        let values = |len: usize, seed: usize| -> Vec<f32> { (0..len).map(|i| ((i * seed) % 97) as f32 / 97.0 - 0.5).collect() };
+        let x = values(m * k, 7919);
+        let (w1, b1, w2, b2) = (values(hidden * k, 31), values(hidden, 17), values(k * hidden, 13), values(k, 11));
+        let relu = |v: &mut [f32]| v.iter_mut().for_each(|x| *x = x.max(0.0));
+        let (first, second) = (gemm::LinearWeights { weight: &w1, bias: &b1 }, gemm::LinearWeights { weight: &w2, bias: &b2 });
+        let runs = if m < 1000 { 50 } else { 5 };
+        let s = best_of(runs, || {
+            std::hint::black_box(gemm::feed_forward(&x, first, &relu, second, None));
+        });
+        println!("feed-forward, {name}, {m} x {k} -> {hidden} -> {k}: {:.4} s, {:.1} GFLOP/s", s, 4.0 * (m * k * hidden) as f64 / 1e9 / s);
+    }
 }
 
 /// Splitting and packing every linear layer's weights into AMX tiles, as

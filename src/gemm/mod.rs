@@ -72,13 +72,23 @@ const TASK_ROWS: usize = 4 * 32;
 /// 151-160 at 512, 138-146 at 2048).
 const FP32_TASK_ROWS: usize = 512;
 
-/// The rows of one task: [`TASK_ROWS`] where the products run on AMX.
-fn task_rows() -> usize {
+/// The rows of each task over `m` rows: at most [`TASK_ROWS`] where the
+/// products run on AMX (whole 32-row blocks), else [`FP32_TASK_ROWS`], and
+/// as few fewer as make every thread's share equal. ConvNeXt's last stage
+/// has 672 rows at 1024 px: in tasks of 512 and 160 rows one of two
+/// threads sat idle most of the time.
+fn task_rows(m: usize) -> usize {
+    let (most, multiple) = if amx_available() { (TASK_ROWS, 32) } else { (FP32_TASK_ROWS, 8) };
+    let threads = rayon::current_num_threads().max(1);
+    let rounds = m.div_ceil(threads * most).max(1);
+    m.div_ceil(rounds * threads).next_multiple_of(multiple).min(most)
+}
+
+fn amx_available() -> bool {
     #[cfg(target_arch = "x86_64")]
-    if amx::available() {
-        return TASK_ROWS;
-    }
-    FP32_TASK_ROWS
+    return amx::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`, in
@@ -154,7 +164,7 @@ fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, 
 /// `m x n` values computed in parallel tasks of [`task_rows`] rows:
 /// `task(first_row, rows)` must write every value of its rows.
 fn per_task(m: usize, n: usize, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
-    let rows = task_rows();
+    let rows = task_rows(m);
     // SAFETY: every task writes all its values before reading any (tile
     // stores, bias rows), so no uninitialised value is ever read.
     unsafe { par_overwrite(m * n, rows * n, |i, out| task(i * rows, out)) }
