@@ -1,6 +1,7 @@
 //! Single-precision matrix products for the network's linear layers: AMX
 //! tiles with bf16x3 splitting where the CPU has them ([`amx`]), else the
-//! `gemm` crate's AVX-512 (`x86-v4`) kernels.
+//! `gemm` crate's fp32 kernels (AVX-512 with `x86-v4`, or AVX2, as the CPU
+//! has them).
 //!
 //! Measured with `cargo bench --bench gemm` on the encoder's shapes (58k
 //! tokens x 256 -> 1024 etc., 2 threads, one run): AMX 322-409 GFLOP/s (in
