@@ -16,7 +16,6 @@ pub mod amx;
 use std::cell::Cell;
 use std::thread::LocalKey;
 
-
 use crate::model::kernels::{line_slack, line_start, par_overwrite};
 
 /// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
@@ -78,18 +77,11 @@ const FP32_TASK_ROWS: usize = 512;
 /// as few fewer as make every thread's share equal. ConvNeXt's last stage
 /// has 672 rows at 1024 px: in tasks of 512 and 160 rows one of two
 /// threads sat idle most of the time.
-fn task_rows(m: usize) -> usize {
-    let (most, multiple) = if amx_available() { (TASK_ROWS, 32) } else { (FP32_TASK_ROWS, 8) };
+fn task_rows(m: usize, on_amx: bool) -> usize {
+    let (most, multiple) = if on_amx { (TASK_ROWS, 32) } else { (FP32_TASK_ROWS, 8) };
     let threads = rayon::current_num_threads().max(1);
     let rounds = m.div_ceil(threads * most).max(1);
     m.div_ceil(rounds * threads).next_multiple_of(multiple).min(most)
-}
-
-fn amx_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return amx::available();
-    #[cfg(not(target_arch = "x86_64"))]
-    false
 }
 
 /// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`, in
@@ -102,7 +94,7 @@ pub fn linear(x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
     let (n, k) = (layer.outputs(), layer.inputs());
     let m = x.len() / k.max(1);
     let prepared = Prepared::new(layer, m);
-    per_task(m, n, |first, out| {
+    per_task(m, n, prepared.on_amx(), |first, out| {
         prepared.rows(&x[first * k..][..out.len() / n * k], out);
         epilogue(out);
     })
@@ -123,7 +115,7 @@ pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, secon
     let m = x.len() / k.max(1);
     assert!(residual.is_none_or(|r| r.len() == m * n), "feed_forward: residual size");
     let (first, second) = (Prepared::new(first, m), Prepared::new(second, m));
-    per_task(m, n, |first_row, out| {
+    per_task(m, n, first.on_amx() || second.on_amx(), |first_row, out| {
         let rows = out.len() / n;
         with_scratch(&HIDDEN, rows * hidden, |inner| {
             first.rows(&x[first_row * k..][..rows * k], inner);
@@ -164,8 +156,8 @@ fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, 
 
 /// `m x n` values computed in parallel tasks of [`task_rows`] rows:
 /// `task(first_row, rows)` must write every value of its rows.
-fn per_task(m: usize, n: usize, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
-    let rows = task_rows(m);
+fn per_task(m: usize, n: usize, on_amx: bool, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
+    let rows = task_rows(m, on_amx);
     // SAFETY: every task writes all its values before reading any (tile
     // stores, bias rows), so no uninitialised value is ever read.
     unsafe { par_overwrite(m * n, rows * n, |i, out| task(i * rows, out)) }
@@ -193,6 +185,14 @@ impl<'a> Prepared<'a> {
             let _ = m;
             Self { layer }
         }
+    }
+
+    /// Whether the products run on AMX tiles.
+    fn on_amx(&self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        return self.tiles.is_some();
+        #[cfg(not(target_arch = "x86_64"))]
+        false
     }
 
     /// `out = x . W^T + b` on this thread: whole 32-row blocks on AMX
