@@ -82,6 +82,16 @@ fn a_truncated_checkpoint_is_one_clear_error() {
 }
 
 #[test]
+fn a_missing_checkpoint_names_the_file_and_the_reason_once() {
+    let missing = tempfile::tempdir().unwrap().path().join("missing.pth");
+    let out = run(bin().arg("model-info").arg("--weights").arg(&missing));
+    assert_one_error_line(&out, "missing.pth");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // The checkpoint error names its I/O error; the report must not repeat it as a cause.
+    assert_eq!(stderr.matches("os error 2").count(), 1, "stderr: {stderr}");
+}
+
+#[test]
 fn a_yaml_that_contradicts_the_tensors_is_one_clear_error() {
     // v2_mini_shared.yaml says shared_descriptor and d_model 64; cvpr_mini is a legacy ResNet.
     let out = run(bin().arg("model-info").arg("--weights").arg(parity("cvpr_mini.pth")).arg("--model-config").arg(parity("v2_mini_shared.yaml")));
