@@ -26,11 +26,14 @@ impl MsDeformAttn {
         })
     }
 
-    /// `query`, `input`: `[tokens, d]`, tokens of all levels in order.
-    pub fn forward(&self, query: &Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    /// `query`, `input`: `[tokens, d]`, tokens of all levels in order. The
+    /// query is taken by value and dropped before the sampling, where the
+    /// encoder's memory peaks.
+    pub fn forward(&self, query: Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
         let (value, offsets, logits) = profile::stage("encoder > attention linears", || -> Result<_> {
-            Ok((self.value_proj.forward(input)?, self.sampling_offsets.forward(query)?, self.attention_weights.forward(query)?))
+            Ok((self.value_proj.forward(input)?, self.sampling_offsets.forward(&query)?, self.attention_weights.forward(&query)?))
         })?;
+        drop(query);
         let sampled = profile::stage("encoder > deformable sampling", || deformable_sampling(&value, &offsets, &logits, layout))?;
         profile::stage("encoder > attention linears", || self.output_proj.forward(&sampled))
     }

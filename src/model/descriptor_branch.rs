@@ -130,7 +130,7 @@ impl DescriptorBranch {
             None => Vec::new(),
         };
         let encoded = match &self.encoder {
-            Some(encoder) => encoder.forward(&levels, &positions)?,
+            Some(encoder) => encoder.forward(levels, &positions)?,
             None => levels,
         };
         let descriptor_map = profile::stage("descriptor map", || upsample_and_sum(&encoded))?;

@@ -37,7 +37,7 @@ impl EncoderLayer {
     }
 
     fn forward(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-        let attended = self.self_attn.forward(&add(src, pos)?, src, layout)?;
+        let attended = self.self_attn.forward(add(src, pos)?, src, layout)?;
         let src = profile::stage("encoder > norms", || self.norm1.forward_sum(src, &attended))?;
         let epilogue = match self.activation {
             Activation::Relu => Epilogue::Relu,
@@ -64,11 +64,14 @@ impl DeformableEncoder {
         Ok(Self { layers, level_embed: vb.get((levels, d), "level_embed")?, heads: arch.heads, points: arch.points })
     }
 
-    /// `srcs[l]`, `pos[l]`: `[1, d, H_l, W_l]`. Returns the encoded levels in the same shapes.
-    pub fn forward(&self, srcs: &[Tensor], pos: &[Tensor]) -> Result<Vec<Tensor>> {
+    /// `srcs[l]`, `pos[l]`: `[1, d, H_l, W_l]`. Returns the encoded levels in
+    /// the same shapes. The levels are dropped once copied into tokens:
+    /// 58 MB at 1024 px, alive through every layer's peak otherwise.
+    pub fn forward(&self, srcs: Vec<Tensor>, pos: &[Tensor]) -> Result<Vec<Tensor>> {
         let shapes = srcs.iter().map(|s| Ok((s.dim(2)?, s.dim(3)?))).collect::<Result<Vec<_>>>()?;
         let layout = DeformableLayout { shapes: shapes.clone(), heads: self.heads, points: self.points };
-        let mut src = tokens_of_levels(srcs, None)?;
+        let mut src = tokens_of_levels(&srcs, None)?;
+        drop(srcs);
         let lvl_pos = tokens_of_levels(pos, Some(&self.level_embed))?;
         for layer in &self.layers {
             src = layer.forward(&src, &lvl_pos, &layout)?;
