@@ -164,8 +164,8 @@ fn per_task(m: usize, n: usize, on_amx: bool, task: impl Fn(usize, &mut [f32]) +
 }
 
 /// A linear layer's weights as a task's products read them: packed into
-/// AMX tiles once per call where the CPU has them, else as given (the
-/// `gemm` crate packs its own panels).
+/// AMX tiles once per call where the CPU has them and the layer fits them,
+/// else as given (the `gemm` crate packs its own panels).
 struct Prepared<'a> {
     layer: LinearWeights<'a>,
     #[cfg(target_arch = "x86_64")]
@@ -214,6 +214,10 @@ impl<'a> Prepared<'a> {
     fn amx_rows(&self, x: &[f32], out: &mut [f32]) -> usize {
         let Some(tiles) = &self.tiles else { return 0 };
         let whole = x.len() / self.layer.inputs() / amx::BLOCK_ROWS * amx::BLOCK_ROWS;
+        if whole == 0 {
+            // No block to multiply: leave the tiles unconfigured.
+            return 0;
+        }
         // SAFETY: `out` holds the task's rows of n values; the bias n values.
         unsafe { amx::BlockProduct::new().multiply(&x[..whole * self.layer.inputs()], tiles, amx::Start::Bias(self.layer.bias), out.as_mut_ptr()) };
         whole
@@ -268,8 +272,9 @@ mod tests {
 
     #[test]
     fn linear_and_feed_forward_agree_with_the_definition() {
-        // 1061 rows: whole tasks (of 128 rows on AMX, 512 otherwise), a
-        // partial task and a partial 32-row block.
+        // 1061 rows: whole tasks (128 rows on AMX; on the gemm crate as
+        // many as share the rows evenly, at most 512), a partial task and,
+        // on AMX, a partial 32-row block.
         let (m, k, hidden, n) = (1061, 40, 64, 32);
         let x = values(m * k, 7919);
         let (w1, b1, w2, b2) = (values(hidden * k, 104729), values(hidden, 31), values(n * hidden, 613), values(n, 17));
