@@ -23,7 +23,10 @@ fn main() -> candle_core::Result<()> {
     let offsets = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8 * 2), &dev)?;
     let logits = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8), &dev)?;
     let kernel = best_of(3, || { deformable_sampling(&value, &offsets, &logits, &layout).unwrap(); });
-    println!("deformable sampling, {t} queries (one layer): kernel {kernel:.3} s");
+    println!("deformable sampling, {t} queries (one layer), offsets ~ N(0, 1): kernel {kernel:.3} s");
+    let spread = (grid_offsets(&layout, t)? + &offsets)?;
+    let kernel = best_of(3, || { deformable_sampling(&value, &spread, &logits, &layout).unwrap(); });
+    println!("deformable sampling, {t} queries (one layer), offsets on Deformable DETR's initial grid: kernel {kernel:.3} s");
 
     let x = Tensor::randn(0f32, 1.0, (1, 168, 256, 96), &dev)?;
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
@@ -47,4 +50,23 @@ fn main() -> candle_core::Result<()> {
     let slow = best_of(1, || (0..900).for_each(|_| { hidden.gelu_erf().unwrap(); }));
     println!("GELU (erf), 900 blocks of 32 x 1024 on one thread: kernel {fast:.4} s, candle {slow:.3} s");
     Ok(())
+}
+
+/// Offsets as Deformable DETR initialises their bias (and trained models
+/// keep their spread): head `h` samples along direction `2 pi h / heads`,
+/// point `p` at `p + 1` cells (the larger coordinate), on every level.
+fn grid_offsets(layout: &DeformableLayout, tokens: usize) -> candle_core::Result<Tensor> {
+    let mut row = Vec::new();
+    for h in 0..layout.heads {
+        let angle = 2.0 * std::f32::consts::PI * h as f32 / layout.heads as f32;
+        let (x, y) = (angle.cos(), angle.sin());
+        let scale = x.abs().max(y.abs());
+        for _ in 0..layout.levels() {
+            for p in 0..layout.points {
+                row.extend([x / scale * (p + 1) as f32, y / scale * (p + 1) as f32]);
+            }
+        }
+    }
+    let width = row.len();
+    Tensor::from_vec(row, (1, width), &Device::Cpu)?.broadcast_as((tokens, width))?.contiguous()
 }

@@ -143,7 +143,7 @@ thread_local! {
 /// it grows (`f` finds whatever the last call left), and the run starts on
 /// a cache line: AMX tile rows are 64 bytes, and from glibc's 16-byte
 /// alignment each row straddled two lines (the kernel ran 2-3x slower).
-fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+pub(crate) fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
     let mut buffer = scratch.take();
     if buffer.len() < len + line_slack::<T>() {
         buffer.resize(len + line_slack::<T>(), T::default());
@@ -166,14 +166,16 @@ fn per_task(m: usize, n: usize, on_amx: bool, task: impl Fn(usize, &mut [f32]) +
 /// A linear layer's weights as a task's products read them: packed into
 /// AMX tiles once per call where the CPU has them and the layer fits them,
 /// else as given (the `gemm` crate packs its own panels).
-struct Prepared<'a> {
+pub(crate) struct Prepared<'a> {
     layer: LinearWeights<'a>,
     #[cfg(target_arch = "x86_64")]
     tiles: Option<amx::PackedB>,
 }
 
 impl<'a> Prepared<'a> {
-    fn new(layer: LinearWeights<'a>, m: usize) -> Self {
+    /// Ready for products over up to `m` rows (AMX takes a layer only
+    /// where it has a whole 32-row block).
+    pub(crate) fn new(layer: LinearWeights<'a>, m: usize) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
             let (n, k) = (layer.outputs(), layer.inputs());
@@ -197,7 +199,7 @@ impl<'a> Prepared<'a> {
 
     /// `out = x . W^T + b` on this thread: whole 32-row blocks on AMX
     /// where there are tiles, the other rows on the `gemm` crate.
-    fn rows(&self, x: &[f32], out: &mut [f32]) {
+    pub(crate) fn rows(&self, x: &[f32], out: &mut [f32]) {
         let (n, k) = (self.layer.outputs(), self.layer.inputs());
         let rows = x.len() / k;
         let done = self.amx_rows(x, out);

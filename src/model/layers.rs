@@ -284,8 +284,14 @@ impl Linear {
         Tensor::from_vec(out, out_dims, x.device())
     }
 
+    /// Whether the layer's forward-only CPU kernels may run (see
+    /// [`use_cpu_kernels`]) on `x`.
+    pub(crate) fn cpu_kernels_for(&self, x: &Tensor) -> bool {
+        use_cpu_kernels(&[x, &self.weight, &self.bias])
+    }
+
     /// This layer's CPU weights, borrowed.
-    fn with_weights<R>(&self, f: impl FnOnce(LinearWeights) -> R) -> Result<R> {
+    pub(crate) fn with_weights<R>(&self, f: impl FnOnce(LinearWeights) -> R) -> Result<R> {
         with_cpu_slice(&self.weight, |weight| with_cpu_slice(&self.bias, |bias| f(LinearWeights { weight, bias })))?
     }
 }

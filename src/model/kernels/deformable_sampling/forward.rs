@@ -42,6 +42,7 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
     let planes = head_major(inputs.value, tokens, inputs.layout.heads, head_dim);
     let refs = inputs.layout.reference_points();
     let starts = inputs.layout.level_starts();
+    let samples = inputs.layout.heads * inputs.samples();
     // Not zeroed first: the heads together write every value (each its
     // head_dim columns of every row), and none reads any.
     let mut out = Vec::with_capacity(tokens * d);
@@ -50,7 +51,9 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
         out.spare_capacity_mut()[..tokens * d].par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
             // SAFETY: `sample_rows` only writes its head's columns.
             let rows = unsafe { assume_written(rows) };
-            sample_rows(&head, chunk * QUERY_CHUNK, rows, &refs, inputs.offsets, inputs.logits);
+            let first = chunk * QUERY_CHUNK;
+            let (offsets, logits) = (&inputs.offsets[first * samples * 2..], &inputs.logits[first * samples..]);
+            sample_rows(&head, first, rows, &refs, offsets, logits);
         });
     }
     // SAFETY: all heads have written their columns of every row.
@@ -58,7 +61,7 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
     out
 }
 
-const QUERY_CHUNK: usize = 256;
+pub(super) const QUERY_CHUNK: usize = 256;
 
 /// How many queries ahead a head's offsets and logits are prefetched: a
 /// head reads 1/heads of each row, a stride the hardware does not follow.
@@ -112,8 +115,9 @@ pub(super) struct HeadSampler<'a> {
 
 multiversion! {
     /// Fill one head's columns of the output rows of queries `first..`
-    /// (compiled per instruction set as a whole, so that the taps inline).
-    fn sample_rows(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
+    /// (compiled per instruction set as a whole, so that the taps inline);
+    /// `offsets` and `logits` start at query `first`.
+    pub(super) fn sample_rows(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
         match head.head_dim {
             8 => sample_rows_with::<8>(head, first, rows, refs, offsets, logits),
             16 => sample_rows_with::<16>(head, first, rows, refs, offsets, logits),
@@ -135,7 +139,7 @@ fn sample_rows_with<const B: usize>(head: &HeadSampler, first: usize, rows: &mut
     let mut taps = Taps::new(head);
     for (i, row) in rows.chunks_exact_mut(hd * heads).enumerate() {
         let q = first + i;
-        let at = (q * heads + head.head) * lp;
+        let at = (i * heads + head.head) * lp;
         let ahead = at + PREFETCH_QUERIES * heads * lp;
         if ahead + lp <= logits.len() {
             prefetch(&logits[ahead..ahead + lp]);

@@ -15,8 +15,10 @@ use super::{cpu_kernels_on, with_cpu_slice};
 
 mod backward;
 mod forward;
+mod fused;
 mod ops;
 
+pub use fused::{attend, AttentionLayers};
 pub use ops::deformable_sampling_ops;
 
 /// Sizes of one attention call.
@@ -131,6 +133,10 @@ mod tests {
         Ok((layout, value, offsets, logits))
     }
 
+    fn borrowed((weight, bias): &(Vec<f32>, Vec<f32>)) -> crate::gemm::LinearWeights<'_> {
+        crate::gemm::LinearWeights { weight, bias }
+    }
+
     fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
         (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
     }
@@ -145,6 +151,29 @@ mod tests {
             let diff = max_abs_diff(&fast, &slow)?;
             assert!(diff < 1e-5, "head_dim {}: max difference {diff}", d / 2);
         }
+        Ok(())
+    }
+
+    #[test]
+    fn fused_attention_matches_linear_layers_and_sampling() -> Result<()> {
+        // Over 256 tokens, so that the queries fall into several chunks;
+        // two heads of 32 channels.
+        let dev = Device::Cpu;
+        let layout = DeformableLayout { shapes: vec![(20, 30), (10, 15), (3, 2)], heads: 2, points: 3 };
+        let (t, d, samples) = (layout.tokens(), 64, 2 * 3 * 3);
+        let (query, value) = (Tensor::randn(0f32, 1.0, (t, d), &dev)?, Tensor::randn(0f32, 1.0, (t, d), &dev)?);
+        let layer = |outputs: usize| -> Result<(Tensor, Tensor)> { Ok((Tensor::randn(0f32, 0.3, (outputs, d), &dev)?, Tensor::randn(0f32, 0.5, outputs, &dev)?)) };
+        let (offsets, logits, output) = (layer(samples * 2)?, layer(samples)?, layer(d)?);
+        let linear = |x: &Tensor, (w, b): &(Tensor, Tensor)| x.matmul(&w.t()?)?.broadcast_add(b);
+        let sampled = deformable_sampling_ops(&value, &linear(&query, &offsets)?, &linear(&query, &logits)?, &layout)?;
+        let want = linear(&sampled, &output)?;
+        let values = |x: &Tensor| x.flatten_all()?.to_vec1::<f32>();
+        let weights = |(w, b): &(Tensor, Tensor)| -> Result<(Vec<f32>, Vec<f32>)> { Ok((values(w)?, values(b)?)) };
+        let (o, l, p) = (weights(&offsets)?, weights(&logits)?, weights(&output)?);
+        let layers = AttentionLayers { offsets: borrowed(&o), logits: borrowed(&l), output: borrowed(&p) };
+        let got = Tensor::from_vec(attend(&values(&query)?, &values(&value)?, &layers, &layout), (t, d), &dev)?;
+        let diff = max_abs_diff(&got, &want)?;
+        assert!(diff < 1e-4, "max difference {diff}");
         Ok(())
     }
 
