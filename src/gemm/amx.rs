@@ -19,7 +19,8 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use super::{with_scratch, TASK_ROWS};
+use super::TASK_ROWS;
+use crate::model::kernels::with_scratch;
 use crate::model::kernels::{line_slack, line_start};
 
 /// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.

@@ -14,9 +14,8 @@
 pub mod amx;
 
 use std::cell::Cell;
-use std::thread::LocalKey;
 
-use crate::model::kernels::{line_slack, line_start, par_overwrite};
+use crate::model::kernels::{par_overwrite, with_scratch};
 
 /// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
 /// `k x n`, stored as `b` (`k x n`) or, with `b_transposed`, as `n x k`.
@@ -136,22 +135,6 @@ fn add_rows(out: &mut [f32], residual: &[f32]) {
 thread_local! {
     /// Each thread's buffer of a feed-forward task's hidden activations.
     static HIDDEN: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
-}
-
-/// `f` on `len` values of this thread's buffer `scratch`. The buffer is
-/// kept from one call to the next, so it is allocated and zeroed only as
-/// it grows (`f` finds whatever the last call left), and the run starts on
-/// a cache line: AMX tile rows are 64 bytes, and from glibc's 16-byte
-/// alignment each row straddled two lines (the kernel ran 2-3x slower).
-pub(crate) fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
-    let mut buffer = scratch.take();
-    if buffer.len() < len + line_slack::<T>() {
-        buffer.resize(len + line_slack::<T>(), T::default());
-    }
-    let start = line_start(&buffer);
-    let out = f(&mut buffer[start..start + len]);
-    scratch.set(buffer);
-    out
 }
 
 /// `m x n` values computed in parallel tasks of [`task_rows`] rows:

@@ -31,31 +31,31 @@ impl MsDeformAttn {
     /// query is taken by value and dropped before the sampling, where the
     /// encoder's memory peaks.
     pub fn forward(&self, query: Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-        let value = profile::stage("encoder > attention linears", || self.value_proj.forward(input))?;
-        let layers = [&self.sampling_offsets, &self.attention_weights, &self.output_proj];
-        if layers.iter().all(|l| l.cpu_kernels_for(&query)) && !value.track_op() {
-            return profile::stage("encoder > offsets, sampling, output projection", || self.attend_cpu(&query, &value, layout));
+        let layers = [&self.value_proj, &self.sampling_offsets, &self.attention_weights, &self.output_proj];
+        if layers.iter().all(|l| l.cpu_kernels_for(&query)) && !input.track_op() {
+            return profile::stage("encoder > attention (fused)", || self.attend_cpu(&query, input, layout));
         }
-        let (offsets, logits) = profile::stage("encoder > attention linears", || -> Result<_> {
-            Ok((self.sampling_offsets.forward(&query)?, self.attention_weights.forward(&query)?))
+        let (value, offsets, logits) = profile::stage("encoder > attention linears", || -> Result<_> {
+            Ok((self.value_proj.forward(input)?, self.sampling_offsets.forward(&query)?, self.attention_weights.forward(&query)?))
         })?;
         drop(query);
         let sampled = profile::stage("encoder > deformable sampling", || deformable_sampling(&value, &offsets, &logits, layout))?;
         profile::stage("encoder > attention linears", || self.output_proj.forward(&sampled))
     }
 
-    /// The attention after the value projection, fused a chunk of queries
-    /// at a time on CPU ([`attend`]).
-    fn attend_cpu(&self, query: &Tensor, value: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    /// The whole layer fused a chunk of queries at a time on CPU ([`attend`]).
+    fn attend_cpu(&self, query: &Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
         let out = with_cpu_slice(query, |q| {
-            with_cpu_slice(value, |v| {
-                self.sampling_offsets.with_weights(|offsets| {
-                    self.attention_weights.with_weights(|logits| {
-                        self.output_proj.with_weights(|output| attend(q, v, &AttentionLayers { offsets, logits, output }, layout))
+            with_cpu_slice(input, |x| {
+                self.value_proj.with_weights(|value| {
+                    self.sampling_offsets.with_weights(|offsets| {
+                        self.attention_weights.with_weights(|logits| {
+                            self.output_proj.with_weights(|output| attend(q, x, &AttentionLayers { value, offsets, logits, output }, layout))
+                        })
                     })
                 })
             })
-        })?????;
-        Tensor::from_vec(out, value.shape(), value.device())
+        })??????;
+        Tensor::from_vec(out, input.shape(), input.device())
     }
 }

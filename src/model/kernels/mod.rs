@@ -13,8 +13,10 @@ pub mod pooling;
 pub mod resize;
 pub mod transpose;
 
+use std::cell::Cell;
 use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::LocalKey;
 
 use candle_core::{Device, Result, Storage, Tensor};
 
@@ -54,6 +56,22 @@ pub(crate) const fn line_slack<T>() -> usize {
 /// must start there, or each of its lines straddles two.
 pub(crate) fn line_start<T>(values: &[T]) -> usize {
     values.as_ptr().align_offset(LINE_BYTES).min(line_slack::<T>())
+}
+
+/// `f` on `len` values of this thread's buffer `scratch`. The buffer is
+/// kept from one call to the next, so it is allocated and zeroed only as
+/// it grows (`f` finds whatever the last call left), and the run starts on
+/// a cache line: AMX tile rows are 64 bytes, and from glibc's 16-byte
+/// alignment each row straddled two lines (the kernel ran 2-3x slower).
+pub(crate) fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell<Vec<T>>>, len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    let mut buffer = scratch.take();
+    if buffer.len() < len + line_slack::<T>() {
+        buffer.resize(len + line_slack::<T>(), T::default());
+    }
+    let start = line_start(&buffer);
+    let out = f(&mut buffer[start..start + len]);
+    scratch.set(buffer);
+    out
 }
 
 /// The contiguous f32 values of a CPU tensor, copied out.

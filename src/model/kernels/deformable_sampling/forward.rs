@@ -1,9 +1,12 @@
 //! The CPU forward kernel: head by head (so that one head's value plane,
 //! tokens x head_dim, stays in cache), queries in parallel chunks; softmax,
 //! sampling locations and bilinear taps fused, with no allocation per query.
+use std::cell::Cell;
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
-use super::super::{assume_written, line_slack, line_start};
+use super::super::{assume_written, line_slack, line_start, with_scratch};
 use super::DeformableLayout;
 use crate::simd::{exp, lane_max, lane_sum, multiversion, prefetch};
 
@@ -85,22 +88,44 @@ impl HeadPlanes {
 
 /// `[tokens, heads, head_dim]` to [`HeadPlanes`].
 pub(super) fn head_major(v: &[f32], tokens: usize, heads: usize, head_dim: usize) -> HeadPlanes {
-    let slack = line_slack::<f32>();
-    let mut values: Vec<f32> = Vec::with_capacity(v.len() + slack);
+    head_planes(tokens, heads, head_dim, |first, rows| rows.copy_from_slice(&v[first * heads * head_dim..][..rows.len()]))
+}
+
+thread_local! {
+    /// Each thread's chunk of token rows on their way to the head planes.
+    static TOKEN_ROWS: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
+
+/// [`HeadPlanes`] of the `tokens` rows (`heads * head_dim` values each)
+/// that `rows(first, out)` writes, [`QUERY_CHUNK`] tokens at a time, into
+/// its thread's buffer; each chunk is scattered to the planes while in
+/// cache (the attention's value projection thus writes the planes directly).
+pub(super) fn head_planes(tokens: usize, heads: usize, head_dim: usize, rows: impl Fn(usize, &mut [f32]) + Sync) -> HeadPlanes {
+    let (d, slack) = (heads * head_dim, line_slack::<f32>());
+    let len = tokens * d;
+    let mut values: Vec<f32> = Vec::with_capacity(len + slack);
     let start = line_start(values.spare_capacity_mut());
-    let plane = tokens * head_dim;
-    let (before, rest) = values.spare_capacity_mut()[..v.len() + slack].split_at_mut(start);
-    let (planes, after) = rest.split_at_mut(v.len());
+    let (before, rest) = values.spare_capacity_mut()[..len + slack].split_at_mut(start);
+    let (planes, after) = rest.split_at_mut(len);
     before.iter_mut().chain(after).for_each(|x| { x.write(0.0); });
-    planes.par_chunks_mut(plane).enumerate().for_each(|(h, plane)| {
-        for (t, dst) in plane.chunks_exact_mut(head_dim).enumerate() {
-            let src = &v[(t * heads + h) * head_dim..][..head_dim];
-            dst.iter_mut().zip(src).for_each(|(d, s)| { d.write(*s); });
-        }
+    // Each task gets its chunk's part of every plane.
+    let mut tasks: Vec<Vec<&mut [MaybeUninit<f32>]>> = (0..tokens.div_ceil(QUERY_CHUNK)).map(|_| Vec::with_capacity(heads)).collect();
+    for plane in planes.chunks_mut(tokens * head_dim) {
+        tasks.iter_mut().zip(plane.chunks_mut(QUERY_CHUNK * head_dim)).for_each(|(task, part)| task.push(part));
+    }
+    tasks.into_par_iter().enumerate().for_each(|(i, mut parts)| {
+        with_scratch(&TOKEN_ROWS, parts[0].len() / head_dim * d, |chunk| {
+            rows(i * QUERY_CHUNK, chunk);
+            for (t, row) in chunk.chunks_exact(d).enumerate() {
+                for (part, head) in parts.iter_mut().zip(row.chunks_exact(head_dim)) {
+                    part[t * head_dim..(t + 1) * head_dim].iter_mut().zip(head).for_each(|(p, v)| { p.write(*v); });
+                }
+            }
+        })
     });
     // SAFETY: the padding and every plane were written above.
-    unsafe { values.set_len(v.len() + slack) };
-    HeadPlanes { values, start, plane }
+    unsafe { values.set_len(len + slack) };
+    HeadPlanes { values, start, plane: tokens * head_dim }
 }
 
 /// Reads one head's samples for a range of queries.

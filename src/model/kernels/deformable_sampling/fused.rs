@@ -1,22 +1,25 @@
-//! The whole attention after the value projection, a chunk of queries at a
-//! time, for inference on CPU: each task computes its queries' sampling
-//! offsets and attention logits, samples every head, and applies the output
-//! projection, all in its thread's buffers.
+//! The whole attention layer a chunk of queries at a time, for inference
+//! on CPU: the value projection writes each chunk's rows straight into the
+//! head planes the sampling reads; then each task computes its queries'
+//! sampling offsets and attention logits, samples every head, and applies
+//! the output projection, all in its thread's buffers.
 //!
 //! Layer by layer, the offsets and logits of all queries (220 MB a layer at
-//! 1024 px) and the sampled values (58 MB) were written to memory, read
-//! back from it, and held at the encoder's memory peak.
+//! 1024 px), the sampled values and the projected values (58 MB each) were
+//! written to memory, read back from it, and held at the encoder's memory
+//! peak; the values also took a transpose of their own into head planes.
 use std::cell::Cell;
 
-use super::forward::{head_major, sample_rows, HeadSampler, QUERY_CHUNK};
+use super::forward::{head_planes, sample_rows, HeadSampler, QUERY_CHUNK};
 use super::DeformableLayout;
-use crate::gemm::{with_scratch, LinearWeights, Prepared};
-use crate::model::kernels::par_overwrite;
+use crate::gemm::{LinearWeights, Prepared};
+use crate::model::kernels::{par_overwrite, with_scratch};
 
-/// The three linear layers around the sampling: `offsets` (`d` to `heads *
-/// levels * points * 2`), `logits` (`d` to `heads * levels * points`) and
-/// `output` (`d` to `d`).
+/// The four linear layers of the attention: `value` (`d` to `d`),
+/// `offsets` (`d` to `heads * levels * points * 2`), `logits` (`d` to
+/// `heads * levels * points`) and `output` (`d` to `d`).
 pub struct AttentionLayers<'a> {
+    pub value: LinearWeights<'a>,
     pub offsets: LinearWeights<'a>,
     pub logits: LinearWeights<'a>,
     pub output: LinearWeights<'a>,
@@ -28,14 +31,15 @@ thread_local! {
     static SAMPLED: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
-/// `output(sample(value, offsets(query), softmax(logits(query))))` over the
-/// `[tokens, d]` rows of `query` and `value` (the projected values).
-pub fn attend(query: &[f32], value: &[f32], layers: &AttentionLayers, layout: &DeformableLayout) -> Vec<f32> {
+/// `output(sample(value(input), offsets(query), softmax(logits(query))))`
+/// over the `[tokens, d]` rows of `query` and `input`.
+pub fn attend(query: &[f32], input: &[f32], layers: &AttentionLayers, layout: &DeformableLayout) -> Vec<f32> {
     let tokens = layout.tokens();
-    let d = value.len() / tokens;
+    let d = input.len() / tokens;
     let (heads, head_dim, samples) = (layout.heads, d / layout.heads, layout.heads * layout.levels() * layout.points);
-    assert!(query.len() == tokens * d && head_dim * heads == d, "deformable attention: query or value size");
-    let planes = head_major(value, tokens, heads, head_dim);
+    assert!(query.len() == tokens * d && head_dim * heads == d, "deformable attention: query or input size");
+    let value = Prepared::new(layers.value, tokens);
+    let planes = head_planes(tokens, heads, head_dim, |first, rows| value.rows(&input[first * d..][..rows.len()], rows));
     let (refs, starts) = (layout.reference_points(), layout.level_starts());
     let (offsets, logits, output) = (Prepared::new(layers.offsets, tokens), Prepared::new(layers.logits, tokens), Prepared::new(layers.output, tokens));
     let chunk = |index: usize, out: &mut [f32]| {

@@ -161,17 +161,17 @@ mod tests {
         let dev = Device::Cpu;
         let layout = DeformableLayout { shapes: vec![(20, 30), (10, 15), (3, 2)], heads: 2, points: 3 };
         let (t, d, samples) = (layout.tokens(), 64, 2 * 3 * 3);
-        let (query, value) = (Tensor::randn(0f32, 1.0, (t, d), &dev)?, Tensor::randn(0f32, 1.0, (t, d), &dev)?);
+        let (query, input) = (Tensor::randn(0f32, 1.0, (t, d), &dev)?, Tensor::randn(0f32, 1.0, (t, d), &dev)?);
         let layer = |outputs: usize| -> Result<(Tensor, Tensor)> { Ok((Tensor::randn(0f32, 0.3, (outputs, d), &dev)?, Tensor::randn(0f32, 0.5, outputs, &dev)?)) };
-        let (offsets, logits, output) = (layer(samples * 2)?, layer(samples)?, layer(d)?);
+        let (value, offsets, logits, output) = (layer(d)?, layer(samples * 2)?, layer(samples)?, layer(d)?);
         let linear = |x: &Tensor, (w, b): &(Tensor, Tensor)| x.matmul(&w.t()?)?.broadcast_add(b);
-        let sampled = deformable_sampling_ops(&value, &linear(&query, &offsets)?, &linear(&query, &logits)?, &layout)?;
+        let sampled = deformable_sampling_ops(&linear(&input, &value)?, &linear(&query, &offsets)?, &linear(&query, &logits)?, &layout)?;
         let want = linear(&sampled, &output)?;
         let values = |x: &Tensor| x.flatten_all()?.to_vec1::<f32>();
         let weights = |(w, b): &(Tensor, Tensor)| -> Result<(Vec<f32>, Vec<f32>)> { Ok((values(w)?, values(b)?)) };
-        let (o, l, p) = (weights(&offsets)?, weights(&logits)?, weights(&output)?);
-        let layers = AttentionLayers { offsets: borrowed(&o), logits: borrowed(&l), output: borrowed(&p) };
-        let got = Tensor::from_vec(attend(&values(&query)?, &values(&value)?, &layers, &layout), (t, d), &dev)?;
+        let (v, o, l, p) = (weights(&value)?, weights(&offsets)?, weights(&logits)?, weights(&output)?);
+        let layers = AttentionLayers { value: borrowed(&v), offsets: borrowed(&o), logits: borrowed(&l), output: borrowed(&p) };
+        let got = Tensor::from_vec(attend(&values(&query)?, &values(&input)?, &layers, &layout), (t, d), &dev)?;
         let diff = max_abs_diff(&got, &want)?;
         assert!(diff < 1e-4, "max difference {diff}");
         Ok(())
