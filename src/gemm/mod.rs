@@ -110,21 +110,45 @@ pub fn linear(x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
 /// time streamed all the weights per 32 rows: FFN bench median 0.197 ->
 /// 0.160 s).
 pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, second: LinearWeights, residual: Option<&[f32]>) -> Vec<f32> {
-    let (k, hidden, n) = (first.inputs(), first.outputs(), second.outputs());
+    let (k, n) = (first.inputs(), second.outputs());
     let m = x.len() / k.max(1);
     assert!(residual.is_none_or(|r| r.len() == m * n), "feed_forward: residual size");
-    let (first, second) = (Prepared::new(first, m), Prepared::new(second, m));
-    per_task(m, n, first.on_amx() || second.on_amx(), |first_row, out| {
-        let rows = out.len() / n;
-        with_scratch(&HIDDEN, rows * hidden, |inner| {
-            first.rows(&x[first_row * k..][..rows * k], inner);
-            activation(inner);
-            second.rows(inner, out);
-        });
+    let network = FeedForward::new(first, activation, second, m);
+    per_task(m, n, network.on_amx(), |first_row, out| {
+        network.rows(&x[first_row * k..][..out.len() / n * k], out);
         if let Some(residual) = residual {
             add_rows(out, &residual[first_row * n..]);
         }
     })
+}
+
+/// A feed-forward network's layers, ready for tasks of rows.
+pub(crate) struct FeedForward<'a> {
+    first: Prepared<'a>,
+    activation: Epilogue<'a>,
+    second: Prepared<'a>,
+}
+
+impl<'a> FeedForward<'a> {
+    /// Ready for up to `m` rows.
+    pub(crate) fn new(first: LinearWeights<'a>, activation: Epilogue<'a>, second: LinearWeights<'a>, m: usize) -> Self {
+        Self { first: Prepared::new(first, m), activation, second: Prepared::new(second, m) }
+    }
+
+    fn on_amx(&self) -> bool {
+        self.first.on_amx() || self.second.on_amx()
+    }
+
+    /// `out = second(activation(first(x)))` for the rows of `x`, on this
+    /// thread, the hidden activations in its scratch buffer.
+    pub(crate) fn rows(&self, x: &[f32], out: &mut [f32]) {
+        let rows = x.len() / self.first.layer.inputs();
+        with_scratch(&HIDDEN, rows * self.first.layer.outputs(), |inner| {
+            self.first.rows(x, inner);
+            (self.activation)(inner);
+            self.second.rows(inner, out);
+        });
+    }
 }
 
 /// `out += residual`, over `out`'s length.

@@ -4,8 +4,7 @@
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
-use super::kernels::deformable_sampling::{attend, deformable_sampling, AttentionLayers, DeformableLayout};
-use super::kernels::with_cpu_slice;
+use super::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use super::layers::Linear;
 use crate::profile;
 
@@ -29,12 +28,9 @@ impl MsDeformAttn {
 
     /// `query`, `input`: `[tokens, d]`, tokens of all levels in order. The
     /// query is taken by value and dropped before the sampling, where the
-    /// encoder's memory peaks.
+    /// encoder's memory peaks. (Inference on CPU runs the whole encoder
+    /// layer fused instead, [`crate::model::kernels::encoder_layer`].)
     pub fn forward(&self, query: Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-        let layers = [&self.value_proj, &self.sampling_offsets, &self.attention_weights, &self.output_proj];
-        if layers.iter().all(|l| l.cpu_kernels_for(&query)) && !input.track_op() {
-            return profile::stage("encoder > attention (fused)", || self.attend_cpu(&query, input, layout));
-        }
         let (value, offsets, logits) = profile::stage("encoder > attention linears", || -> Result<_> {
             Ok((self.value_proj.forward(input)?, self.sampling_offsets.forward(&query)?, self.attention_weights.forward(&query)?))
         })?;
@@ -43,19 +39,9 @@ impl MsDeformAttn {
         profile::stage("encoder > attention linears", || self.output_proj.forward(&sampled))
     }
 
-    /// The whole layer fused a chunk of queries at a time on CPU ([`attend`]).
-    fn attend_cpu(&self, query: &Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-        let out = with_cpu_slice(query, |q| {
-            with_cpu_slice(input, |x| {
-                self.value_proj.with_weights(|value| {
-                    self.sampling_offsets.with_weights(|offsets| {
-                        self.attention_weights.with_weights(|logits| {
-                            self.output_proj.with_weights(|output| attend(q, x, &AttentionLayers { value, offsets, logits, output }, layout))
-                        })
-                    })
-                })
-            })
-        })??????;
-        Tensor::from_vec(out, input.shape(), input.device())
+    /// The value projection, sampling offsets, attention weights and
+    /// output projection, in that order.
+    pub(crate) fn linears(&self) -> [&Linear; 4] {
+        [&self.value_proj, &self.sampling_offsets, &self.attention_weights, &self.output_proj]
     }
 }

@@ -7,8 +7,10 @@ use candle_nn::VarBuilder;
 use super::architecture::EncoderArch;
 use super::config::Activation;
 use super::deformable_attention::MsDeformAttn;
-use super::kernels::deformable_sampling::DeformableLayout;
+use super::kernels::deformable_sampling::{AttentionLayers, DeformableLayout};
 use super::kernels::elementwise::add;
+use super::kernels::encoder_layer::{encoder_layer, EncoderLayerWeights};
+use super::kernels::{use_cpu_kernels, with_cpu_slice};
 use super::kernels::transpose::{tokens_of_levels, transposed};
 use super::layers::{feed_forward, Epilogue, LayerNorm, Linear};
 use crate::profile;
@@ -37,14 +39,49 @@ impl EncoderLayer {
     }
 
     fn forward(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+        if self.runs_fused(src, pos) {
+            return self.forward_fused(src, pos, layout);
+        }
         let attended = self.self_attn.forward(add(src, pos)?, src, layout)?;
         let src = profile::stage("encoder > norms", || self.norm1.forward_sum(src, &attended))?;
-        let epilogue = match self.activation {
+        let out = profile::stage("encoder > feed-forward", || feed_forward(&src, &self.linear1, self.epilogue(), &self.linear2))?;
+        profile::stage("encoder > norms", || self.norm2.forward_sum(&src, &out))
+    }
+
+    fn epilogue(&self) -> Epilogue {
+        match self.activation {
             Activation::Relu => Epilogue::Relu,
             Activation::Gelu => Epilogue::Gelu,
+        }
+    }
+
+    /// Whether the whole layer runs as one CPU kernel: on CPU, nothing
+    /// tracked for a gradient.
+    fn runs_fused(&self, src: &Tensor, pos: &Tensor) -> bool {
+        let mut inputs = vec![src, pos];
+        inputs.extend(self.self_attn.linears().into_iter().chain([&self.linear1, &self.linear2]).flat_map(Linear::tensors));
+        inputs.extend([&self.norm1, &self.norm2].into_iter().flat_map(LayerNorm::tensors));
+        use_cpu_kernels(&inputs)
+    }
+
+    /// The layer as [`encoder_layer`], a chunk of queries at a time.
+    fn forward_fused(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+        let [value, offsets, logits, output] = self.self_attn.linears().map(Linear::cpu_params);
+        let [value, offsets, logits, output] = [value?, offsets?, logits?, output?];
+        let (linear1, linear2) = (self.linear1.cpu_params()?, self.linear2.cpu_params()?);
+        let (norm1, norm2) = (self.norm1.cpu_params()?, self.norm2.cpu_params()?);
+        let epilogue = self.epilogue();
+        let activation = |block: &mut [f32]| epilogue.apply(block);
+        let weights = EncoderLayerWeights {
+            attention: AttentionLayers { value: value.borrowed(), offsets: offsets.borrowed(), logits: logits.borrowed(), output: output.borrowed() },
+            norm1: norm1.borrowed(),
+            linear1: linear1.borrowed(),
+            activation: &activation,
+            linear2: linear2.borrowed(),
+            norm2: norm2.borrowed(),
         };
-        let out = profile::stage("encoder > feed-forward", || feed_forward(&src, &self.linear1, epilogue, &self.linear2))?;
-        profile::stage("encoder > norms", || self.norm2.forward_sum(&src, &out))
+        let out = with_cpu_slice(src, |s| with_cpu_slice(pos, |p| encoder_layer(s, p, &weights, layout)))??;
+        Tensor::from_vec(out, src.shape(), src.device())
     }
 }
 

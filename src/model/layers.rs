@@ -4,6 +4,7 @@ use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_serial, relu_serial};
 use super::kernels::convolution::conv2d_nchw;
+use super::kernels::encoder_layer::NormWeights;
 use super::kernels::group_norm::group_norm_cpu;
 use super::kernels::layer_norm::layer_norm_cpu;
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
@@ -144,10 +145,32 @@ impl LayerNorm {
         }
     }
 
+    pub(crate) fn tensors(&self) -> [&Tensor; 2] {
+        [&self.weight, &self.bias]
+    }
+
+    /// The norm's parameters copied out, for the fused CPU kernels.
+    pub(crate) fn cpu_params(&self) -> Result<NormParams> {
+        Ok(NormParams { weight: cpu_f32(&self.weight)?, bias: cpu_f32(&self.bias)?, eps: self.eps })
+    }
+
     /// ConvNeXt's `channels_first` LayerNorm: normalise over C of NCHW.
     pub fn forward_channels_first(&self, x: &Tensor) -> Result<Tensor> {
         let y = self.forward(&x.permute((0, 2, 3, 1))?)?;
         y.permute((0, 3, 1, 2))?.contiguous()
+    }
+}
+
+/// A LayerNorm's parameters on CPU.
+pub(crate) struct NormParams {
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+    eps: f32,
+}
+
+impl NormParams {
+    pub(crate) fn borrowed(&self) -> NormWeights<'_> {
+        NormWeights { weight: &self.weight, bias: &self.bias, eps: self.eps }
     }
 }
 
@@ -197,7 +220,7 @@ pub enum Epilogue {
 
 impl Epilogue {
     /// In place, on a block of output rows (CPU).
-    fn apply(self, block: &mut [f32]) {
+    pub(crate) fn apply(self, block: &mut [f32]) {
         match self {
             Epilogue::None => {}
             Epilogue::Relu => relu_serial(block),
@@ -284,15 +307,30 @@ impl Linear {
         Tensor::from_vec(out, out_dims, x.device())
     }
 
-    /// Whether the layer's forward-only CPU kernels may run (see
-    /// [`use_cpu_kernels`]) on `x`.
-    pub(crate) fn cpu_kernels_for(&self, x: &Tensor) -> bool {
-        use_cpu_kernels(&[x, &self.weight, &self.bias])
+    pub(crate) fn tensors(&self) -> [&Tensor; 2] {
+        [&self.weight, &self.bias]
+    }
+
+    /// The layer's parameters copied out, for the fused CPU kernels.
+    pub(crate) fn cpu_params(&self) -> Result<LinearParams> {
+        Ok(LinearParams { weight: cpu_f32(&self.weight)?, bias: cpu_f32(&self.bias)? })
     }
 
     /// This layer's CPU weights, borrowed.
-    pub(crate) fn with_weights<R>(&self, f: impl FnOnce(LinearWeights) -> R) -> Result<R> {
+    fn with_weights<R>(&self, f: impl FnOnce(LinearWeights) -> R) -> Result<R> {
         with_cpu_slice(&self.weight, |weight| with_cpu_slice(&self.bias, |bias| f(LinearWeights { weight, bias })))?
+    }
+}
+
+/// A linear layer's parameters on CPU.
+pub(crate) struct LinearParams {
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl LinearParams {
+    pub(crate) fn borrowed(&self) -> LinearWeights<'_> {
+        LinearWeights { weight: &self.weight, bias: &self.bias }
     }
 }
 

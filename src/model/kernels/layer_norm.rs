@@ -32,6 +32,12 @@ pub fn layer_norm_cpu(x: &Tensor, residual: Option<&Tensor>, weight: &Tensor, bi
     Tensor::from_vec(out, x.shape(), x.device())
 }
 
+/// `out = LayerNorm(x [+ residual])` over rows of `weight.len()` values, on
+/// this thread.
+pub(crate) fn layer_norm_rows(x: &[f32], residual: Option<&[f32]>, weight: &[f32], bias: &[f32], eps: f32, out: &mut [f32]) {
+    normalise_rows(x, residual, &Affine { weight, bias, eps }, out);
+}
+
 const ROWS: usize = 64;
 
 struct Affine<'a> {

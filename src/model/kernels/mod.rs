@@ -6,6 +6,7 @@ pub mod channels_last;
 pub mod convolution;
 pub mod deformable_sampling;
 pub mod elementwise;
+pub mod encoder_layer;
 pub mod group_norm;
 pub mod layer_norm;
 pub mod point_sampling;

@@ -1,8 +1,9 @@
-//! The whole attention layer a chunk of queries at a time, for inference
-//! on CPU: the value projection writes each chunk's rows straight into the
-//! head planes the sampling reads; then each task computes its queries'
-//! sampling offsets and attention logits, samples every head, and applies
-//! the output projection, all in its thread's buffers.
+//! The attention a chunk of queries at a time, for inference on CPU (the
+//! encoder layer's fused kernel, [`crate::model::kernels::encoder_layer`]):
+//! the value projection writes each chunk's rows straight into the head
+//! planes the sampling reads; then a chunk's queries get their sampling
+//! offsets and attention logits, every head's samples and the output
+//! projection, all in the thread's buffers.
 //!
 //! Layer by layer, the offsets and logits of all queries (220 MB a layer at
 //! 1024 px), the sampled values and the projected values (58 MB each) were
@@ -10,10 +11,10 @@
 //! peak; the values also took a transpose of their own into head planes.
 use std::cell::Cell;
 
-use super::forward::{head_planes, sample_rows, HeadSampler, QUERY_CHUNK};
+use super::forward::{head_planes, sample_rows, HeadPlanes, HeadSampler};
 use super::DeformableLayout;
 use crate::gemm::{LinearWeights, Prepared};
-use crate::model::kernels::{par_overwrite, with_scratch};
+use crate::model::kernels::with_scratch;
 
 /// The four linear layers of the attention: `value` (`d` to `d`),
 /// `offsets` (`d` to `heads * levels * points * 2`), `logits` (`d` to
@@ -31,34 +32,59 @@ thread_local! {
     static SAMPLED: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
-/// `output(sample(value(input), offsets(query), softmax(logits(query))))`
-/// over the `[tokens, d]` rows of `query` and `input`.
-pub fn attend(query: &[f32], input: &[f32], layers: &AttentionLayers, layout: &DeformableLayout) -> Vec<f32> {
-    let tokens = layout.tokens();
-    let d = input.len() / tokens;
-    let (heads, head_dim, samples) = (layout.heads, d / layout.heads, layout.heads * layout.levels() * layout.points);
-    assert!(query.len() == tokens * d && head_dim * heads == d, "deformable attention: query or input size");
-    let value = Prepared::new(layers.value, tokens);
-    let planes = head_planes(tokens, heads, head_dim, |first, rows| value.rows(&input[first * d..][..rows.len()], rows));
-    let (refs, starts) = (layout.reference_points(), layout.level_starts());
-    let (offsets, logits, output) = (Prepared::new(layers.offsets, tokens), Prepared::new(layers.logits, tokens), Prepared::new(layers.output, tokens));
-    let chunk = |index: usize, out: &mut [f32]| {
-        let (first, rows) = (index * QUERY_CHUNK, out.len() / d);
-        let query = &query[first * d..(first + rows) * d];
-        with_scratch(&OFFSETS, rows * samples * 2, |chunk_offsets| {
-            with_scratch(&LOGITS, rows * samples, |chunk_logits| {
+/// A layer's attention over one input, ready for chunks of queries: the
+/// value planes computed, the other layers prepared.
+pub struct Attention<'a> {
+    layout: &'a DeformableLayout,
+    /// Channels of a token (all heads).
+    d: usize,
+    planes: HeadPlanes,
+    refs: Vec<[f32; 2]>,
+    starts: Vec<usize>,
+    offsets: Prepared<'a>,
+    logits: Prepared<'a>,
+    output: Prepared<'a>,
+}
+
+impl<'a> Attention<'a> {
+    /// The value projection of `input` (`[tokens, d]`) into head planes.
+    pub fn new(input: &[f32], layers: &AttentionLayers<'a>, layout: &'a DeformableLayout) -> Self {
+        let tokens = layout.tokens();
+        let d = input.len() / tokens;
+        assert!(d * tokens == input.len() && d.is_multiple_of(layout.heads), "deformable attention: input size");
+        let value = Prepared::new(layers.value, tokens);
+        let planes = head_planes(tokens, layout.heads, d / layout.heads, |first, rows| value.rows(&input[first * d..][..rows.len()], rows));
+        Self {
+            layout,
+            d,
+            planes,
+            refs: layout.reference_points(),
+            starts: layout.level_starts(),
+            offsets: Prepared::new(layers.offsets, tokens),
+            logits: Prepared::new(layers.logits, tokens),
+            output: Prepared::new(layers.output, tokens),
+        }
+    }
+
+    /// `output(sample(offsets(query), softmax(logits(query))))` for the
+    /// queries `first..` whose rows `query` holds, into `out`, on this thread.
+    pub fn chunk(&self, first: usize, query: &[f32], out: &mut [f32]) {
+        let layout = self.layout;
+        let (heads, samples) = (layout.heads, layout.heads * layout.levels() * layout.points);
+        let (d, head_dim) = (self.d, self.d / heads);
+        let rows = out.len() / d;
+        with_scratch(&OFFSETS, rows * samples * 2, |offsets| {
+            with_scratch(&LOGITS, rows * samples, |logits| {
                 with_scratch(&SAMPLED, rows * d, |sampled| {
-                    offsets.rows(query, chunk_offsets);
-                    logits.rows(query, chunk_logits);
+                    self.offsets.rows(query, offsets);
+                    self.logits.rows(query, logits);
                     for h in 0..heads {
-                        let head = HeadSampler { layout, starts: &starts, plane: planes.plane(h), head_dim, head: h };
-                        sample_rows(&head, first, sampled, &refs, chunk_offsets, chunk_logits);
+                        let head = HeadSampler { layout, starts: &self.starts, plane: self.planes.plane(h), head_dim, head: h };
+                        sample_rows(&head, first, sampled, &self.refs, offsets, logits);
                     }
-                    output.rows(sampled, out);
+                    self.output.rows(sampled, out);
                 })
             })
         })
-    };
-    // SAFETY: the output projection writes every value of its rows.
-    unsafe { par_overwrite(tokens * d, QUERY_CHUNK * d, chunk) }
+    }
 }

@@ -18,7 +18,7 @@ mod forward;
 mod fused;
 mod ops;
 
-pub use fused::{attend, AttentionLayers};
+pub use fused::{Attention, AttentionLayers};
 pub use ops::deformable_sampling_ops;
 
 /// Sizes of one attention call.
@@ -156,8 +156,8 @@ mod tests {
 
     #[test]
     fn fused_attention_matches_linear_layers_and_sampling() -> Result<()> {
-        // Over 256 tokens, so that the queries fall into several chunks;
-        // two heads of 32 channels.
+        // Chunks of 100 queries (the value projection's are 256), two heads
+        // of 32 channels.
         let dev = Device::Cpu;
         let layout = DeformableLayout { shapes: vec![(20, 30), (10, 15), (3, 2)], heads: 2, points: 3 };
         let (t, d, samples) = (layout.tokens(), 64, 2 * 3 * 3);
@@ -171,7 +171,12 @@ mod tests {
         let weights = |(w, b): &(Tensor, Tensor)| -> Result<(Vec<f32>, Vec<f32>)> { Ok((values(w)?, values(b)?)) };
         let (v, o, l, p) = (weights(&value)?, weights(&offsets)?, weights(&logits)?, weights(&output)?);
         let layers = AttentionLayers { value: borrowed(&v), offsets: borrowed(&o), logits: borrowed(&l), output: borrowed(&p) };
-        let got = Tensor::from_vec(attend(&values(&query)?, &values(&input)?, &layers, &layout), (t, d), &dev)?;
+        let attention = Attention::new(&values(&input)?, &layers, &layout);
+        let mut got = vec![f32::NAN; t * d];
+        for (i, (q, out)) in values(&query)?.chunks(100 * d).zip(got.chunks_mut(100 * d)).enumerate() {
+            attention.chunk(i * 100, q, out);
+        }
+        let got = Tensor::from_vec(got, (t, d), &dev)?;
         let diff = max_abs_diff(&got, &want)?;
         assert!(diff < 1e-4, "max difference {diff}");
         Ok(())
