@@ -33,11 +33,11 @@ fn main() {
 
 /// Feed-forward networks as the model calls them, both layers a block of
 /// rows at a time: one encoder layer's (256 -> 1024 -> 256 over 58k tokens,
-/// ReLU between) and a block of ConvNeXt-tiny's last stage at 1024 px (672
-/// pixels, 768 -> 3072 -> 768), whose few rows must still be shared evenly
-/// between the threads.
+/// ReLU between) and a block of each ConvNeXt-tiny stage at 1024 px (the
+/// last one's 672 pixels must still be shared evenly between the threads).
 fn feed_forward() {
-    for (m, k, hidden, name) in [(58_000, 256, 1024, "encoder"), (672, 768, 3072, "ConvNeXt stage 4")] {
+    let stages = [(43_008, 96, 384, "ConvNeXt stage 1"), (10_752, 192, 768, "ConvNeXt stage 2"), (2688, 384, 1536, "ConvNeXt stage 3"), (672, 768, 3072, "ConvNeXt stage 4")];
+    for (m, k, hidden, name) in std::iter::once((58_000, 256, 1024, "encoder")).chain(stages) {
         let values = |len: usize, seed: usize| -> Vec<f32> { (0..len).map(|i| ((i * seed) % 97) as f32 / 97.0 - 0.5).collect() };
         let x = values(m * k, 7919);
         let (w1, b1, w2, b2) = (values(hidden * k, 31), values(hidden, 17), values(k * hidden, 13), values(k, 11));
