@@ -16,8 +16,10 @@ use super::{par_overwrite, with_scratch};
 use crate::gemm::{Epilogue, FeedForward, LinearWeights};
 use crate::profile;
 
-/// Queries a task takes through the layer.
-const CHUNK: usize = 256;
+/// Queries a task takes through the layer: the `gemm` crate packs a
+/// layer's weights on every call, and with 256 the whole run was 2-3%
+/// slower than with 512 (alternating, in both orders, AVX2 machine).
+const CHUNK: usize = 512;
 
 /// A LayerNorm's parameters.
 #[derive(Clone, Copy)]
