@@ -63,7 +63,7 @@ pub type Epilogue<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
 
 /// Output rows a task computes before its epilogue, on AMX: as many 32-row
 /// blocks as keep a layer's output of a few hundred values in L2.
-const TASK_ROWS: usize = 4 * 32;
+pub(crate) const TASK_ROWS: usize = 4 * 32;
 
 /// The same on the `gemm` crate, which packs the weights into its own
 /// panels on every call: with 128 rows a task that cost the FFN bench 10%
@@ -135,7 +135,7 @@ impl<'a> FeedForward<'a> {
         Self { first: Prepared::new(first, m), activation, second: Prepared::new(second, m) }
     }
 
-    fn on_amx(&self) -> bool {
+    pub(crate) fn on_amx(&self) -> bool {
         self.first.on_amx() || self.second.on_amx()
     }
 

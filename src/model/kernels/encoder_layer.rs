@@ -1,7 +1,7 @@
 //! One post-norm encoder layer for inference on CPU, a chunk of queries at
 //! a time from the sampling on: once the value planes of the layer's input
 //! exist, everything else a query needs is its own row, so each task takes
-//! [`CHUNK`] rows through the query sum, the attention, the first residual
+//! a chunk of rows ([`chunk_rows`]) through the query sum, the attention, the first residual
 //! norm, the feed-forward network and the second residual norm in its
 //! thread's buffers, and writes only the layer's output.
 //!
@@ -13,13 +13,16 @@ use std::cell::Cell;
 use super::deformable_sampling::{Attention, AttentionLayers, DeformableLayout};
 use super::layer_norm::layer_norm_rows;
 use super::{par_overwrite, with_scratch};
-use crate::gemm::{Epilogue, FeedForward, LinearWeights};
+use crate::gemm::{Epilogue, FeedForward, LinearWeights, TASK_ROWS as AMX_TASK_ROWS};
 use crate::profile;
 
-/// Queries a task takes through the layer: the `gemm` crate packs a
-/// layer's weights on every call, and with 256 the whole run was 2-3%
-/// slower than with 512 (alternating, in both orders, AVX2 machine).
-const CHUNK: usize = 512;
+/// Queries a task takes through the layer: on the `gemm` crate, which
+/// packs a layer's weights on every call, 512 (with 256 the whole run was
+/// 2-3% slower, alternating in both orders, AVX2 machine); on AMX the
+/// feed-forward's task size, whose hidden activations stay in L2.
+fn chunk_rows(network: &FeedForward) -> usize {
+    if network.on_amx() { AMX_TASK_ROWS } else { 512 }
+}
 
 /// A LayerNorm's parameters.
 #[derive(Clone, Copy)]
@@ -61,8 +64,9 @@ pub fn encoder_layer(src: &[f32], pos: &[f32], weights: &EncoderLayerWeights, la
     assert!(src.len() == tokens * d && pos.len() == src.len(), "encoder layer: src or pos size");
     let attention = profile::stage("encoder > value projection", || Attention::new(src, &weights.attention, layout));
     let network = FeedForward::new(weights.linear1, weights.activation, weights.linear2, tokens);
+    let rows = chunk_rows(&network);
     let chunk = |index: usize, out: &mut [f32]| {
-        let (first, len) = (index * CHUNK, out.len());
+        let (first, len) = (index * rows, out.len());
         let src = &src[first * d..][..len];
         with_scratch(&FIRST, len, |a| {
             with_scratch(&SECOND, len, |b| {
@@ -75,5 +79,5 @@ pub fn encoder_layer(src: &[f32], pos: &[f32], weights: &EncoderLayerWeights, la
         })
     };
     // SAFETY: the second norm writes every value of its rows.
-    profile::stage("encoder > attention, norms, feed-forward (fused)", || unsafe { par_overwrite(tokens * d, CHUNK * d, chunk) })
+    profile::stage("encoder > attention, norms, feed-forward (fused)", || unsafe { par_overwrite(tokens * d, rows * d, chunk) })
 }
