@@ -63,12 +63,13 @@ pub type Epilogue<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
 
 /// Output rows a task computes before its epilogue, on AMX: as many 32-row
 /// blocks as keep a layer's output of a few hundred values in L2.
-pub(crate) const TASK_ROWS: usize = 4 * 32;
+const TASK_ROWS: usize = 4 * 32;
 
 /// The same on the `gemm` crate, which packs the weights into its own
 /// panels on every call: with 128 rows a task that cost the FFN bench 10%
 /// (on an AVX2 CPU, two runs: 136-142 GFLOP/s at 128 rows, 153-155 at 256,
-/// 151-160 at 512, 138-146 at 2048).
+/// 151-160 at 512, 138-146 at 2048; the fused encoder layer, whose tasks
+/// take this size, ran 2-3% slower over the whole process at 256).
 const FP32_TASK_ROWS: usize = 512;
 
 /// The rows of each task over `m` rows: at most [`TASK_ROWS`] where the
@@ -135,8 +136,13 @@ impl<'a> FeedForward<'a> {
         Self { first: Prepared::new(first, m), activation, second: Prepared::new(second, m) }
     }
 
-    pub(crate) fn on_amx(&self) -> bool {
+    fn on_amx(&self) -> bool {
         self.first.on_amx() || self.second.on_amx()
+    }
+
+    /// The rows of each task over `m` rows ([`task_rows`]).
+    pub(crate) fn task_rows(&self, m: usize) -> usize {
+        task_rows(m, self.on_amx())
     }
 
     /// `out = second(activation(first(x)))` for the rows of `x`, on this

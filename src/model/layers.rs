@@ -4,9 +4,8 @@ use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_serial, relu_serial};
 use super::kernels::convolution::conv2d_nchw;
-use super::kernels::encoder_layer::NormWeights;
 use super::kernels::group_norm::group_norm_cpu;
-use super::kernels::layer_norm::layer_norm_cpu;
+use super::kernels::layer_norm::{layer_norm_cpu, NormWeights};
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
 use super::kernels::{cpu_f32, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::{self, LinearWeights};

@@ -1,9 +1,10 @@
 //! One post-norm encoder layer for inference on CPU, a chunk of queries at
 //! a time from the sampling on: once the value planes of the layer's input
 //! exist, everything else a query needs is its own row, so each task takes
-//! a chunk of rows ([`chunk_rows`]) through the query sum, the attention, the first residual
-//! norm, the feed-forward network and the second residual norm in its
-//! thread's buffers, and writes only the layer's output.
+//! the feed-forward's task of rows (512 on the `gemm` crate, 128 on AMX)
+//! through the query sum, the attention, the first residual norm, the
+//! feed-forward network and the second residual norm in its thread's
+//! buffers, and writes only the layer's output.
 //!
 //! Step by step, the query, the attention output, the first norm's output
 //! and the feed-forward's output (58 MB each a layer at 1024 px) were
@@ -11,33 +12,10 @@
 use std::cell::Cell;
 
 use super::deformable_sampling::{Attention, AttentionLayers, DeformableLayout};
-use super::layer_norm::layer_norm_rows;
+use super::layer_norm::NormWeights;
 use super::{par_overwrite, with_scratch};
-use crate::gemm::{Epilogue, FeedForward, LinearWeights, TASK_ROWS as AMX_TASK_ROWS};
+use crate::gemm::{Epilogue, FeedForward, LinearWeights};
 use crate::profile;
-
-/// Queries a task takes through the layer: on the `gemm` crate, which
-/// packs a layer's weights on every call, 512 (with 256 the whole run was
-/// 2-3% slower, alternating in both orders, AVX2 machine); on AMX the
-/// feed-forward's task size, whose hidden activations stay in L2.
-fn chunk_rows(network: &FeedForward) -> usize {
-    if network.on_amx() { AMX_TASK_ROWS } else { 512 }
-}
-
-/// A LayerNorm's parameters.
-#[derive(Clone, Copy)]
-pub struct NormWeights<'a> {
-    pub weight: &'a [f32],
-    pub bias: &'a [f32],
-    pub eps: f32,
-}
-
-impl NormWeights<'_> {
-    /// `out = LayerNorm(x + residual)`.
-    fn rows(&self, x: &[f32], residual: &[f32], out: &mut [f32]) {
-        layer_norm_rows(x, Some(residual), self.weight, self.bias, self.eps, out);
-    }
-}
 
 /// A layer's weights: `norm1(src + attention(src + pos, src))`, then
 /// `norm2(x + linear2(activation(linear1(x))))`.
@@ -64,7 +42,7 @@ pub fn encoder_layer(src: &[f32], pos: &[f32], weights: &EncoderLayerWeights, la
     assert!(src.len() == tokens * d && pos.len() == src.len(), "encoder layer: src or pos size");
     let attention = profile::stage("encoder > value projection", || Attention::new(src, &weights.attention, layout));
     let network = FeedForward::new(weights.linear1, weights.activation, weights.linear2, tokens);
-    let rows = chunk_rows(&network);
+    let rows = network.task_rows(tokens);
     let chunk = |index: usize, out: &mut [f32]| {
         let (first, len) = (index * rows, out.len());
         let src = &src[first * d..][..len];
@@ -72,9 +50,9 @@ pub fn encoder_layer(src: &[f32], pos: &[f32], weights: &EncoderLayerWeights, la
             with_scratch(&SECOND, len, |b| {
                 a.iter_mut().zip(src).zip(&pos[first * d..]).for_each(|((q, s), p)| *q = s + p);
                 attention.chunk(first, a, b);
-                weights.norm1.rows(src, b, a);
+                weights.norm1.rows(src, Some(b), a);
                 network.rows(a, b);
-                weights.norm2.rows(a, b, out);
+                weights.norm2.rows(a, Some(b), out);
             })
         })
     };

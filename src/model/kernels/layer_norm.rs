@@ -14,14 +14,14 @@ pub fn layer_norm_cpu(x: &Tensor, residual: Option<&Tensor>, weight: &Tensor, bi
     if residual.is_some_and(|r| r.shape() != x.shape()) {
         candle_core::bail!("layer norm: residual {:?} does not match input {:?}", residual.map(Tensor::shape), x.shape());
     }
-    let affine = Affine { weight: &cpu_f32(weight)?, bias: &cpu_f32(bias)?, eps };
+    let norm = NormWeights { weight: &cpu_f32(weight)?, bias: &cpu_f32(bias)?, eps };
     let run = |xs: &[f32], rs: Option<&[f32]>| {
         // SAFETY: `normalise_rows` writes each row (input plus residual) before reading it.
         unsafe {
             par_overwrite(xs.len(), d * ROWS, |i, block| {
                 let at = i * d * ROWS;
                 let rs = rs.map(|r| &r[at..at + block.len()]);
-                normalise_rows(&xs[at..at + block.len()], rs, &affine, block);
+                norm.rows(&xs[at..at + block.len()], rs, block);
             })
         }
     };
@@ -32,23 +32,27 @@ pub fn layer_norm_cpu(x: &Tensor, residual: Option<&Tensor>, weight: &Tensor, bi
     Tensor::from_vec(out, x.shape(), x.device())
 }
 
-/// `out = LayerNorm(x [+ residual])` over rows of `weight.len()` values, on
-/// this thread.
-pub(crate) fn layer_norm_rows(x: &[f32], residual: Option<&[f32]>, weight: &[f32], bias: &[f32], eps: f32, out: &mut [f32]) {
-    normalise_rows(x, residual, &Affine { weight, bias, eps }, out);
-}
-
 const ROWS: usize = 64;
 
-struct Affine<'a> {
-    weight: &'a [f32],
-    bias: &'a [f32],
-    eps: f32,
+/// A LayerNorm's parameters.
+#[derive(Clone, Copy)]
+pub struct NormWeights<'a> {
+    pub weight: &'a [f32],
+    pub bias: &'a [f32],
+    pub eps: f32,
+}
+
+impl NormWeights<'_> {
+    /// `out = LayerNorm(x [+ residual])` over rows of `weight.len()`
+    /// values, on this thread.
+    pub fn rows(&self, x: &[f32], residual: Option<&[f32]>, out: &mut [f32]) {
+        normalise_rows(x, residual, self, out);
+    }
 }
 
 multiversion! {
-    fn normalise_rows(xs: &[f32], residual: Option<&[f32]>, affine: &Affine, out: &mut [f32]) {
-        let d = affine.weight.len();
+    fn normalise_rows(xs: &[f32], residual: Option<&[f32]>, norm: &NormWeights, out: &mut [f32]) {
+        let d = norm.weight.len();
         for (r, row) in out.chunks_exact_mut(d).enumerate() {
             let x = &xs[r * d..(r + 1) * d];
             match residual {
@@ -57,8 +61,8 @@ multiversion! {
             }
             let mean = lane_sum(row, |v| v) / d as f32;
             let var = lane_sum(row, |v| (v - mean) * (v - mean)) / d as f32;
-            let inv = 1.0 / (var + affine.eps).sqrt();
-            for ((o, w), b) in row.iter_mut().zip(affine.weight).zip(affine.bias) {
+            let inv = 1.0 / (var + norm.eps).sqrt();
+            for ((o, w), b) in row.iter_mut().zip(norm.weight).zip(norm.bias) {
                 *o = (*o - mean) * inv * w + b;
             }
         }

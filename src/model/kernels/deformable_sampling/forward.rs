@@ -64,7 +64,7 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
     out
 }
 
-pub(super) const QUERY_CHUNK: usize = 256;
+const QUERY_CHUNK: usize = 256;
 
 /// How many queries ahead a head's offsets and logits are prefetched: a
 /// head reads 1/heads of each row, a stride the hardware does not follow.
