@@ -244,27 +244,29 @@ impl Taps {
         }
     }
 
-    /// The weighted sum of channels `from..from + B` over every tap, one
-    /// partial sum per corner so that the products do not wait on each other.
+    /// The weighted sum of channels `from..from + B` over every tap. Each
+    /// sample's four corners are summed on their own and then added to the
+    /// total, so that the only chain from one sample to the next is one
+    /// addition: with a partial sum per corner (16 registers of sums for 32
+    /// channels, one more than AVX2 has beside the weight) two sums lived on
+    /// the stack, and the loop waited on store-to-load forwarding.
     #[inline(always)]
     fn gather<const B: usize>(&self, plane: &[f32], from: usize) -> [f32; B] {
         let (n, head_dim) = (self.width.len(), self.head_dim as usize);
         assert!(from + B <= head_dim && plane.len() >= self.tokens * head_dim);
         let (starts, weights) = (self.at.each_ref().map(|t| &t[..n]), self.weight.each_ref().map(|w| &w[..n]));
-        let mut partial = [[0f32; B]; 4];
+        // SAFETY: `locate` clamps every corner onto its level, so its token
+        // is below `self.tokens`, and `from + B <= head_dim`.
+        let row = |c: usize, k: usize| unsafe { plane.get_unchecked(starts[c][k] as usize + from..).get_unchecked(..B) };
+        let mut total = [0f32; B];
         for k in 0..n {
-            for (c, sum) in partial.iter_mut().enumerate() {
-                let at = starts[c][k] as usize + from;
-                // SAFETY: `locate` clamps every corner onto its level, so
-                // its token is below `self.tokens`, and `from + B <= head_dim`.
-                let row = unsafe { plane.get_unchecked(at..at + B) };
-                let w = weights[c][k];
-                for (s, v) in sum.iter_mut().zip(row) {
-                    *s = w.mul_add(*v, *s);
-                }
+            let (r0, r1, r2, r3) = (row(0, k), row(1, k), row(2, k), row(3, k));
+            let (w0, w1, w2, w3) = (weights[0][k], weights[1][k], weights[2][k], weights[3][k]);
+            for i in 0..B {
+                total[i] += w3.mul_add(r3[i], w2.mul_add(r2[i], w1.mul_add(r1[i], w0 * r0[i])));
             }
         }
-        std::array::from_fn(|i| (partial[0][i] + partial[1][i]) + (partial[2][i] + partial[3][i]))
+        total
     }
 }
 
