@@ -53,6 +53,16 @@ fn check_full_size(backbone: &str, seed: u64) {
     assert_eq!(a.sparse.keypoints, b.sparse.keypoints, "{backbone}: reloaded keypoints");
     assert_eq!(a.sparse.descriptors, b.sparse.descriptors, "{backbone}: reloaded descriptors");
 
+    // The extraction commands' path computes the last encoder layer only
+    // at the tokens that the keypoints' descriptors read (with 64 of them,
+    // a fraction of the tokens): the same features, to the bit.
+    let few = ExtractOptions::new(64);
+    let (full, _) = reloaded.extract(&image.tensor, &few).unwrap();
+    let lazy = reloaded.features(&image.tensor, &few).unwrap();
+    assert_eq!(lazy.sparse.keypoints, full.sparse.keypoints, "{backbone}: features() keypoints");
+    assert_eq!(lazy.sparse.scores, full.sparse.scores, "{backbone}: features() scores");
+    assert_eq!(lazy.sparse.descriptors, full.sparse.descriptors, "{backbone}: features() descriptors");
+
     use_candle_ops_on_cpu(true);
     let ops = reloaded.extract(&image.tensor, &options);
     use_candle_ops_on_cpu(false);

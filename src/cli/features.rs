@@ -44,7 +44,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (model, _) = profile::stage("load model", || args.weights.load())?;
     let image = profile::stage("decode image", || load_image(&args.image, args.max_image_size, &Device::Cpu))?;
     let options = ExtractOptions { dense: args.dense, ..ExtractOptions::new(args.max_keypoints.unwrap_or(model.arch.top_k)) };
-    let (features, _) = model.extract(&image.tensor, &options).with_context(|| format!("extracting {}", args.image.display()))?;
+    let features = model.features(&image.tensor, &options).with_context(|| format!("extracting {}", args.image.display()))?;
 
     let mut out = HashMap::new();
     insert_points(&mut out, "", &features.sparse, &image)?;

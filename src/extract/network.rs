@@ -16,7 +16,7 @@ pub struct ColmapFeatures {
 /// centre at (0, 0); they are mapped to the file's pixels and shifted by
 /// half a pixel, as COLMAP puts that centre at (0.5, 0.5).
 pub fn colmap_features(model: &Rdd, image: &NetworkImage, max_keypoints: usize) -> Result<ColmapFeatures, String> {
-    let (features, _) = model.extract(&image.tensor, &ExtractOptions::new(max_keypoints)).map_err(|e| format!("network failed: {e}"))?;
+    let features = model.features(&image.tensor, &ExtractOptions::new(max_keypoints)).map_err(|e| format!("network failed: {e}"))?;
     let sparse = features.sparse;
     let keypoints = sparse.keypoints.iter().map(|&p| image.to_original(p).map(|v| v + 0.5)).collect();
     let descriptors = Descriptors::new(sparse.dim, sparse.descriptors).map_err(|e| format!("network output: {e}"))?;

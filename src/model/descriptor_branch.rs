@@ -9,6 +9,7 @@ use super::architecture::Architecture;
 use super::backbone::Backbone;
 use super::encoder::DeformableEncoder;
 use super::kernels::elementwise::add;
+use super::kernels::resize::linear_taps;
 use super::layers::{resize_bilinear, BatchNormKind, Conv2d, GroupNorm};
 use super::position_encoding::sine_position_encoding;
 use crate::profile;
@@ -120,22 +121,38 @@ impl DescriptorBranch {
 
     pub fn forward(&self, image: &Tensor) -> Result<DescriptorOutput> {
         let backbone = profile::stage("backbone", || self.backbone.forward(image))?;
-        profile::stage("encoder, descriptor map, matchability", || self.encode(backbone))
+        profile::stage("encoder, descriptor map, matchability", || {
+            let (positions, encoded) = self.encode(&backbone, None)?;
+            let descriptor_map = profile::stage("descriptor map", || upsample_and_sum(&encoded))?;
+            let matchability = profile::stage("matchability", || self.matchability.forward(&descriptor_map))?;
+            Ok(DescriptorOutput { backbone, positions, descriptor_map, matchability })
+        })
     }
 
-    fn encode(&self, backbone: Vec<Tensor>) -> Result<DescriptorOutput> {
+    /// The descriptor map alone, exact at the cells that `read(h, w)` marks
+    /// (a mask of the `h x w` map) and 0 where the last encoder layer
+    /// skipped every token a cell sums: it computes only the tokens that the
+    /// marked cells are summed from. Sparse features read ~1/4 of the cells
+    /// at 1024 px (4096 keypoints' bicubic taps), so most of the last
+    /// layer's attention and feed-forward need not run.
+    pub fn descriptor_map_at(&self, image: &Tensor, read: &dyn Fn(usize, usize) -> Vec<bool>) -> Result<Tensor> {
+        let backbone = profile::stage("backbone", || self.backbone.forward(image))?;
+        profile::stage("encoder, descriptor map", || {
+            let (_, encoded) = self.encode(&backbone, Some(read))?;
+            profile::stage("descriptor map", || upsample_and_sum(&encoded))
+        })
+    }
+
+    /// The position encodings and the encoded levels; with `read`, the last
+    /// layer only at the tokens that the cells it marks are summed from.
+    fn encode(&self, backbone: &[Tensor], read: Option<&dyn Fn(usize, usize) -> Vec<bool>>) -> Result<(Vec<Tensor>, Vec<Tensor>)> {
         let levels = profile::stage("input projections", || self.project(&backbone[4 - self.backbone_levels..]))?;
-        let positions = match &self.encoder {
-            Some(_) => levels.iter().map(|s| sine_position_encoding(self.d_model, s.dim(2)?, s.dim(3)?, s.device())).collect::<Result<Vec<_>>>()?,
-            None => Vec::new(),
-        };
-        let encoded = match &self.encoder {
-            Some(encoder) => encoder.forward(levels, &positions)?,
-            None => levels,
-        };
-        let descriptor_map = profile::stage("descriptor map", || upsample_and_sum(&encoded))?;
-        let matchability = profile::stage("matchability", || self.matchability.forward(&descriptor_map))?;
-        Ok(DescriptorOutput { backbone, positions, descriptor_map, matchability })
+        let Some(encoder) = &self.encoder else { return Ok((Vec::new(), levels)) };
+        let shapes = levels.iter().map(|s| Ok((s.dim(2)?, s.dim(3)?))).collect::<Result<Vec<_>>>()?;
+        let positions = levels.iter().zip(&shapes).map(|(s, &(h, w))| sine_position_encoding(self.d_model, h, w, s.device())).collect::<Result<Vec<_>>>()?;
+        let only = read.map(|read| tokens_summed_into(&shapes, &read(shapes[0].0, shapes[0].1)));
+        let encoded = encoder.forward(levels, &positions, only.as_deref())?;
+        Ok((positions, encoded))
     }
 
     fn project(&self, maps: &[Tensor]) -> Result<Vec<Tensor>> {
@@ -151,6 +168,31 @@ impl DescriptorBranch {
         }
         Ok(levels)
     }
+}
+
+/// The tokens (of all levels, in order, ascending) that [`upsample_and_sum`]
+/// reads for the level-0 cells that `cells` marks: the cells themselves,
+/// and on every coarser level the bilinear taps of those cells.
+fn tokens_summed_into(shapes: &[(usize, usize)], cells: &[bool]) -> Vec<usize> {
+    let (h0, w0) = shapes[0];
+    assert_eq!(cells.len(), h0 * w0, "a mask of the descriptor map's cells");
+    let marked: Vec<usize> = (0..cells.len()).filter(|&i| cells[i]).collect();
+    let mut tokens = marked.clone();
+    let mut start = h0 * w0;
+    for &(h, w) in &shapes[1..] {
+        let (rows, cols) = (linear_taps(h, h0, false), linear_taps(w, w0, false));
+        let mut read = vec![false; h * w];
+        for &i in &marked {
+            let (r, c) = (rows[i / w0], cols[i % w0]);
+            for y in [r.first, r.second] {
+                read[y * w + c.first] = true;
+                read[y * w + c.second] = true;
+            }
+        }
+        tokens.extend((0..h * w).filter(|&t| read[t]).map(|t| start + t));
+        start += h * w;
+    }
+    tokens
 }
 
 /// Every level upsampled bilinearly (align_corners=False) to level 0's size, summed.

@@ -38,9 +38,11 @@ impl EncoderLayer {
         })
     }
 
-    fn forward(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    /// The layer's output, at least at the tokens `only` lists (all tokens
+    /// when `None`; the fused kernel leaves the others 0).
+    fn forward(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout, only: Option<&[usize]>) -> Result<Tensor> {
         if self.runs_fused(src, pos) {
-            return self.forward_fused(src, pos, layout);
+            return self.forward_fused(src, pos, layout, only);
         }
         let attended = self.self_attn.forward(add(src, pos)?, src, layout)?;
         let src = profile::stage("encoder > norms", || self.norm1.forward_sum(src, &attended))?;
@@ -65,7 +67,7 @@ impl EncoderLayer {
     }
 
     /// The layer as [`encoder_layer`], a chunk of queries at a time.
-    fn forward_fused(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+    fn forward_fused(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout, only: Option<&[usize]>) -> Result<Tensor> {
         let [value, offsets, logits, output] = self.self_attn.linears().map(Linear::cpu_params);
         let [value, offsets, logits, output] = [value?, offsets?, logits?, output?];
         let (linear1, linear2) = (self.linear1.cpu_params()?, self.linear2.cpu_params()?);
@@ -80,7 +82,7 @@ impl EncoderLayer {
             linear2: linear2.borrowed(),
             norm2: norm2.borrowed(),
         };
-        let out = with_cpu_slice(src, |s| with_cpu_slice(pos, |p| encoder_layer(s, p, &weights, layout)))??;
+        let out = with_cpu_slice(src, |s| with_cpu_slice(pos, |p| encoder_layer(s, p, &weights, layout, only)))??;
         Tensor::from_vec(out, src.shape(), src.device())
     }
 }
@@ -102,16 +104,20 @@ impl DeformableEncoder {
     }
 
     /// `srcs[l]`, `pos[l]`: `[1, d, H_l, W_l]`. Returns the encoded levels in
-    /// the same shapes. The levels are dropped once copied into tokens:
-    /// 58 MB at 1024 px, alive through every layer's peak otherwise.
-    pub fn forward(&self, srcs: Vec<Tensor>, pos: &[Tensor]) -> Result<Vec<Tensor>> {
+    /// the same shapes, exact at least at the tokens `last_only` lists (in
+    /// the order of all levels' tokens, ascending): the last layer may skip
+    /// the others, whose outputs nothing reads. The levels are dropped once
+    /// copied into tokens: 58 MB at 1024 px, alive through every layer's
+    /// peak otherwise.
+    pub fn forward(&self, srcs: Vec<Tensor>, pos: &[Tensor], last_only: Option<&[usize]>) -> Result<Vec<Tensor>> {
         let shapes = srcs.iter().map(|s| Ok((s.dim(2)?, s.dim(3)?))).collect::<Result<Vec<_>>>()?;
         let layout = DeformableLayout { shapes: shapes.clone(), heads: self.heads, points: self.points };
         let mut src = tokens_of_levels(&srcs, None)?;
         drop(srcs);
         let lvl_pos = tokens_of_levels(pos, Some(&self.level_embed))?;
-        for layer in &self.layers {
-            src = layer.forward(&src, &lvl_pos, &layout)?;
+        for (i, layer) in self.layers.iter().enumerate() {
+            let only = if i + 1 == self.layers.len() { last_only } else { None };
+            src = layer.forward(&src, &lvl_pos, &layout, only)?;
         }
         let d = src.dim(1)?;
         let mut start = 0;

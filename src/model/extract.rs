@@ -5,10 +5,10 @@
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
-use super::dkd::{top_k, Dkd, ScoreMap};
+use super::dkd::{top_k, Detections, Dkd, ScoreMap};
 use super::kernels::transpose::transpose;
 use super::kernels::{cpu_f32, with_cpu_slice};
-use super::kernels::point_sampling::{bicubic, image_to_map, ChannelsLast};
+use super::kernels::point_sampling::{bicubic, image_to_map, mark_bicubic_taps, ChannelsLast};
 use super::layers::resize_bilinear;
 use super::rdd::{Rdd, RddMaps};
 use crate::profile;
@@ -81,13 +81,41 @@ impl Rdd {
         profile::stage("DKD and descriptor sampling", || self.features_from_maps(maps, options, (w, h), (w32, h32)))
     }
 
+    /// The features of [`Rdd::extract`] without its maps, for the
+    /// extraction commands. Where no output reads a whole dense map (sparse
+    /// features only, from a keypoint branch with a CNN of its own) the
+    /// keypoints come first, and the descriptor branch computes its last
+    /// encoder layer only at the tokens that their descriptors read.
+    pub fn features(&self, image: &Tensor, options: &ExtractOptions) -> Result<Features> {
+        let (h, w) = (image.dim(2)?, image.dim(3)?);
+        let x = profile::stage("resize to /32", || resize_to_multiple_of_32(image))?;
+        let frame = (x.dim(3)?, x.dim(2)?);
+        let scoremap = if options.dense.is_none() { self.own_score_map(&x)? } else { None };
+        let Some(scoremap) = scoremap else {
+            let maps = self.forward(&x)?;
+            return profile::stage("DKD and descriptor sampling", || self.features_from_maps(maps, options, (w, h), frame)).map(|(f, _)| f);
+        };
+        let detections = profile::stage("DKD", || detect(&scoremap, options, frame))?;
+        let read = |height, width| {
+            let mut cells = vec![false; height * width];
+            for p in &detections.keypoints {
+                mark_bicubic_taps(&mut cells, height, width, image_to_map(p[0], frame.0, width), image_to_map(p[1], frame.1, height));
+            }
+            cells
+        };
+        let descriptor_map = self.descriptor_map_at(&x, &read)?;
+        profile::stage("descriptor sampling", || {
+            let sampler = DescriptorSampler::new(&descriptor_map, frame)?;
+            let sparse = sampler.features(detections.keypoints, detections.scores, scale((w, h), frame));
+            Ok(Features { sparse, dense: None, image_size: (w, h) })
+        })
+    }
+
     /// DKD on the score map, descriptors at the keypoints, dense points.
     fn features_from_maps(&self, maps: RddMaps, options: &ExtractOptions, (w, h): (usize, usize), (w32, h32): (usize, usize)) -> Result<(Features, RddMaps)> {
         let sampler = DescriptorSampler::new(&maps.descriptor.descriptor_map, (w32, h32))?;
-        let scale = [w as f32 / w32 as f32, h as f32 / h32 as f32];
-
-        let scoremap = ScoreMap { values: cpu_f32(&maps.scoremap)?, height: h32, width: w32 };
-        let detections = Dkd { top_k: options.top_k, ..Default::default() }.detect(&scoremap);
+        let scale = scale((w, h), (w32, h32));
+        let detections = detect(&maps.scoremap, options, (w32, h32))?;
         let sparse = sampler.features(detections.keypoints, detections.scores, scale);
         let dense = match options.dense {
             Some(n_limit) => {
@@ -98,6 +126,17 @@ impl Rdd {
         };
         Ok((Features { sparse, dense, image_size: (w, h) }, maps))
     }
+}
+
+/// DKD on a `[1, 1, H, W]` score map of the /32 frame `(W, H)`.
+fn detect(scoremap: &Tensor, options: &ExtractOptions, (width, height): (usize, usize)) -> Result<Detections> {
+    let scoremap = ScoreMap { values: cpu_f32(scoremap)?, height, width };
+    Ok(Dkd { top_k: options.top_k, ..Default::default() }.detect(&scoremap))
+}
+
+/// From the /32 frame's pixels to the input image's.
+fn scale((w, h): (usize, usize), (w32, h32): (usize, usize)) -> [f32; 2] {
+    [w as f32 / w32 as f32, h as f32 / h32 as f32]
 }
 
 /// Reads unit descriptors at points given in the /32 frame's pixels.

@@ -50,6 +50,22 @@ impl Rdd {
         self.descriptor.forward(image)
     }
 
+    /// The score map from a keypoint branch with a CNN of its own
+    /// (`legacy`), before the descriptor branch runs; `None` for a branch
+    /// that reads the descriptor map.
+    pub fn own_score_map(&self, image: &Tensor) -> CResult<Option<Tensor>> {
+        match &self.keypoint {
+            KeypointBranch::Legacy(branch) => profile::stage("keypoint branch", || branch.forward(image)).map(Some),
+            KeypointBranch::SharedDescriptor(_) => Ok(None),
+        }
+    }
+
+    /// The descriptor map alone, exact at the cells that `read(h, w)`
+    /// marks ([`DescriptorBranch::descriptor_map_at`]).
+    pub fn descriptor_map_at(&self, image: &Tensor, read: &dyn Fn(usize, usize) -> Vec<bool>) -> CResult<Tensor> {
+        self.descriptor.descriptor_map_at(image, read)
+    }
+
     /// Dense maps of an RGB image in [0, 1], `[1, 3, H, W]`, H and W multiples of 32.
     pub fn forward(&self, image: &Tensor) -> CResult<RddMaps> {
         let (h, w) = (image.dim(2)?, image.dim(3)?);

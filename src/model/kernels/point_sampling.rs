@@ -37,12 +37,29 @@ pub fn bicubic(map: &ChannelsLast, x: f32, y: f32, out: &mut [f32]) {
     let (x0, y0) = (x.floor(), y.floor());
     let wx = cubic_weights(x - x0);
     let wy = cubic_weights(y - y0);
+    let (left, top) = bicubic_corner(x, y);
     for (j, wyj) in wy.iter().enumerate() {
         for (i, wxi) in wx.iter().enumerate() {
-            if let Some(v) = map.tap(x0 as i64 - 1 + i as i64, y0 as i64 - 1 + j as i64) {
+            if let Some(v) = map.tap(left + i as i64, top + j as i64) {
                 let w = wxi * wyj;
                 out.iter_mut().zip(v).for_each(|(o, v)| *o += w * v);
             }
+        }
+    }
+}
+
+/// The first of the 4 x 4 taps of a bicubic sample at `(x, y)`.
+fn bicubic_corner(x: f32, y: f32) -> (i64, i64) {
+    (x.floor() as i64 - 1, y.floor() as i64 - 1)
+}
+
+/// Marks in `cells` (a `height x width` map's) the taps inside the map
+/// that [`bicubic`] reads at `(x, y)`.
+pub fn mark_bicubic_taps(cells: &mut [bool], height: usize, width: usize, x: f32, y: f32) {
+    let (left, top) = bicubic_corner(x, y);
+    for ty in (top.max(0)..(top + 4).min(height as i64)).map(|y| y as usize) {
+        for tx in (left.max(0)..(left + 4).min(width as i64)).map(|x| x as usize) {
+            cells[ty * width + tx] = true;
         }
     }
 }

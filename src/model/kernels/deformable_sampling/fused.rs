@@ -66,9 +66,15 @@ impl<'a> Attention<'a> {
         }
     }
 
+    /// Every token's normalised reference point.
+    pub fn reference_points(&self) -> &[[f32; 2]] {
+        &self.refs
+    }
+
     /// `output(sample(offsets(query), softmax(logits(query))))` for the
-    /// queries `first..` whose rows `query` holds, into `out`, on this thread.
-    pub fn chunk(&self, first: usize, query: &[f32], out: &mut [f32]) {
+    /// queries whose rows `query` holds and whose reference points `refs`
+    /// starts with, into `out`, on this thread.
+    pub fn chunk(&self, refs: &[[f32; 2]], query: &[f32], out: &mut [f32]) {
         let layout = self.layout;
         let (heads, samples) = (layout.heads, layout.heads * layout.levels() * layout.points);
         let (d, head_dim) = (self.d, self.d / heads);
@@ -80,7 +86,7 @@ impl<'a> Attention<'a> {
                     self.logits.rows(query, logits);
                     for h in 0..heads {
                         let head = HeadSampler { layout, starts: &self.starts, plane: self.planes.plane(h), head_dim, head: h };
-                        sample_rows(&head, first, sampled, &self.refs, offsets, logits);
+                        sample_rows(&head, 0, sampled, refs, offsets, logits);
                     }
                     self.output.rows(sampled, out);
                 })

@@ -174,7 +174,7 @@ mod tests {
         let attention = Attention::new(&values(&input)?, &layers, &layout);
         let mut got = vec![f32::NAN; t * d];
         for (i, (q, out)) in values(&query)?.chunks(100 * d).zip(got.chunks_mut(100 * d)).enumerate() {
-            attention.chunk(i * 100, q, out);
+            attention.chunk(&attention.reference_points()[i * 100..], q, out);
         }
         let got = Tensor::from_vec(got, (t, d), &dev)?;
         let diff = max_abs_diff(&got, &want)?;
