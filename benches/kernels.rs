@@ -8,6 +8,7 @@ use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, Defor
 use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
 use rdd_colmap::model::kernels::activation::gelu_erf_serial;
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
+use rdd_colmap::model::kernels::transpose::transposed;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
     (0..runs).map(|_| { let t = Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::INFINITY, f64::min)
@@ -40,6 +41,17 @@ fn main() -> candle_core::Result<()> {
     let fast = best_of(3, || { resize_bilinear_cpu(&level, 168, 256, false).unwrap(); });
     let slow = best_of(1, || { level.upsample_bilinear2d(168, 256, false).unwrap(); });
     println!("bilinear 2x upsampling, 256 x 84 x 128: kernel {fast:.3} s, candle {slow:.3} s");
+
+    // The encoder's level 0 between NCHW and token rows (its input and its
+    // position encoding go in, the output comes back, the descriptor map
+    // goes channels-last: five such transposes a run).
+    let level = Tensor::randn(0f32, 1.0, (256, 168 * 256), &dev)?;
+    let fast = best_of(3, || { transposed(&level).unwrap(); });
+    let slow = best_of(1, || { level.t().unwrap().contiguous().unwrap(); });
+    println!("transpose, 256 x 43008 (level 0, channels to token rows): kernel {fast:.3} s, candle {slow:.3} s");
+    let tokens = Tensor::randn(0f32, 1.0, (168 * 256, 256), &dev)?;
+    let fast = best_of(3, || { transposed(&tokens).unwrap(); });
+    println!("transpose, 43008 x 256 (level 0, token rows to channels): kernel {fast:.3} s");
 
     // GELU on one feed-forward block (32 rows x 1024, in cache) on one
     // thread, as the fused feed-forward runs it; 900 blocks are one encoder

@@ -37,18 +37,85 @@ fn transpose_into(x: &[f32], rows: usize, cols: usize, add: Option<&[f32]>, out:
     if rows == 0 {
         return;
     }
+    assert!(x.len() == rows * cols && out.len() == rows * cols && add.is_none_or(|a| a.len() == rows), "transpose: sizes");
     out.par_chunks_mut(rows * STRIP).enumerate().for_each(|(strip, dst)| {
         let first = strip * STRIP;
+        // 8 x 8 blocks by vector shuffles where the CPU has AVX; the values
+        // one at a time (scalar loads and strided stores) took 0.04-0.06 s
+        // for each of the five 44-58 MB transposes of a 1024 px run.
+        #[cfg(target_arch = "x86_64")]
+        let blocked = if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: AVX is present; the blocks lie inside `x` and `dst`.
+            unsafe { avx::blocks(x, rows, cols, first, add, dst) }
+        } else {
+            (0, 0)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let blocked = (0, 0);
+        scalar_rest(x, rows, cols, first, add, dst, blocked);
+    });
+}
+
+/// The values of the strip outside its first `blocked.0` input rows x
+/// `blocked.1` columns, one at a time.
+fn scalar_rest(x: &[f32], rows: usize, cols: usize, first: usize, add: Option<&[f32]>, dst: &mut [MaybeUninit<f32>], (done_rows, done_cols): (usize, usize)) {
+    let width = dst.len() / rows;
+    for (i, row) in x.chunks_exact(cols).enumerate() {
+        let skip = if i < done_rows { done_cols } else { 0 };
+        let row = row[first..first + width].iter().enumerate().skip(skip);
+        // Without `add`, values are copied as they are (adding 0 would turn -0 into +0).
+        match add {
+            Some(a) => row.for_each(|(j, &v)| { dst[j * rows + i].write(v + a[i]); }),
+            None => row.for_each(|(j, &v)| { dst[j * rows + i].write(v); }),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use std::arch::x86_64::*;
+    use std::mem::MaybeUninit;
+
+    /// The strip's whole 8 x 8 blocks (columns `first..` of `x`, written
+    /// as rows of `dst`); returns how many input rows and columns they cover.
+    #[target_feature(enable = "avx")]
+    pub(super) unsafe fn blocks(x: &[f32], rows: usize, cols: usize, first: usize, add: Option<&[f32]>, dst: &mut [MaybeUninit<f32>]) -> (usize, usize) {
         let width = dst.len() / rows;
-        for (i, row) in x.chunks_exact(cols).enumerate() {
-            let row = row[first..first + width].iter().enumerate();
-            // Without `add`, values are copied as they are (adding 0 would turn -0 into +0).
-            match add {
-                Some(a) => row.for_each(|(j, &v)| { dst[j * rows + i].write(v + a[i]); }),
-                None => row.for_each(|(j, &v)| { dst[j * rows + i].write(v); }),
+        let (block_rows, block_cols) = (rows / 8 * 8, width / 8 * 8);
+        let dst = dst.as_mut_ptr().cast::<f32>();
+        for i in (0..block_rows).step_by(8) {
+            let bias = add.map(|a| _mm256_loadu_ps(a[i..i + 8].as_ptr()));
+            for j in (0..block_cols).step_by(8) {
+                block(x[i * cols + first + j..].as_ptr(), cols, dst.add(j * rows + i), rows, bias);
             }
         }
-    });
+        (block_rows, block_cols)
+    }
+
+    /// Transposes the 8 x 8 block at `src` (rows `src_stride` apart) to
+    /// `dst` (rows `dst_stride` apart), plus `bias` on every output row.
+    #[target_feature(enable = "avx")]
+    unsafe fn block(src: *const f32, src_stride: usize, dst: *mut f32, dst_stride: usize, bias: Option<__m256>) {
+        let r: [__m256; 8] = std::array::from_fn(|k| _mm256_loadu_ps(src.add(k * src_stride)));
+        // Pairs of rows interleaved, then quadruples, then the 128-bit halves.
+        let t: [__m256; 8] = std::array::from_fn(|k| {
+            let (a, b) = (r[k / 4 * 4 + k % 4 / 2 * 2], r[k / 4 * 4 + k % 4 / 2 * 2 + 1]);
+            if k % 2 == 0 { _mm256_unpacklo_ps(a, b) } else { _mm256_unpackhi_ps(a, b) }
+        });
+        let u: [__m256; 8] = std::array::from_fn(|k| {
+            let (lo, hi) = (t[k / 4 * 4 + k % 4 / 2], t[k / 4 * 4 + k % 4 / 2 + 2]);
+            if k % 2 == 0 { _mm256_shuffle_ps::<0x44>(lo, hi) } else { _mm256_shuffle_ps::<0xEE>(lo, hi) }
+        });
+        for k in 0..8 {
+            let (a, b) = (u[k % 4], u[k % 4 + 4]);
+            let column = if k < 4 { _mm256_permute2f128_ps::<0x20>(a, b) } else { _mm256_permute2f128_ps::<0x31>(a, b) };
+            let column = match bias {
+                Some(bias) => _mm256_add_ps(column, bias),
+                None => column,
+            };
+            _mm256_storeu_ps(dst.add(k * dst_stride), column);
+        }
+    }
 }
 
 /// Maps `[1, d, H_l, W_l]` as one matrix of token rows `[Σ H_l W_l, d]`,
@@ -111,11 +178,12 @@ mod tests {
     #[test]
     fn tokens_of_levels_matches_the_tensor_ops() -> Result<()> {
         let dev = Device::Cpu;
-        let levels = [Tensor::randn(0f32, 1.0, (1, 5, 7, 9), &dev)?, Tensor::randn(0f32, 1.0, (1, 5, 3, 2), &dev)?];
-        let rows = Tensor::randn(0f32, 1.0, (2, 5), &dev)?;
+        // 13 channels: whole 8 x 8 blocks and a remainder of rows.
+        let levels = [Tensor::randn(0f32, 1.0, (1, 13, 7, 9), &dev)?, Tensor::randn(0f32, 1.0, (1, 13, 3, 2), &dev)?];
+        let rows = Tensor::randn(0f32, 1.0, (2, 13), &dev)?;
         for add in [None, Some(&rows)] {
             let (fast, slow) = (tokens_of_levels(&levels, add)?, tokens_of_levels_ops(&levels, add)?);
-            assert_eq!(fast.dims(), &[69, 5]);
+            assert_eq!(fast.dims(), &[69, 13]);
             let diff = (fast - slow)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
             assert_eq!(diff, 0.0);
         }
@@ -124,7 +192,7 @@ mod tests {
 
     #[test]
     fn matches_candles_transpose() -> Result<()> {
-        for (r, c) in [(37, 50), (1, 5), (64, 16), (5, 1)] {
+        for (r, c) in [(37, 50), (1, 5), (64, 16), (5, 1), (8, 8), (17, 9)] {
             let x = Tensor::randn(0f32, 1.0, (r, c), &Device::Cpu)?;
             let diff = (transposed(&x)? - x.t()?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
             assert_eq!(diff, 0.0, "{r}x{c}");
