@@ -277,9 +277,10 @@ impl Taps {
 fn axis_taps(floor: f32, t: f32, max: f32) -> ([u32; 2], [f32; 2]) {
     let next = floor + 1.0;
     let weight = |cell: f32, w: f32| if cell >= 0.0 && cell <= max { w } else { 0.0 };
-    // `max` and `min` drop a NaN, so the cells are integers in 0..=max.
-    // SAFETY: such a value fits a u32 exactly (a level has < 2^24 cells a side).
-    let cell = |c: f32| unsafe { c.max(0.0).min(max).to_int_unchecked::<u32>() };
+    // `max` and `min` drop a NaN, so the cells are integers in 0..=max;
+    // converted as i32, one instruction (AVX2 has no float to u32).
+    // SAFETY: such a value fits an i32 exactly (a level has < 2^24 cells a side).
+    let cell = |c: f32| unsafe { c.max(0.0).min(max).to_int_unchecked::<i32>() as u32 };
     ([cell(floor), cell(next)], [weight(floor, 1.0 - t), weight(next, t)])
 }
 
