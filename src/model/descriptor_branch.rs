@@ -53,7 +53,7 @@ impl BasicLayer {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.conv.forward(x)?.relu()
+        self.conv.forward_relu(x)
     }
 }
 

@@ -36,11 +36,10 @@ impl Block {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = self.first.forward(x)?.relu()?;
-        let y = self.second.forward(&y)?;
+        let y = self.first.forward_relu(x)?;
         match &self.skip {
-            Some(skip) => (y + skip.forward(x)?)?.relu(),
-            None => y.relu(),
+            Some(skip) => (self.second.forward(&y)? + skip.forward(x)?)?.relu(),
+            None => self.second.forward_relu(&y),
         }
     }
 }
@@ -120,7 +119,7 @@ impl SharedDescriptorKeypointBranch {
     pub fn forward(&self, descriptor_map: &Tensor, (h, w): (usize, usize)) -> Result<Tensor> {
         let mut x = descriptor_map.clone();
         for conv in &self.blocks {
-            x = conv.forward(&x)?.relu()?;
+            x = conv.forward_relu(&x)?;
             x = resize_bilinear(&x, x.dim(2)? * 2, x.dim(3)? * 2, false)?;
         }
         let x = self.head.forward(&x)?;

@@ -36,10 +36,22 @@ impl Conv2d {
     }
 }
 
+impl Conv2d {
+    /// `relu(self.forward(x))`, the ReLU fused into the CPU kernel where it runs.
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        if let Some(bias) = &self.bias {
+            if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, true)? {
+                return Ok(y);
+            }
+        }
+        self.forward(x)?.relu()
+    }
+}
+
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if let Some(bias) = &self.bias {
-            if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding)? {
+            if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, false)? {
                 return Ok(y);
             }
         }

@@ -34,8 +34,8 @@ impl Bottleneck {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = self.reduce.forward(x)?.relu()?;
-        let y = self.spatial.forward(&y)?.relu()?;
+        let y = self.reduce.forward_relu(x)?;
+        let y = self.spatial.forward_relu(&y)?;
         let y = self.expand.forward(&y)?;
         let identity = match &self.skip {
             Some(s) => s.forward(x)?,
@@ -70,7 +70,7 @@ impl ResNet {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Vec<Tensor>> {
-        let x = self.stem.forward(x)?.relu()?;
+        let x = self.stem.forward_relu(x)?;
         // Max-pool 3x3/2 with padding 1: after the ReLU every value is >= 0,
         // so zero padding gives the same maxima as PyTorch's -inf padding.
         let mut feat = x.pad_with_zeros(2, 1, 1)?.pad_with_zeros(3, 1, 1)?.max_pool2d_with_stride(3, 2)?;

@@ -10,6 +10,7 @@ use candle_core::{Device, Result, Tensor};
 use rayon::prelude::*;
 
 use super::{par_init, par_overwrite, par_zeros, use_cpu_kernels, with_cpu_slice};
+use super::activation::relu_serial;
 use crate::gemm::sgemm;
 use crate::simd::multiversion;
 
@@ -31,9 +32,11 @@ struct Shape {
 const TILE_FLOATS: usize = 1 << 20;
 
 /// `x` `[n, c_in, h, w]`, `weight` `[c_out, c_in, k, k]`, `bias` `[c_out]`;
-/// square kernel, one group, no dilation. `None` when the CPU kernel does not
+/// square kernel, one group, no dilation; with `relu`, the ReLU applied to
+/// each row of the output while it is in cache (a pass of its own over the
+/// map, on one thread, in candle). `None` when the CPU kernel does not
 /// apply (another device, or an input that needs a gradient).
-pub fn conv2d_nchw(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize) -> Result<Option<Tensor>> {
+pub fn conv2d_nchw(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize, relu: bool) -> Result<Option<Tensor>> {
     let (c_out, c_in_w, k, k2) = weight.dims4()?;
     if !use_cpu_kernels(&[x, weight, bias]) || k != k2 {
         return Ok(None);
@@ -44,19 +47,19 @@ pub fn conv2d_nchw(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, pa
     }
     let s = Shape { c_in, h, w, k, stride, padding, h_out: (h + 2 * padding - k) / stride + 1, w_out: (w + 2 * padding - k) / stride + 1 };
     let out = with_cpu_slice(x, |xs| {
-        with_cpu_slice(weight, |ws| with_cpu_slice(bias, |bs| convolve(xs, ws, bs, n, c_out, &s)))
+        with_cpu_slice(weight, |ws| with_cpu_slice(bias, |bs| convolve(xs, ws, bs, n, c_out, &s, relu)))
     })???;
     Ok(Some(Tensor::from_vec(out, (n, c_out, s.h_out, s.w_out), &Device::Cpu)?))
 }
 
-fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape) -> Vec<f32> {
+fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape, relu: bool) -> Vec<f32> {
     let taps = s.c_in * s.k * s.k;
     let plane = s.h_out * s.w_out;
     if s.k == 1 && s.stride == 1 && s.padding == 0 {
-        return pointwise(x, weight, bias, n, c_out, s.c_in, plane);
+        return pointwise(x, weight, bias, n, c_out, s.c_in, plane, relu);
     }
     if s.stride == 1 && c_out <= DIRECT_MAX_OUTPUTS {
-        return direct(x, weight, bias, n, c_out, s);
+        return direct(x, weight, bias, n, c_out, s, relu);
     }
     let rows_per_tile = (TILE_FLOATS / (taps * s.w_out).max(1)).clamp(1, s.h_out);
     let mut out = par_zeros(n * c_out * plane);
@@ -72,7 +75,11 @@ fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: 
             }
             sgemm(c_out, cols, taps, weight, &patches[..taps * cols], false, &mut tile[..c_out * cols], 1.0, 1.0);
             for (c, row) in tile[..c_out * cols].chunks_exact(cols).enumerate() {
-                out[c * plane + y0 * s.w_out..][..cols].copy_from_slice(row);
+                let out = &mut out[c * plane + y0 * s.w_out..][..cols];
+                out.copy_from_slice(row);
+                if relu {
+                    relu_serial(out);
+                }
             }
         }
     }
@@ -81,10 +88,14 @@ fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: 
 
 /// A 1x1 convolution: its patches are the image itself, so each image is
 /// one GEMM `[c_out, c_in] . [c_in, H * W]` onto the bias, with no copy.
-fn pointwise(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, c_in: usize, plane: usize) -> Vec<f32> {
+#[allow(clippy::too_many_arguments)]
+fn pointwise(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, c_in: usize, plane: usize, relu: bool) -> Vec<f32> {
     let mut out = par_init(n * c_out * plane, plane, |i, row| row.iter_mut().for_each(|v| { v.write(bias[i % c_out]); }));
     for (image, out) in x.chunks_exact(c_in * plane).zip(out.chunks_exact_mut(c_out * plane)) {
         sgemm(c_out, plane, c_in, weight, image, false, out, 1.0, 1.0);
+    }
+    if relu {
+        out.par_chunks_mut(plane).for_each(relu_serial);
     }
     out
 }
@@ -96,7 +107,7 @@ const DIRECT_MAX_OUTPUTS: usize = 32;
 /// 3x3 blocks at full and half resolution: 3-16 channels in, 8-16 out),
 /// computed as shifted row updates. im2col would copy every input pixel
 /// `k * k` times for a product of only 8-16 rows, and took 0.2 s there.
-fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape) -> Vec<f32> {
+fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape, relu: bool) -> Vec<f32> {
     let plane = s.h_out * s.w_out;
     let image_len = s.c_in * s.h * s.w;
     let taps = s.c_in * s.k * s.k;
@@ -106,6 +117,9 @@ fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &S
             let (image, c, y) = (row / (c_out * s.h_out), row / s.h_out % c_out, row % s.h_out);
             out.fill(bias[c]);
             direct_row(&x[image * image_len..][..image_len], &weight[c * taps..][..taps], s, y, out);
+            if relu {
+                relu_serial(out);
+            }
         })
     }
 }
@@ -254,11 +268,13 @@ mod tests {
             let x = Tensor::randn(0f32, 1.0, (2, c_in, h, w), &dev)?;
             let weight = Tensor::randn(0f32, 1.0, (c_out, c_in, k, k), &dev)?;
             let bias = Tensor::randn(0f32, 1.0, c_out, &dev)?;
-            let ours = conv2d_nchw(&x, &weight, &bias, stride, padding)?.expect("the CPU kernel applies");
             let candle = x.conv2d(&weight, padding, stride, 1, 1)?.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
-            assert_eq!(ours.dims(), candle.dims());
-            let diff = (ours - candle)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
-            assert!(diff < 1e-4, "k {k} stride {stride}: max difference {diff}");
+            for (relu, candle) in [(false, candle.clone()), (true, candle.relu()?)] {
+                let ours = conv2d_nchw(&x, &weight, &bias, stride, padding, relu)?.expect("the CPU kernel applies");
+                assert_eq!(ours.dims(), candle.dims());
+                let diff = (ours - candle)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+                assert!(diff < 1e-4, "k {k} stride {stride} relu {relu}: max difference {diff}");
+            }
         }
         Ok(())
     }
