@@ -130,11 +130,11 @@ impl DescriptorBranch {
     }
 
     /// The descriptor map alone, exact at the cells that `read(h, w)` marks
-    /// (a mask of the `h x w` map) and 0 where the last encoder layer
-    /// skipped every token a cell sums: it computes only the tokens that the
-    /// marked cells are summed from. Sparse features read ~1/4 of the cells
-    /// at 1024 px (4096 keypoints' bicubic taps), so most of the last
-    /// layer's attention and feed-forward need not run.
+    /// (a mask of the `h x w` map) and meaningless elsewhere: the last
+    /// encoder layer computes only the tokens that the marked cells are
+    /// summed from. Sparse features read 1/4 to 1/2 of the cells at 1024 px
+    /// (4096 keypoints' bicubic taps), so much of the last layer's attention
+    /// and feed-forward need not run.
     pub fn descriptor_map_at(&self, image: &Tensor, read: &dyn Fn(usize, usize) -> Vec<bool>) -> Result<Tensor> {
         let backbone = profile::stage("backbone", || self.backbone.forward(image))?;
         profile::stage("encoder, descriptor map", || {

@@ -1,7 +1,7 @@
 //! The deformable transformer encoder: post-norm layers of multi-scale
 //! deformable self-attention and a feed-forward network, over the tokens of
 //! all feature levels at once.
-use candle_core::{Result, Tensor};
+use candle_core::{CpuStorage, InplaceOp2, Layout, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::architecture::EncoderArch;
@@ -10,7 +10,7 @@ use super::deformable_attention::MsDeformAttn;
 use super::kernels::deformable_sampling::{AttentionLayers, DeformableLayout};
 use super::kernels::elementwise::add;
 use super::kernels::encoder_layer::{encoder_layer, EncoderLayerWeights};
-use super::kernels::{use_cpu_kernels, with_cpu_slice};
+use super::kernels::use_cpu_kernels;
 use super::kernels::transpose::{tokens_of_levels, transposed};
 use super::layers::{feed_forward, Epilogue, LayerNorm, Linear};
 use crate::profile;
@@ -39,13 +39,13 @@ impl EncoderLayer {
     }
 
     /// The layer's output, at least at the tokens `only` lists (all tokens
-    /// when `None`; the fused kernel leaves the others 0).
-    fn forward(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout, only: Option<&[usize]>) -> Result<Tensor> {
-        if self.runs_fused(src, pos) {
+    /// when `None`; the fused kernel leaves the others as they were).
+    fn forward(&self, src: Tensor, pos: &Tensor, layout: &DeformableLayout, only: Option<&[usize]>) -> Result<Tensor> {
+        if self.runs_fused(&src, pos) {
             return self.forward_fused(src, pos, layout, only);
         }
-        let attended = self.self_attn.forward(add(src, pos)?, src, layout)?;
-        let src = profile::stage("encoder > norms", || self.norm1.forward_sum(src, &attended))?;
+        let attended = self.self_attn.forward(add(&src, pos)?, &src, layout)?;
+        let src = profile::stage("encoder > norms", || self.norm1.forward_sum(&src, &attended))?;
         let out = profile::stage("encoder > feed-forward", || feed_forward(&src, &self.linear1, self.epilogue(), &self.linear2))?;
         profile::stage("encoder > norms", || self.norm2.forward_sum(&src, &out))
     }
@@ -66,8 +66,9 @@ impl EncoderLayer {
         use_cpu_kernels(&inputs)
     }
 
-    /// The layer as [`encoder_layer`], a chunk of queries at a time.
-    fn forward_fused(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout, only: Option<&[usize]>) -> Result<Tensor> {
+    /// The layer as [`encoder_layer`], a chunk of queries at a time, in
+    /// place in `src`'s storage (the encoder's own token rows).
+    fn forward_fused(&self, src: Tensor, pos: &Tensor, layout: &DeformableLayout, only: Option<&[usize]>) -> Result<Tensor> {
         let [value, offsets, logits, output] = self.self_attn.linears().map(Linear::cpu_params);
         let [value, offsets, logits, output] = [value?, offsets?, logits?, output?];
         let (linear1, linear2) = (self.linear1.cpu_params()?, self.linear2.cpu_params()?);
@@ -82,8 +83,33 @@ impl EncoderLayer {
             linear2: linear2.borrowed(),
             norm2: norm2.borrowed(),
         };
-        let out = with_cpu_slice(src, |s| with_cpu_slice(pos, |p| encoder_layer(s, p, &weights, layout, only)))??;
-        Tensor::from_vec(out, src.shape(), src.device())
+        let src = src.contiguous()?;
+        src.inplace_op2(&pos.contiguous()?, &InPlaceLayer { weights: &weights, layout, only })?;
+        Ok(src)
+    }
+}
+
+/// [`encoder_layer`] as a candle op that overwrites the token rows.
+struct InPlaceLayer<'a> {
+    weights: &'a EncoderLayerWeights<'a>,
+    layout: &'a DeformableLayout,
+    only: Option<&'a [usize]>,
+}
+
+impl InplaceOp2 for InPlaceLayer<'_> {
+    fn name(&self) -> &'static str {
+        "encoder-layer"
+    }
+
+    fn cpu_fwd(&self, tokens: &mut CpuStorage, tokens_layout: &Layout, pos: &CpuStorage, pos_layout: &Layout) -> Result<()> {
+        let (CpuStorage::F32(tokens), CpuStorage::F32(pos)) = (tokens, pos) else {
+            candle_core::bail!("encoder layer: f32 tokens and positions expected");
+        };
+        let (Some((t0, t1)), Some((p0, p1))) = (tokens_layout.contiguous_offsets(), pos_layout.contiguous_offsets()) else {
+            candle_core::bail!("encoder layer: contiguous tokens and positions expected");
+        };
+        encoder_layer(&mut tokens[t0..t1], &pos[p0..p1], self.weights, self.layout, self.only);
+        Ok(())
     }
 }
 
@@ -117,7 +143,7 @@ impl DeformableEncoder {
         let lvl_pos = tokens_of_levels(pos, Some(&self.level_embed))?;
         for (i, layer) in self.layers.iter().enumerate() {
             let only = if i + 1 == self.layers.len() { last_only } else { None };
-            src = layer.forward(&src, &lvl_pos, &layout, only)?;
+            src = layer.forward(src, &lvl_pos, &layout, only)?;
         }
         let d = src.dim(1)?;
         let mut start = 0;

@@ -15,7 +15,7 @@ use rayon::prelude::*;
 
 use super::deformable_sampling::{Attention, AttentionLayers, DeformableLayout};
 use super::layer_norm::NormWeights;
-use super::{par_overwrite, with_scratch};
+use super::with_scratch;
 use crate::gemm::{Epilogue, FeedForward, LinearWeights};
 use crate::profile;
 
@@ -37,52 +37,50 @@ thread_local! {
     static SECOND: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
-/// The layer's output for `src` and `pos` (`[tokens, d]`, all levels): at
-/// every token, or, given `only` (ascending token indices), at those tokens
-/// alone and 0 elsewhere. The value planes always cover every token, since
-/// any query may sample any of them.
-pub fn encoder_layer(src: &[f32], pos: &[f32], weights: &EncoderLayerWeights, layout: &DeformableLayout, only: Option<&[usize]>) -> Vec<f32> {
-    let tokens = layout.tokens();
-    let d = src.len() / tokens;
-    assert!(src.len() == tokens * d && pos.len() == src.len(), "encoder layer: src or pos size");
-    let attention = profile::stage("encoder > value projection", || Attention::new(src, &weights.attention, layout));
-    let network = FeedForward::new(weights.linear1, weights.activation, weights.linear2, tokens);
-    let rows = network.task_rows(tokens);
-    // The rest of the layer for the queries whose rows `src` and `pos` hold.
-    let queries = |src: &[f32], pos: &[f32], refs: &[[f32; 2]], out: &mut [f32]| {
-        let len = out.len();
+/// The layer over `tokens` (`[tokens, d]`, all levels, with `pos` of the
+/// same size), in place: every row becomes the layer's output, or, given
+/// `only` (ascending token indices), those rows alone, the others keeping
+/// the layer's input. The value planes always cover every token, since any
+/// query may sample any of them; once they exist a query needs only its
+/// own row, so each chunk overwrites its rows with its output (a layer's
+/// output of 58 MB at 1024 px no longer sits beside its input).
+pub fn encoder_layer(tokens: &mut [f32], pos: &[f32], weights: &EncoderLayerWeights, layout: &DeformableLayout, only: Option<&[usize]>) {
+    let n = layout.tokens();
+    let d = tokens.len() / n;
+    assert!(tokens.len() == n * d && pos.len() == tokens.len(), "encoder layer: tokens or pos size");
+    let attention = profile::stage("encoder > value projection", || Attention::new(tokens, &weights.attention, layout));
+    let network = FeedForward::new(weights.linear1, weights.activation, weights.linear2, n);
+    let rows = network.task_rows(n);
+    // The rest of the layer for the queries whose rows `x` holds (and then
+    // their outputs), with their `pos` rows and reference points.
+    let queries = |x: &mut [f32], pos: &[f32], refs: &[[f32; 2]]| {
+        let len = x.len();
         with_scratch(&FIRST, len, |a| {
             with_scratch(&SECOND, len, |b| {
-                a.iter_mut().zip(src).zip(pos).for_each(|((q, s), p)| *q = s + p);
+                a.iter_mut().zip(x.iter()).zip(pos).for_each(|((q, s), p)| *q = s + p);
                 attention.chunk(refs, a, b);
-                weights.norm1.rows(src, Some(b), a);
+                weights.norm1.rows(x, Some(b), a);
                 network.rows(a, b);
-                weights.norm2.rows(a, Some(b), out);
+                weights.norm2.rows(a, Some(b), x);
             })
         })
     };
     profile::stage("encoder > attention, norms, feed-forward (fused)", || match only {
-        None => {
-            let chunk = |index: usize, out: &mut [f32]| {
-                let (first, len) = (index * rows, out.len());
-                queries(&src[first * d..][..len], &pos[first * d..][..len], &attention.reference_points()[first..], out)
-            };
-            // SAFETY: the second norm writes every value of its rows.
-            unsafe { par_overwrite(tokens * d, rows * d, chunk) }
-        }
+        None => tokens.par_chunks_mut(rows * d).enumerate().for_each(|(index, x)| {
+            let first = index * rows;
+            queries(x, &pos[first * d..][..x.len()], &attention.reference_points()[first..]);
+        }),
         Some(only) => {
             let gather = |ids: &[usize], x: &[f32]| ids.iter().flat_map(|&t| &x[t * d..(t + 1) * d]).copied().collect::<Vec<f32>>();
             let chunks: Vec<Vec<f32>> = only.par_chunks(rows).map(|ids| {
                 let refs: Vec<[f32; 2]> = ids.iter().map(|&t| attention.reference_points()[t]).collect();
-                let mut out = vec![0f32; ids.len() * d];
-                queries(&gather(ids, src), &gather(ids, pos), &refs, &mut out);
-                out
+                let mut x = gather(ids, tokens);
+                queries(&mut x, &gather(ids, pos), &refs);
+                x
             }).collect();
-            let mut out = vec![0f32; tokens * d];
             for (&t, row) in only.iter().zip(chunks.iter().flat_map(|c| c.chunks_exact(d))) {
-                out[t * d..(t + 1) * d].copy_from_slice(row);
+                tokens[t * d..(t + 1) * d].copy_from_slice(row);
             }
-            out
         }
     })
 }
