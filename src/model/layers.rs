@@ -34,26 +34,29 @@ impl Conv2d {
         let (scale, shift) = batch_norm_scale_shift(vb_bn, c_out, bn)?;
         Ok(Self { weight: conv.weight.broadcast_mul(&scale.reshape((c_out, 1, 1, 1))?)?, bias: Some(shift), ..conv })
     }
-}
 
-impl Conv2d {
     /// `relu(self.forward(x))`, the ReLU fused into the CPU kernel where it runs.
     pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
-        if let Some(bias) = &self.bias {
-            if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, true)? {
-                return Ok(y);
-            }
+        match self.cpu_kernel(x, true)? {
+            Some(y) => Ok(y),
+            None => self.forward(x)?.relu(),
         }
-        self.forward(x)?.relu()
+    }
+
+    /// The CPU kernel's output (with `relu`, through the ReLU), `None`
+    /// where it does not apply (no bias, another device, a gradient).
+    fn cpu_kernel(&self, x: &Tensor, relu: bool) -> Result<Option<Tensor>> {
+        match &self.bias {
+            Some(bias) => conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, relu),
+            None => Ok(None),
+        }
     }
 }
 
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if let Some(bias) = &self.bias {
-            if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, false)? {
-                return Ok(y);
-            }
+        if let Some(y) = self.cpu_kernel(x, false)? {
+            return Ok(y);
         }
         let (_, _, kh, kw) = self.weight.dims4()?;
         let y = if kh == 1 && kw == 1 && self.stride == 1 && self.padding == 0 {

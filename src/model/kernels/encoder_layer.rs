@@ -4,7 +4,7 @@
 //! the feed-forward's task of rows (512 on the `gemm` crate, 128 on AMX)
 //! through the query sum, the attention, the first residual norm, the
 //! feed-forward network and the second residual norm in its thread's
-//! buffers, and writes only the layer's output.
+//! buffers, and overwrites its rows with the layer's output.
 //!
 //! Step by step, the query, the attention output, the first norm's output
 //! and the feed-forward's output (58 MB each a layer at 1024 px) were

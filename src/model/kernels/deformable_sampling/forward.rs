@@ -56,7 +56,7 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
             let rows = unsafe { assume_written(rows) };
             let first = chunk * QUERY_CHUNK;
             let (offsets, logits) = (&inputs.offsets[first * samples * 2..], &inputs.logits[first * samples..]);
-            sample_rows(&head, first, rows, &refs, offsets, logits);
+            sample_rows(&head, rows, &refs[first..], offsets, logits);
         });
     }
     // SAFETY: all heads have written their columns of every row.
@@ -139,17 +139,17 @@ pub(super) struct HeadSampler<'a> {
 }
 
 multiversion! {
-    /// Fill one head's columns of the output rows of queries `first..`
+    /// Fill one head's columns of the output rows of a run of queries
     /// (compiled per instruction set as a whole, so that the taps inline);
-    /// `offsets` and `logits` start at query `first`.
-    pub(super) fn sample_rows(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
+    /// `refs`, `offsets` and `logits` start at the run's first query.
+    pub(super) fn sample_rows(head: &HeadSampler, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
         match head.head_dim {
-            8 => sample_rows_with::<8>(head, first, rows, refs, offsets, logits),
-            16 => sample_rows_with::<16>(head, first, rows, refs, offsets, logits),
-            32 => sample_rows_with::<32>(head, first, rows, refs, offsets, logits),
-            64 => sample_rows_with::<64>(head, first, rows, refs, offsets, logits),
-            hd if hd % 8 == 0 => sample_rows_with::<8>(head, first, rows, refs, offsets, logits),
-            _ => sample_rows_with::<1>(head, first, rows, refs, offsets, logits),
+            8 => sample_rows_with::<8>(head, rows, refs, offsets, logits),
+            16 => sample_rows_with::<16>(head, rows, refs, offsets, logits),
+            32 => sample_rows_with::<32>(head, rows, refs, offsets, logits),
+            64 => sample_rows_with::<64>(head, rows, refs, offsets, logits),
+            hd if hd % 8 == 0 => sample_rows_with::<8>(head, rows, refs, offsets, logits),
+            _ => sample_rows_with::<1>(head, rows, refs, offsets, logits),
         }
     }
 }
@@ -157,13 +157,12 @@ multiversion! {
 /// `B` channels at a time (the whole head for the common head sizes, so
 /// that the sums live in registers).
 #[inline(always)]
-fn sample_rows_with<const B: usize>(head: &HeadSampler, first: usize, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
+fn sample_rows_with<const B: usize>(head: &HeadSampler, rows: &mut [f32], refs: &[[f32; 2]], offsets: &[f32], logits: &[f32]) {
     let (hd, heads) = (head.head_dim, head.layout.heads);
     let lp = head.layout.levels() * head.layout.points;
     let mut weights = vec![0f32; lp];
     let mut taps = Taps::new(head);
     for (i, row) in rows.chunks_exact_mut(hd * heads).enumerate() {
-        let q = first + i;
         let at = (i * heads + head.head) * lp;
         let ahead = at + PREFETCH_QUERIES * heads * lp;
         if ahead + lp <= logits.len() {
@@ -171,7 +170,7 @@ fn sample_rows_with<const B: usize>(head: &HeadSampler, first: usize, rows: &mut
             prefetch(&offsets[ahead * 2..(ahead + lp) * 2]);
         }
         let normaliser = exponentials_into(&logits[at..at + lp], &mut weights);
-        taps.locate(refs[q], &offsets[at * 2..(at + lp) * 2], &weights, normaliser);
+        taps.locate(refs[i], &offsets[at * 2..(at + lp) * 2], &weights, normaliser);
         let dst = &mut row[head.head * hd..(head.head + 1) * hd];
         for (block, out) in dst.chunks_exact_mut(B).enumerate() {
             out.copy_from_slice(&taps.gather::<B>(head.plane, block * B));

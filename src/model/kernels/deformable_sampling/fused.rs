@@ -86,7 +86,7 @@ impl<'a> Attention<'a> {
                     self.logits.rows(query, logits);
                     for h in 0..heads {
                         let head = HeadSampler { layout, starts: &self.starts, plane: self.planes.plane(h), head_dim, head: h };
-                        sample_rows(&head, 0, sampled, refs, offsets, logits);
+                        sample_rows(&head, sampled, refs, offsets, logits);
                     }
                     self.output.rows(sampled, out);
                 })
