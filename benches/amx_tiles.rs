@@ -33,7 +33,15 @@ fn main() {
     let start = Instant::now();
     for _ in 0..runs / 4 {
         // SAFETY: tile registers only (the tiles hold zeros or earlier sums).
-        unsafe { asm!("tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7", options(nostack, nomem)) };
+        unsafe {
+            asm!(
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                options(nostack, nomem)
+            )
+        };
     }
     println!("tdpbf16ps, four accumulators: {:.1} ns each", ns_each(start, runs));
 
@@ -51,29 +59,29 @@ fn main() {
     }
 
     for (name, shift) in [("on a cache line", 0usize), ("16 bytes off a line", 8)] {
-    // SAFETY: still inside `buffer`, which has 64 values to spare.
-    let tiles = unsafe { tiles.add(shift) };
-    let start = Instant::now();
-    for _ in 0..runs / 12 {
-        // SAFETY: eight tiles inside `buffer`'s first 8 KB (plus the shift).
-        unsafe {
-            asm!(
-                "tileloadd tmm4, [{p} + {s}*1]", "tileloadd tmm5, [{p} + {s}*1 + 1024]", "tileloadd tmm6, [{p} + {s}*1 + 2048]", "tileloadd tmm7, [{p} + {s}*1 + 3072]",
-                "tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7",
-                "tileloadd tmm4, [{p} + {s}*1 + 4096]", "tileloadd tmm5, [{p} + {s}*1 + 5120]",
-                "tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7",
-                "tileloadd tmm6, [{p} + {s}*1 + 6144]", "tileloadd tmm7, [{p} + {s}*1 + 7168]",
-                "tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7",
-                p = in(reg) tiles, s = in(reg) 64usize, options(nostack, readonly),
-            );
+        // SAFETY: still inside `buffer`, which has 64 values to spare.
+        let tiles = unsafe { tiles.add(shift) };
+        let start = Instant::now();
+        for _ in 0..runs / 12 {
+            // SAFETY: eight tiles inside `buffer`'s first 8 KB (plus the shift).
+            unsafe {
+                asm!(
+                    "tileloadd tmm4, [{p} + {s}*1]", "tileloadd tmm5, [{p} + {s}*1 + 1024]", "tileloadd tmm6, [{p} + {s}*1 + 2048]", "tileloadd tmm7, [{p} + {s}*1 + 3072]",
+                    "tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7",
+                    "tileloadd tmm4, [{p} + {s}*1 + 4096]", "tileloadd tmm5, [{p} + {s}*1 + 5120]",
+                    "tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7",
+                    "tileloadd tmm6, [{p} + {s}*1 + 6144]", "tileloadd tmm7, [{p} + {s}*1 + 7168]",
+                    "tdpbf16ps tmm0, tmm4, tmm6", "tdpbf16ps tmm1, tmm4, tmm7", "tdpbf16ps tmm2, tmm5, tmm6", "tdpbf16ps tmm3, tmm5, tmm7",
+                    p = in(reg) tiles, s = in(reg) 64usize, options(nostack, readonly),
+                );
+            }
         }
-    }
-    let per_product = ns_each(start, runs / 12 * 12);
-    // A product of the bf16x3 scheme is a third of a 16x16x32 fp32 product.
-    println!(
-        "inner-loop order (8 loads, 12 products), tiles {name}: {per_product:.1} ns a product = {:.0} GFLOP/s of fp32 work a core",
-        2.0 * 16.0 * 16.0 * 32.0 / 3.0 / per_product
-    );
+        let per_product = ns_each(start, runs / 12 * 12);
+        // A product of the bf16x3 scheme is a third of a 16x16x32 fp32 product.
+        println!(
+            "inner-loop order (8 loads, 12 products), tiles {name}: {per_product:.1} ns a product = {:.0} GFLOP/s of fp32 work a core",
+            2.0 * 16.0 * 16.0 * 32.0 / 3.0 / per_product
+        );
     }
 }
 

@@ -94,7 +94,12 @@ fn main() -> ExitCode {
         rayon::current_num_threads(),
         load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
     );
-    println!("  end to end: {wall:.2} s, {:.3} images/s, {:.3} s per image, mean {:.0} keypoints", s.extracted as f64 / wall, s.seconds_per_image(), s.mean_keypoints());
+    println!(
+        "  end to end: {wall:.2} s, {:.3} images/s, {:.3} s per image, mean {:.0} keypoints",
+        s.extracted as f64 / wall,
+        s.seconds_per_image(),
+        s.mean_keypoints()
+    );
     println!(
         "  stage sums: network {:.2} s, decode+resize+EXIF {:.2} s (on {} decoding threads, overlapping the network), database {:.3} s; network waited {:.2} s for input",
         secs(t.network),
@@ -103,7 +108,12 @@ fn main() -> ExitCode {
         secs(t.write),
         secs(t.network_idle)
     );
-    println!("  outside the network: {:.1} % of the wall time, {:.1} % of the summed stage time (target < {:.0} %)", outside_wall * 100.0, outside_busy * 100.0, TARGET_OUTSIDE_SHARE * 100.0);
+    println!(
+        "  outside the network: {:.1} % of the wall time, {:.1} % of the summed stage time (target < {:.0} %)",
+        outside_wall * 100.0,
+        outside_busy * 100.0,
+        TARGET_OUTSIDE_SHARE * 100.0
+    );
     if outside_wall < TARGET_OUTSIDE_SHARE {
         ExitCode::SUCCESS
     } else {

@@ -7,11 +7,22 @@ use candle_core::{Device, Tensor};
 use rdd_colmap::gemm;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
-    (0..runs).map(|_| { let t = Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::INFINITY, f64::min)
+    (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 fn main() {
-    let shapes = [(58_000, 1024, 256, "ffn linear1"), (58_000, 256, 1024, "ffn linear2"), (58_000, 256, 256, "value/output proj"), (58_000, 960, 256, "offsets+weights")];
+    let shapes = [
+        (58_000, 1024, 256, "ffn linear1"),
+        (58_000, 256, 1024, "ffn linear2"),
+        (58_000, 256, 256, "value/output proj"),
+        (58_000, 960, 256, "offsets+weights"),
+    ];
     println!("threads: {}", rayon::current_num_threads());
     println!("{:<20} {:>14} {:>14} {:>14}", "GFLOP/s", "sgemm (AMX)", "gemm crate", "candle matmul");
     for (m, n, k, name) in shapes {
@@ -24,7 +35,10 @@ fn main() {
         let fp32 = flop / best_of(5, || gemm::sgemm_fp32(m, n, k, &a, &b, true, &mut c, 1.0, 1.0));
         let ta = Tensor::from_vec(a.clone(), (m, k), &Device::Cpu).unwrap();
         let tb = Tensor::from_vec(b.clone(), (n, k), &Device::Cpu).unwrap().t().unwrap().contiguous().unwrap();
-        let cand = flop / best_of(5, || { ta.matmul(&tb).unwrap(); });
+        let cand = flop
+            / best_of(5, || {
+                ta.matmul(&tb).unwrap();
+            });
         println!("{name:<20} {ours:>14.1} {fp32:>14.1} {cand:>14.1}");
     }
     feed_forward();
@@ -36,7 +50,12 @@ fn main() {
 /// ReLU between) and a block of each ConvNeXt-tiny stage at 1024 px (the
 /// last one's 672 pixels must still be shared evenly between the threads).
 fn feed_forward() {
-    let stages = [(43_008, 96, 384, "ConvNeXt stage 1"), (10_752, 192, 768, "ConvNeXt stage 2"), (2688, 384, 1536, "ConvNeXt stage 3"), (672, 768, 3072, "ConvNeXt stage 4")];
+    let stages = [
+        (43_008, 96, 384, "ConvNeXt stage 1"),
+        (10_752, 192, 768, "ConvNeXt stage 2"),
+        (2688, 384, 1536, "ConvNeXt stage 3"),
+        (672, 768, 3072, "ConvNeXt stage 4"),
+    ];
     for (m, k, hidden, name) in std::iter::once((58_000, 256, 1024, "encoder")).chain(stages) {
         let values = |len: usize, seed: usize| -> Vec<f32> { (0..len).map(|i| ((i * seed) % 97) as f32 / 97.0 - 0.5).collect() };
         let x = values(m * k, 7919);

@@ -50,12 +50,20 @@ fn summary(mut times: Vec<f64>) -> String {
     format!("best {:.2} ms, median {:.2} ms", times[0], times[times.len() / 2])
 }
 
-fn verify(camera1: &impl ImageToCamera, points1: &[Vector2<f64>], camera2: &impl ImageToCamera, points2: &[Vector2<f64>], matches: &[FeatureMatch], options: &TwoViewGeometryOptions) -> TwoViewGeometry {
+fn verify(
+    camera1: &impl ImageToCamera,
+    points1: &[Vector2<f64>],
+    camera2: &impl ImageToCamera,
+    points2: &[Vector2<f64>],
+    matches: &[FeatureMatch],
+    options: &TwoViewGeometryOptions,
+) -> TwoViewGeometry {
     estimate_two_view_geometry(camera1, points1, camera2, points2, matches, options).expect("valid scene")
 }
 
 fn bench_pair(options: &TwoViewGeometryOptions) {
-    let spec = multi_view::SceneSpec { num_cameras: 2, num_points: 3400, visibility: 1.0, arc_degrees: 20.0, seed: 1, ..Default::default() };
+    let spec =
+        multi_view::SceneSpec { num_cameras: 2, num_points: 3400, visibility: 1.0, arc_degrees: 20.0, seed: 1, ..Default::default() };
     let scene = SyntheticScene::generate(&spec);
     let (view1, view2) = (&scene.views[0], &scene.views[1]);
     let (points1, points2) = (pixels(view1), pixels(view2));
@@ -85,11 +93,7 @@ fn true_matches(view1: &SyntheticView, view2: &SyntheticView) -> Vec<FeatureMatc
             keypoint_of_point.insert(*id, j as u32);
         }
     }
-    view1.point_ids[..KEYPOINTS]
-        .iter()
-        .enumerate()
-        .filter_map(|(i, id)| Some([i as u32, *keypoint_of_point.get(&(*id)?)?]))
-        .collect()
+    view1.point_ids[..KEYPOINTS].iter().enumerate().filter_map(|(i, id)| Some([i as u32, *keypoint_of_point.get(&(*id)?)?])).collect()
 }
 
 fn bench_two_thousand(options: &TwoViewGeometryOptions) {
@@ -101,7 +105,14 @@ fn bench_two_thousand(options: &TwoViewGeometryOptions) {
         let mut times = Vec::new();
         let mut inliers = 0;
         for seed in 0..20 {
-            let scene = generate(&SceneSpec { kind, num_inliers: 1500, num_outliers: 500, has_prior_focal_length: calibrated, seed, ..Default::default() });
+            let scene = generate(&SceneSpec {
+                kind,
+                num_inliers: 1500,
+                num_outliers: 500,
+                has_prior_focal_length: calibrated,
+                seed,
+                ..Default::default()
+            });
             let (ms, geometry) = timed(|| verify(&scene.camera1, &scene.points1, &scene.camera2, &scene.points2, &scene.matches, options));
             times.push(ms);
             inliers += geometry.inlier_matches.len();

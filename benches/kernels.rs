@@ -4,14 +4,20 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
-use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
 use rdd_colmap::model::kernels::activation::gelu_erf_serial;
+use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
+use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
 use rdd_colmap::model::kernels::transpose::transposed;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
-    (0..runs).map(|_| { let t = Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::INFINITY, f64::min)
+    (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 fn main() -> candle_core::Result<()> {
@@ -23,34 +29,52 @@ fn main() -> candle_core::Result<()> {
     let value = Tensor::randn(0f32, 1.0, (t, d), &dev)?;
     let offsets = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8 * 2), &dev)?;
     let logits = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8), &dev)?;
-    let kernel = best_of(3, || { deformable_sampling(&value, &offsets, &logits, &layout).unwrap(); });
+    let kernel = best_of(3, || {
+        deformable_sampling(&value, &offsets, &logits, &layout).unwrap();
+    });
     println!("deformable sampling, {t} queries (one layer), offsets ~ N(0, 1): kernel {kernel:.3} s");
     let spread = (grid_offsets(&layout, t)? + &offsets)?;
-    let kernel = best_of(3, || { deformable_sampling(&value, &spread, &logits, &layout).unwrap(); });
+    let kernel = best_of(3, || {
+        deformable_sampling(&value, &spread, &logits, &layout).unwrap();
+    });
     println!("deformable sampling, {t} queries (one layer), offsets on Deformable DETR's initial grid: kernel {kernel:.3} s");
 
     let x = Tensor::randn(0f32, 1.0, (1, 168, 256, 96), &dev)?;
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
     let b = Tensor::randn(0f32, 1.0, 96, &dev)?;
-    let fast = best_of(3, || { depthwise_conv_nhwc(&x, &w, &b, 3).unwrap(); });
-    let slow = best_of(1, || { depthwise_conv_nhwc_ops(&x, &w, &b, 3).unwrap(); });
+    let fast = best_of(3, || {
+        depthwise_conv_nhwc(&x, &w, &b, 3).unwrap();
+    });
+    let slow = best_of(1, || {
+        depthwise_conv_nhwc_ops(&x, &w, &b, 3).unwrap();
+    });
     println!("depthwise 7x7, 168 x 256 x 96 (NHWC): kernel {fast:.3} s, candle grouped conv {slow:.3} s");
 
     // The descriptor map's upsampling: level 1 (1/8) to level 0 (1/4).
     let level = Tensor::randn(0f32, 1.0, (1, 256, 84, 128), &dev)?;
-    let fast = best_of(3, || { resize_bilinear_cpu(&level, 168, 256, false).unwrap(); });
-    let slow = best_of(1, || { level.upsample_bilinear2d(168, 256, false).unwrap(); });
+    let fast = best_of(3, || {
+        resize_bilinear_cpu(&level, 168, 256, false).unwrap();
+    });
+    let slow = best_of(1, || {
+        level.upsample_bilinear2d(168, 256, false).unwrap();
+    });
     println!("bilinear 2x upsampling, 256 x 84 x 128: kernel {fast:.3} s, candle {slow:.3} s");
 
     // The encoder's level 0 between NCHW and token rows (its input and its
     // position encoding go in, the output comes back, the descriptor map
     // goes channels-last: five such transposes a run).
     let level = Tensor::randn(0f32, 1.0, (256, 168 * 256), &dev)?;
-    let fast = best_of(3, || { transposed(&level).unwrap(); });
-    let slow = best_of(1, || { level.t().unwrap().contiguous().unwrap(); });
+    let fast = best_of(3, || {
+        transposed(&level).unwrap();
+    });
+    let slow = best_of(1, || {
+        level.t().unwrap().contiguous().unwrap();
+    });
     println!("transpose, 256 x 43008 (level 0, channels to token rows): kernel {fast:.3} s, candle {slow:.3} s");
     let tokens = Tensor::randn(0f32, 1.0, (168 * 256, 256), &dev)?;
-    let fast = best_of(3, || { transposed(&tokens).unwrap(); });
+    let fast = best_of(3, || {
+        transposed(&tokens).unwrap();
+    });
     println!("transpose, 43008 x 256 (level 0, token rows to channels): kernel {fast:.3} s");
 
     // GELU on one feed-forward block (32 rows x 1024, in cache) on one
@@ -59,7 +83,11 @@ fn main() -> candle_core::Result<()> {
     let hidden = Tensor::randn(0f32, 1.0, 32 * 1024, &dev)?;
     let mut values = hidden.to_vec1::<f32>()?;
     let fast = best_of(3, || (0..900).for_each(|_| gelu_erf_serial(&mut values)));
-    let slow = best_of(1, || (0..900).for_each(|_| { hidden.gelu_erf().unwrap(); }));
+    let slow = best_of(1, || {
+        (0..900).for_each(|_| {
+            hidden.gelu_erf().unwrap();
+        })
+    });
     println!("GELU (erf), 900 blocks of 32 x 1024 on one thread: kernel {fast:.4} s, candle {slow:.3} s");
     Ok(())
 }

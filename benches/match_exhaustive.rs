@@ -20,7 +20,8 @@ fn main() {
     let dir = tempfile::tempdir().expect("temporary directory");
     let path = dir.path().join("bench.db");
     // 20 % outliers on top of the projected points: points = 0.8 keypoints.
-    let spec = SceneSpec { num_cameras: IMAGES, num_points: keypoints * 4 / 5, visibility: 1.0, arc_degrees: 60.0, seed: 3, ..Default::default() };
+    let spec =
+        SceneSpec { num_cameras: IMAGES, num_points: keypoints * 4 / 5, visibility: 1.0, arc_degrees: 60.0, seed: 3, ..Default::default() };
     let scene = SyntheticScene::generate(&spec);
     let db = Database::open(&path, SchemaGeneration::Legacy).expect("create database");
     scene.write(&db).expect("write scene");

@@ -48,11 +48,15 @@ fn main() {
     pool.install(|| {
         let (best, median, matches) = time(|| matcher.match_descriptors(&d1, KEYPOINTS, &d2, KEYPOINTS, DIM).expect("valid descriptors"));
         let matches: Vec<[u32; 2]> = matches.iter().map(|m| [m.i, m.j]).collect();
-        println!("matching     {KEYPOINTS} x {KEYPOINTS}, {DIM}-d, {THREADS} threads: best {:.1} ms, median {:.1} ms ({} matches)", ms(best), ms(median), matches.len());
+        println!(
+            "matching     {KEYPOINTS} x {KEYPOINTS}, {DIM}-d, {THREADS} threads: best {:.1} ms, median {:.1} ms ({} matches)",
+            ms(best),
+            ms(median),
+            matches.len()
+        );
         let (camera1, camera2) = (&scene.views[0].camera, &scene.views[1].camera);
-        let (best, median, geometry) = time(|| {
-            estimate_two_view_geometry(camera1, &points1, camera2, &points2, &matches, &options).expect("valid matches")
-        });
+        let (best, median, geometry) =
+            time(|| estimate_two_view_geometry(camera1, &points1, camera2, &points2, &matches, &options).expect("valid matches"));
         println!(
             "verification {} matches (E, F, H, pose): best {:.1} ms, median {:.1} ms ({:?}, {} inliers)",
             matches.len(),

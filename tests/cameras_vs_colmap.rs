@@ -146,7 +146,8 @@ fn rig_rows(path: &Path) -> Vec<(String, i64, i64, i64)> {
              JOIN rigs ON rigs.rig_id = frames.rig_id ORDER BY images.name",
         )
         .unwrap();
-    let rows = stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))).unwrap().collect::<rusqlite::Result<Vec<_>>>().unwrap();
+    let rows =
+        stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))).unwrap().collect::<rusqlite::Result<Vec<_>>>().unwrap();
     rows
 }
 

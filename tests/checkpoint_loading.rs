@@ -7,14 +7,10 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Tensor};
-use rdd_colmap::model::checkpoint::{
-    save_safetensors, Checkpoint, CheckpointError, CheckpointForm, CONFIG_METADATA_KEY,
-};
+use rdd_colmap::model::checkpoint::{save_safetensors, Checkpoint, CheckpointError, CheckpointForm, CONFIG_METADATA_KEY};
 
 fn parity(name: &str) -> PathBuf {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/parity")
-        .join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/parity").join(name);
     assert!(path.exists(), "missing fixture {}", path.display());
     path
 }
@@ -34,18 +30,8 @@ fn manifest_config(case: &str) -> serde_json::Value {
 fn stored_bytes(t: &Tensor) -> Vec<u8> {
     let flat = t.flatten_all().unwrap();
     match t.dtype() {
-        DType::F32 => flat
-            .to_vec1::<f32>()
-            .unwrap()
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect(),
-        DType::I64 => flat
-            .to_vec1::<i64>()
-            .unwrap()
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect(),
+        DType::F32 => flat.to_vec1::<f32>().unwrap().iter().flat_map(|v| v.to_le_bytes()).collect(),
+        DType::I64 => flat.to_vec1::<i64>().unwrap().iter().flat_map(|v| v.to_le_bytes()).collect(),
         other => panic!("unexpected dtype {other:?}"),
     }
 }
@@ -66,30 +52,16 @@ fn zip_storages(path: &Path) -> BTreeMap<String, Vec<u8>> {
 }
 
 fn shape(ckpt: &Checkpoint, key: &str) -> Vec<usize> {
-    ckpt.tensors
-        .get(key)
-        .unwrap_or_else(|| panic!("{}: no tensor {key}", ckpt.path.display()))
-        .dims()
-        .to_vec()
+    ckpt.tensors.get(key).unwrap_or_else(|| panic!("{}: no tensor {key}", ckpt.path.display())).dims().to_vec()
 }
 
 /// What every checkpoint of the reference model satisfies.
 fn check_common(ckpt: &Checkpoint) {
-    assert!(
-        ckpt.tensors.keys().all(|k| !k.starts_with("model.")),
-        "a key kept Lightning's prefix"
-    );
-    assert!(ckpt
-        .tensors
-        .keys()
-        .all(|k| k.starts_with("descriptor.") || k.starts_with("detector.")));
+    assert!(ckpt.tensors.keys().all(|k| !k.starts_with("model.")), "a key kept Lightning's prefix");
+    assert!(ckpt.tensors.keys().all(|k| k.starts_with("descriptor.") || k.starts_with("detector.")));
     assert_eq!(shape(ckpt, "descriptor.transformer.level_embed"), vec![5, 64]);
     for (key, t) in &ckpt.tensors {
-        let expected = if key.ends_with("num_batches_tracked") {
-            DType::I64
-        } else {
-            DType::F32
-        };
+        let expected = if key.ends_with("num_batches_tracked") { DType::I64 } else { DType::F32 };
         assert_eq!(t.dtype(), expected, "{key}");
         // BatchNorm / FrozenBatchNorm variances: a misread storage would not stay positive.
         if key.ends_with("running_var") {
@@ -121,36 +93,18 @@ fn lightning_checkpoint_loads_model_weights_and_embedded_config() {
     let ckpt = load("v2_mini.ckpt.pth");
     assert_eq!(ckpt.form, CheckpointForm::Lightning);
     check_common(&ckpt);
-    assert_eq!(
-        shape(
-            &ckpt,
-            "descriptor.backbone.0.encoder.model.downsample_layers.0.0.weight"
-        ),
-        vec![32, 3, 4, 4]
-    );
-    assert_eq!(
-        shape(&ckpt, "descriptor.backbone.0.encoder.model.stages.0.0.dwconv.weight"),
-        vec![32, 1, 7, 7]
-    );
+    assert_eq!(shape(&ckpt, "descriptor.backbone.0.encoder.model.downsample_layers.0.0.weight"), vec![32, 3, 4, 4]);
+    assert_eq!(shape(&ckpt, "descriptor.backbone.0.encoder.model.stages.0.0.dwconv.weight"), vec![32, 1, 7, 7]);
     assert_eq!(shape(&ckpt, "detector.block1.conv1.weight"), vec![8, 3, 3, 3]);
-    assert_eq!(
-        shape(&ckpt, "detector.block1.bn1.num_batches_tracked"),
-        Vec::<usize>::new()
-    );
+    assert_eq!(shape(&ckpt, "detector.block1.bn1.num_batches_tracked"), Vec::<usize>::new());
     assert_eq!(ckpt.embedded_config, Some(manifest_config("v2_mini")));
 
     // The storages left over are the optimizer's: the model never needs them.
     let optimizer_storages = check_values_against_storages(&ckpt, "detector.block1.conv1.weight");
-    assert!(
-        !optimizer_storages.is_empty(),
-        "the Lightning fixture should hold optimizer state"
-    );
+    assert!(!optimizer_storages.is_empty(), "the Lightning fixture should hold optimizer state");
     let dir = tempfile::tempdir().unwrap();
     let stripped = dir.path().join("no_optimizer_storages.pth");
-    copy_zip_without(&ckpt.path, &stripped, |name| {
-        name.split_once("/data/")
-            .is_some_and(|(_, key)| optimizer_storages.contains_key(key))
-    });
+    copy_zip_without(&ckpt.path, &stripped, |name| name.split_once("/data/").is_some_and(|(_, key)| optimizer_storages.contains_key(key)));
     let reloaded = Checkpoint::load(&stripped).unwrap();
     assert_eq!(reloaded.tensors.len(), ckpt.tensors.len());
     for (key, t) in &ckpt.tensors {
@@ -163,14 +117,8 @@ fn bare_state_dict_loads_resnet_weights_without_config() {
     let ckpt = load("cvpr_mini.pth");
     assert_eq!(ckpt.form, CheckpointForm::StateDict);
     check_common(&ckpt);
-    assert_eq!(
-        shape(&ckpt, "descriptor.backbone.0.encoder.body.layer1.0.conv1.weight"),
-        vec![16, 64, 1, 1]
-    );
-    assert_eq!(
-        shape(&ckpt, "descriptor.backbone.0.encoder.body.layer1.0.bn1.running_var"),
-        vec![16]
-    );
+    assert_eq!(shape(&ckpt, "descriptor.backbone.0.encoder.body.layer1.0.conv1.weight"), vec![16, 64, 1, 1]);
+    assert_eq!(shape(&ckpt, "descriptor.backbone.0.encoder.body.layer1.0.bn1.running_var"), vec![16]);
     assert_eq!(shape(&ckpt, "descriptor.backbone.0.encoder.body.conv1.weight")[0], 64);
     assert!(ckpt.embedded_config.is_none());
     let unused = check_values_against_storages(&ckpt, "detector.block1.conv1.weight");
@@ -192,20 +140,12 @@ fn safetensors_loads_exactly_what_its_header_says() {
     assert_eq!(entries.len(), ckpt.tensors.len());
     for (key, info) in entries {
         let t = &ckpt.tensors[key];
-        let dims: Vec<usize> = info["shape"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|d| d.as_u64().unwrap() as usize)
-            .collect();
+        let dims: Vec<usize> = info["shape"].as_array().unwrap().iter().map(|d| d.as_u64().unwrap() as usize).collect();
         assert_eq!(t.dims(), dims.as_slice(), "{key}");
         let dtype = if t.dtype() == DType::F32 { "F32" } else { "I64" };
         assert_eq!(info["dtype"], dtype, "{key}");
         let offsets = info["data_offsets"].as_array().unwrap();
-        let (start, end) = (
-            offsets[0].as_u64().unwrap() as usize,
-            offsets[1].as_u64().unwrap() as usize,
-        );
+        let (start, end) = (offsets[0].as_u64().unwrap() as usize, offsets[1].as_u64().unwrap() as usize);
         assert_eq!(stored_bytes(t), &data[start..end], "{key}");
     }
 }
@@ -239,10 +179,7 @@ fn save_then_load_is_exact_with_config() {
     let reloaded = Checkpoint::load(&path).unwrap();
     assert_eq!(reloaded.form, CheckpointForm::Safetensors);
     assert_eq!(reloaded.embedded_config, Some(config));
-    assert_eq!(
-        reloaded.tensors.keys().collect::<Vec<_>>(),
-        original.tensors.keys().collect::<Vec<_>>()
-    );
+    assert_eq!(reloaded.tensors.keys().collect::<Vec<_>>(), original.tensors.keys().collect::<Vec<_>>());
     for (key, t) in &original.tensors {
         let r = &reloaded.tensors[key];
         assert_eq!((r.dtype(), r.dims()), (t.dtype(), t.dims()), "{key}");
@@ -274,14 +211,9 @@ fn write_zip(path: &Path, entries: &[(&str, &[u8])]) {
 }
 
 fn load_error(path: &Path) -> CheckpointError {
-    let err = Checkpoint::load(path)
-        .err()
-        .unwrap_or_else(|| panic!("{} loaded", path.display()));
+    let err = Checkpoint::load(path).err().unwrap_or_else(|| panic!("{} loaded", path.display()));
     let file_name = path.file_name().unwrap().to_str().unwrap();
-    assert!(
-        err.to_string().contains(file_name),
-        "message does not name the file: {err}"
-    );
+    assert!(err.to_string().contains(file_name), "message does not name the file: {err}");
     err
 }
 
@@ -319,13 +251,7 @@ fn a_storage_cut_short_is_named() {
     let refs: Vec<(&str, &[u8])> = entries.iter().map(|(n, b)| (*n, b.as_slice())).collect();
     write_zip(&path, &refs);
     match load_error(&path) {
-        CheckpointError::StorageTooShort {
-            name,
-            storage,
-            needed,
-            available,
-            ..
-        } => {
+        CheckpointError::StorageTooShort { name, storage, needed, available, .. } => {
             assert_eq!((name.as_str(), storage.as_str()), ("detector.block1.conv1.weight", "0"));
             assert_eq!(needed, available + 4);
         }
@@ -366,10 +292,7 @@ fn foreign_files_are_errors() {
 
     // {'epoch': 3}: a valid torch.save file without weights.
     let path = dir.path().join("no_weights.pth");
-    write_zip(
-        &path,
-        &[("archive/data.pkl", b"\x80\x02}q\x00X\x05\x00\x00\x00epochq\x01K\x03s.")],
-    );
+    write_zip(&path, &[("archive/data.pkl", b"\x80\x02}q\x00X\x05\x00\x00\x00epochq\x01K\x03s.")]);
     let err = load_error(&path);
     assert!(matches!(err, CheckpointError::NoStateDict { .. }), "{err}");
     assert!(err.to_string().contains("'epoch'"), "{err}");

@@ -61,7 +61,13 @@ fn model_info_reports_what_the_shapes_and_config_say() {
     let out = run(bin().arg("model-info").arg("--weights").arg(parity("v2_mini.ckpt.pth")));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
-    for needle in ["ConvNeXt, dims [32, 64, 128, 256], depths [1, 1, 2, 1]", "d_model:         64", "2 deformable layers, 8 heads, 4 points, ffn 128", "legacy, block dims [8, 16, 32, 64]", "embedded in the checkpoint"] {
+    for needle in [
+        "ConvNeXt, dims [32, 64, 128, 256], depths [1, 1, 2, 1]",
+        "d_model:         64",
+        "2 deformable layers, 8 heads, 4 points, ffn 128",
+        "legacy, block dims [8, 16, 32, 64]",
+        "embedded in the checkpoint",
+    ] {
         assert!(text.contains(needle), "missing `{needle}` in:\n{text}");
     }
     let out = run(bin().arg("model-info").arg("--weights").arg(parity("cvpr_mini.pth")));
@@ -94,7 +100,8 @@ fn a_missing_checkpoint_names_the_file_and_the_reason_once() {
 #[test]
 fn a_yaml_that_contradicts_the_tensors_is_one_clear_error() {
     // v2_mini_shared.yaml says shared_descriptor and d_model 64; cvpr_mini is a legacy ResNet.
-    let out = run(bin().arg("model-info").arg("--weights").arg(parity("cvpr_mini.pth")).arg("--model-config").arg(parity("v2_mini_shared.yaml")));
+    let out =
+        run(bin().arg("model-info").arg("--weights").arg(parity("cvpr_mini.pth")).arg("--model-config").arg(parity("v2_mini_shared.yaml")));
     assert_one_error_line(&out, "the checkpoint's tensors say");
 }
 
@@ -124,7 +131,8 @@ fn without_weights_the_built_in_model_is_used() {
 
     let dir = tempfile::tempdir().unwrap();
     let features = dir.path().join("f.safetensors");
-    let out = run(bin().args(["--threads", "2", "features"]).arg(parity("image_a.png")).args(["--max-keypoints", "500", "-o"]).arg(&features));
+    let out =
+        run(bin().args(["--threads", "2", "features"]).arg(parity("image_a.png")).args(["--max-keypoints", "500", "-o"]).arg(&features));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let t = candle_core::safetensors::load(&features, &Device::Cpu).unwrap();
     assert!(t["keypoints"].dim(0).unwrap() > 100, "the built-in model detects keypoints");

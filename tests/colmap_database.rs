@@ -78,7 +78,8 @@ fn new_legacy_database_has_colmap_3_8_ddl() {
 fn new_modern_database_has_pycolmap_4_2_1_ddl() {
     let dir = tempfile::tempdir().unwrap();
     let reference = dir.path().join("pycolmap.db");
-    let script = "import sys, json, pycolmap\ndb = pycolmap.Database.open(sys.argv[1]); db.close()\nprint(json.dumps(pycolmap.__version__))";
+    let script =
+        "import sys, json, pycolmap\ndb = pycolmap.Database.open(sys.argv[1]); db.close()\nprint(json.dumps(pycolmap.__version__))";
     assert_eq!(pycolmap_json(script, &[reference.to_str().unwrap()]), Value::from("4.2.1"));
     let ours = dir.path().join("ours.db");
     drop(Database::open(&ours, SchemaGeneration::Modern).unwrap());
@@ -243,7 +244,12 @@ fn assert_matrix(got: &Value, want: &Option<Matrix3<f64>>, what: &str) {
             let rows: Vec<Vec<f64>> = got.as_array().unwrap_or_else(|| panic!("{what} missing")).iter().map(f64s).collect();
             for r in 0..3 {
                 for c in 0..3 {
-                    assert!((rows[r][c] - m[(r, c)]).abs() <= 1e-12 * m[(r, c)].abs().max(1.0), "{what}[{r}][{c}]: {} vs {}", rows[r][c], m[(r, c)]);
+                    assert!(
+                        (rows[r][c] - m[(r, c)]).abs() <= 1e-12 * m[(r, c)].abs().max(1.0),
+                        "{what}[{r}][{c}]: {} vs {}",
+                        rows[r][c],
+                        m[(r, c)]
+                    );
                 }
             }
         }
@@ -271,7 +277,12 @@ fn assert_pycolmap_reads_fixture(db_path: &Path, fixture: &Fixture, schema: Sche
         assert_eq!(got["name"].as_str().unwrap(), want.name);
         assert_eq!(got["camera_id"].as_u64().unwrap() as u32, want.camera_id);
         let key = want.image_id.to_string();
-        let kps: Vec<[f32; 2]> = dump["keypoints"][&key].as_array().unwrap().iter().map(|p| [p[0].as_f64().unwrap() as f32, p[1].as_f64().unwrap() as f32]).collect();
+        let kps: Vec<[f32; 2]> = dump["keypoints"][&key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| [p[0].as_f64().unwrap() as f32, p[1].as_f64().unwrap() as f32])
+            .collect();
         assert_eq!(kps, fixture.keypoints[i], "keypoints of {}", want.name);
         let desc = &dump["descriptors"][&key];
         let want_desc = &fixture.descriptors[i];
@@ -437,7 +448,9 @@ fn a_locked_database_fails_after_the_busy_timeout() {
     let path = dir.path().join("db.db");
     drop(Database::open(&path, SchemaGeneration::Legacy).unwrap());
     let holder = rusqlite::Connection::open(&path).unwrap();
-    holder.execute_batch("BEGIN IMMEDIATE; INSERT INTO cameras(model, width, height, params, prior_focal_length) VALUES(0, 1, 1, NULL, 0);").unwrap();
+    holder
+        .execute_batch("BEGIN IMMEDIATE; INSERT INTO cameras(model, width, height, params, prior_focal_length) VALUES(0, 1, 1, NULL, 0);")
+        .unwrap();
     let start = Instant::now();
     let result = Database::open(&path, SchemaGeneration::Legacy);
     let waited = start.elapsed();

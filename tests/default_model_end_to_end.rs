@@ -30,11 +30,26 @@ fn colmap_mapper_registers_the_set_from_the_built_in_models_features() {
         c.args(["--threads", "2"]);
         c
     };
-    run(bin().arg("extract").arg("--database").arg(&db).arg("--image-path").arg(&images).args(["--max-image-size", "640", "--single-camera", "--quiet"]), "extract");
+    run(
+        bin().arg("extract").arg("--database").arg(&db).arg("--image-path").arg(&images).args([
+            "--max-image-size",
+            "640",
+            "--single-camera",
+            "--quiet",
+        ]),
+        "extract",
+    );
     run(bin().arg("match").arg("--database").arg(&db).args(["--pairs", "exhaustive", "--quiet"]), "match");
     std::fs::create_dir(&sparse).unwrap();
     run(
-        Command::new("colmap").arg("mapper").arg("--database_path").arg(&db).arg("--image_path").arg(&images).arg("--output_path").arg(&sparse),
+        Command::new("colmap")
+            .arg("mapper")
+            .arg("--database_path")
+            .arg(&db)
+            .arg("--image_path")
+            .arg(&images)
+            .arg("--output_path")
+            .arg(&sparse),
         "colmap mapper",
     );
     let largest = models(&sparse).unwrap().iter().map(|m| m.registered).max().unwrap_or(0);

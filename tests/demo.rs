@@ -38,7 +38,8 @@ fn demo_renders_extracts_and_matches_without_colmap() {
 
 /// `VIEWS` PNGs of WIDTH x 3/4 WIDTH; returns their names.
 fn check_images(images: &Path) -> Vec<String> {
-    let mut names: Vec<String> = std::fs::read_dir(images).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let mut names: Vec<String> =
+        std::fs::read_dir(images).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     names.sort();
     assert_eq!(names.len(), VIEWS, "{names:?}");
     for name in &names {

@@ -224,7 +224,9 @@ fn a_locked_database_waits_then_fails_clearly() {
     let db_path = dir.path().join("db.db");
     extract_ok(&db_path, &images, &[]);
     let holder = rusqlite::Connection::open(&db_path).unwrap();
-    holder.execute_batch("BEGIN IMMEDIATE; INSERT INTO cameras(model, width, height, params, prior_focal_length) VALUES(0, 1, 1, x'', 0);").unwrap();
+    holder
+        .execute_batch("BEGIN IMMEDIATE; INSERT INTO cameras(model, width, height, params, prior_focal_length) VALUES(0, 1, 1, x'', 0);")
+        .unwrap();
     let start = Instant::now();
     let out = extract(&db_path, &images, &["--overwrite"]);
     let waited = start.elapsed();
@@ -250,6 +252,15 @@ fn a_missing_weights_file_is_one_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let images = noise_folder(dir.path(), 1, 96, 80);
     let missing = dir.path().join("no-such-model.safetensors");
-    let out = bin().arg("extract").arg("--database").arg(dir.path().join("db.db")).arg("--image-path").arg(&images).arg("--weights").arg(&missing).output().unwrap();
+    let out = bin()
+        .arg("extract")
+        .arg("--database")
+        .arg(dir.path().join("db.db"))
+        .arg("--image-path")
+        .arg(&images)
+        .arg("--weights")
+        .arg(&missing)
+        .output()
+        .unwrap();
     assert_one_clear_error(&out, &["no-such-model.safetensors"]);
 }

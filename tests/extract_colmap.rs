@@ -20,11 +20,8 @@ fn sacre_coeur() -> PathBuf {
 }
 
 fn jpg_names(dir: &Path) -> Vec<String> {
-    let mut names: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().into_string().unwrap())
-        .filter(|n| n.ends_with(".jpg"))
-        .collect();
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).filter(|n| n.ends_with(".jpg")).collect();
     names.sort();
     names
 }
@@ -212,16 +209,8 @@ fn database_keypoints_are_the_networks_plus_half_a_pixel() {
     let ours_desc = db.descriptors(image.image_id).unwrap().unwrap();
 
     let features = dir.path().join("one.safetensors");
-    let out = bin()
-        .arg("features")
-        .arg(photos.join(&name))
-        .arg("--weights")
-        .arg(weights())
-        .args(FAST)
-        .arg("-o")
-        .arg(&features)
-        .output()
-        .unwrap();
+    let out =
+        bin().arg("features").arg(photos.join(&name)).arg("--weights").arg(weights()).args(FAST).arg("-o").arg(&features).output().unwrap();
     assert!(out.status.success(), "features failed: {}", String::from_utf8_lossy(&out.stderr));
     let tensors = candle_core::safetensors::load(&features, &candle_core::Device::Cpu).unwrap();
     let reference: Vec<Vec<f32>> = tensors["keypoints"].to_vec2().unwrap();

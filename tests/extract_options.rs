@@ -159,7 +159,9 @@ fn quiet_prints_nothing_and_no_bar_without_a_terminal() {
 fn help_documents_options_and_exit_codes() {
     let out = bin().args(["extract", "--help"]).output().unwrap();
     let help = String::from_utf8_lossy(&out.stdout);
-    for needle in ["--database_path", "--image_path", "--image_list_path", "--max-keypoints", "--schema", "--overwrite", "Exit codes", "  3  "] {
+    for needle in
+        ["--database_path", "--image_path", "--image_list_path", "--max-keypoints", "--schema", "--overwrite", "Exit codes", "  3  "]
+    {
         assert!(help.contains(needle), "help lacks `{needle}`:\n{help}");
     }
 }

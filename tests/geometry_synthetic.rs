@@ -93,7 +93,13 @@ fn planar_or_panoramic_without_the_pose() {
 #[test]
 fn pure_rotation_is_panoramic() {
     for (seed, calibrated) in [(10, true), (11, false)] {
-        let scene = generate(&SceneSpec { seed, kind: SceneKind::Rotation, noise_px: 0.5, has_prior_focal_length: calibrated, ..Default::default() });
+        let scene = generate(&SceneSpec {
+            seed,
+            kind: SceneKind::Rotation,
+            noise_px: 0.5,
+            has_prior_focal_length: calibrated,
+            ..Default::default()
+        });
         let geometry = verify(&scene, &with_pose());
         assert_eq!(geometry.config, TwoViewConfig::Panoramic, "seed {seed}");
         let (rotation, _) = pose_errors(&scene, &geometry);

@@ -136,7 +136,12 @@ fn agrees_with_pycolmap_on_configurations_and_inliers() {
     }
     let agreement = same_config as f64 / scenes.len() as f64;
     let median_difference = median(differences);
-    eprintln!("same configuration: {same_config}/{} ({:.1} %), median inlier difference {:.2} %", scenes.len(), 100.0 * agreement, 100.0 * median_difference);
+    eprintln!(
+        "same configuration: {same_config}/{} ({:.1} %), median inlier difference {:.2} %",
+        scenes.len(),
+        100.0 * agreement,
+        100.0 * median_difference
+    );
     assert!(agreement >= 0.9, "configurations agree on {:.1} % of the pairs", 100.0 * agreement);
     assert!(median_difference <= 0.05, "median inlier difference {:.2} %", 100.0 * median_difference);
 }

@@ -66,7 +66,10 @@ fn auto_switches_to_retrieval_above_the_threshold_and_loop_closure_adds_pairs() 
     let summary = run_match_ok(&db, &["--exhaustive-if-fewer", "5", "--num-neighbors", "2", "--no-verify"]);
     assert!(summary.contains("(retrieval, 2 neighbours)"), "{summary}");
     assert!(summary_count(&summary, "selected") <= 16, "{summary}");
-    let summary = run_match_ok(&db, &["--pairs", "sequential", "--overlap", "1", "--loop-closure-every", "2", "--num-neighbors", "3", "--no-verify", "--overwrite"]);
+    let summary = run_match_ok(
+        &db,
+        &["--pairs", "sequential", "--overlap", "1", "--loop-closure-every", "2", "--num-neighbors", "3", "--no-verify", "--overwrite"],
+    );
     assert!(summary.contains("loop closure every 2 frames with 3 neighbours"), "{summary}");
     assert!(summary_count(&summary, "selected") > 7, "loop closure adds pairs to the 7 sequential ones: {summary}");
 }
@@ -77,7 +80,8 @@ fn a_pairs_file_is_matched_canonically_and_its_errors_name_file_and_line() {
     let (db, scene) = synthetic_database(dir.path(), "file.db", SchemaGeneration::Modern, &scene());
     let name = |k: usize| scene.views[k].name.clone();
     let file = dir.path().join("pairs.txt");
-    let text = format!("# hloc pairs\n{} {}\n{} {}\n\n{} {}\n{} {}\n", name(3), name(0), name(0), name(3), name(5), name(6), name(2), name(2));
+    let text =
+        format!("# hloc pairs\n{} {}\n{} {}\n\n{} {}\n{} {}\n", name(3), name(0), name(0), name(3), name(5), name(6), name(2), name(2));
     std::fs::write(&file, text).unwrap();
     let summary = run_match_ok(&db, &["--pairs-file", file.to_str().unwrap()]);
     assert_eq!(summary_count(&summary, "selected"), 2, "reversed duplicate and self pair dropped: {summary}");

@@ -63,9 +63,12 @@ fn colmap_3_8_mapper_registers_every_camera_from_a_legacy_database() {
     }
     let out = colmap()
         .arg("mapper")
-        .arg("--database_path").arg(&db)
-        .arg("--image_path").arg(&images)
-        .arg("--output_path").arg(&sparse)
+        .arg("--database_path")
+        .arg(&db)
+        .arg("--image_path")
+        .arg(&images)
+        .arg("--output_path")
+        .arg(&sparse)
         .output()
         .expect("run colmap mapper");
     let log = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
@@ -74,9 +77,12 @@ fn colmap_3_8_mapper_registers_every_camera_from_a_legacy_database() {
     assert_eq!(models.len(), 1, "one model expected:\n{log}");
     let out = colmap()
         .arg("model_converter")
-        .arg("--input_path").arg(sparse.join("0"))
-        .arg("--output_path").arg(&text)
-        .arg("--output_type").arg("TXT")
+        .arg("--input_path")
+        .arg(sparse.join("0"))
+        .arg("--output_path")
+        .arg(&text)
+        .arg("--output_type")
+        .arg("TXT")
         .output()
         .expect("run colmap model_converter");
     assert!(out.status.success(), "model_converter failed: {}", String::from_utf8_lossy(&out.stderr));

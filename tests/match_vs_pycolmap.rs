@@ -44,12 +44,26 @@ fn geometries_of_the_pipeline_agree_with_pycolmap() {
     let dir = tempfile::tempdir().unwrap();
     let scenes = [
         ("calibrated", SceneSpec { num_cameras: 8, seed: 11, ..Default::default() }),
-        ("uncalibrated", SceneSpec { num_cameras: 8, prior_focal_length: false, outlier_ratio: 0.4, noise_px: 1.0, seed: 12, ..Default::default() }),
+        (
+            "uncalibrated",
+            SceneSpec { num_cameras: 8, prior_focal_length: false, outlier_ratio: 0.4, noise_px: 1.0, seed: 12, ..Default::default() },
+        ),
         ("planar", SceneSpec { num_cameras: 8, half_depth: 0.0, seed: 13, ..Default::default() }),
         ("wide", SceneSpec { num_cameras: 8, arc_degrees: 150.0, visibility: 0.5, num_points: 800, seed: 14, ..Default::default() }),
         // Wrong matches from repeated texture, noise near the 4 px threshold.
         ("repeated", SceneSpec { num_cameras: 8, outlier_ratio: 0.5, repeated_ratio: 0.8, noise_px: 2.0, seed: 15, ..Default::default() }),
-        ("repeated, uncalibrated", SceneSpec { num_cameras: 8, prior_focal_length: false, outlier_ratio: 0.5, repeated_ratio: 0.8, noise_px: 2.0, seed: 16, ..Default::default() }),
+        (
+            "repeated, uncalibrated",
+            SceneSpec {
+                num_cameras: 8,
+                prior_focal_length: false,
+                outlier_ratio: 0.5,
+                repeated_ratio: 0.8,
+                noise_px: 2.0,
+                seed: 16,
+                ..Default::default()
+            },
+        ),
     ];
     let mut rows = Vec::new();
     for (name, spec) in &scenes {
@@ -64,10 +78,7 @@ fn geometries_of_the_pipeline_agree_with_pycolmap() {
     let total = rows.len();
     assert_eq!(total, scenes.len() * 28, "one geometry a pair");
     let same = rows.iter().filter(|(_, v)| v[0] == v[2]).count();
-    let differences: Vec<f64> = rows
-        .iter()
-        .map(|(_, v)| (v[1] - v[3]).abs() as f64 / v[3].max(v[1]).max(1) as f64)
-        .collect();
+    let differences: Vec<f64> = rows.iter().map(|(_, v)| (v[1] - v[3]).abs() as f64 / v[3].max(v[1]).max(1) as f64).collect();
     let wrong: i64 = rows.iter().map(|(_, v)| v[4] - v[3]).sum();
     eprintln!("{wrong} matches rejected by pycolmap over {total} pairs");
     let mut histogram: BTreeMap<(i64, i64), usize> = BTreeMap::new();
@@ -81,7 +92,10 @@ fn geometries_of_the_pipeline_agree_with_pycolmap() {
         100.0 * median_difference
     );
     let configs: std::collections::BTreeSet<i64> = rows.iter().map(|(_, v)| v[2]).collect();
-    assert!(configs.contains(&2) && configs.contains(&3) && configs.contains(&4), "calibrated, uncalibrated and planar pairs expected: {configs:?}");
+    assert!(
+        configs.contains(&2) && configs.contains(&3) && configs.contains(&4),
+        "calibrated, uncalibrated and planar pairs expected: {configs:?}"
+    );
     assert!(same as f64 >= 0.9 * total as f64, "{same}/{total} configurations agree");
     assert!(median_difference <= 0.05, "median inlier difference {median_difference}");
 }

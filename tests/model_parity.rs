@@ -55,7 +55,13 @@ fn check_case(case: &str, weights: &str, yaml: Option<&str>, config_top_k: usize
         // The extraction commands' path (the last encoder layer only where
         // the keypoints' descriptors read) against the same reference.
         let commands = model.features(&input.tensor, &ExtractOptions::new(FIXTURE_TOP_K)).expect("features");
-        check_points(&format!("{tag} sparse by features()"), &commands.sparse, get("keypoints"), get("descriptors"), get("scores_at_keypoints"));
+        check_points(
+            &format!("{tag} sparse by features()"),
+            &commands.sparse,
+            get("keypoints"),
+            get("descriptors"),
+            get("scores_at_keypoints"),
+        );
         let dense = features.dense.as_ref().expect("dense features");
         check_points(&format!("{tag} dense"), dense, get("keypoints_dense"), get("descriptors_dense"), get("scores_dense"));
     }

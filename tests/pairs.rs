@@ -9,9 +9,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rdd_colmap::pairs::kmeans;
 use rdd_colmap::pairs::{
-    canonical, collection_vlad, exhaustive_pairs, pairs_from_file, retrieval_pairs, select_pairs,
-    sequential_pairs, GlobalDescriptors, ImagePair, LoopClosure, PairStrategy, PairsError,
-    SequentialOptions, VladOptions,
+    canonical, collection_vlad, exhaustive_pairs, pairs_from_file, retrieval_pairs, select_pairs, sequential_pairs, GlobalDescriptors,
+    ImagePair, LoopClosure, PairStrategy, PairsError, SequentialOptions, VladOptions,
 };
 
 const DIM: usize = 64;
@@ -33,29 +32,19 @@ fn unit(mut v: Vec<f32>) -> Vec<f32> {
 fn collection(scenes: &[usize], seed: u64) -> Vec<Vec<f32>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let scene_count = scenes.iter().max().map_or(0, |m| m + 1);
-    let pools: Vec<Vec<f32>> = (0..scene_count)
-        .map(|_| unit((0..300 * DIM).map(|_| rng.random::<f32>() - 0.5).collect()))
-        .collect();
+    let pools: Vec<Vec<f32>> = (0..scene_count).map(|_| unit((0..300 * DIM).map(|_| rng.random::<f32>() - 0.5).collect())).collect();
     scenes
         .iter()
         .map(|&s| {
             let chosen = rand::seq::index::sample(&mut rng, 300, 150);
-            let rows = chosen
-                .iter()
-                .flat_map(|k| pools[s][k * DIM..(k + 1) * DIM].to_vec());
-            unit(
-                rows.map(|x| x + 0.03 * (rng.random::<f32>() - 0.5))
-                    .collect(),
-            )
+            let rows = chosen.iter().flat_map(|k| pools[s][k * DIM..(k + 1) * DIM].to_vec());
+            unit(rows.map(|x| x + 0.03 * (rng.random::<f32>() - 0.5)).collect())
         })
         .collect()
 }
 
 fn vlad_of(images: &[Vec<f32>]) -> GlobalDescriptors {
-    collection_vlad::<PairsError>(images.len(), DIM, &VladOptions::default(), |k| {
-        Ok(images[k].clone())
-    })
-    .unwrap()
+    collection_vlad::<PairsError>(images.len(), DIM, &VladOptions::default(), |k| Ok(images[k].clone())).unwrap()
 }
 
 #[test]
@@ -70,9 +59,7 @@ fn exhaustive_has_n_choose_2_pairs() {
 #[test]
 fn auto_is_exhaustive_up_to_the_limit_and_retrieval_above() {
     let auto = PairStrategy::default();
-    let small =
-        select_pairs::<PairsError>(&auto, &names(30), || panic!("no retrieval for 30 images"))
-            .unwrap();
+    let small = select_pairs::<PairsError>(&auto, &names(30), || panic!("no retrieval for 30 images")).unwrap();
     assert_eq!(small.len(), 30 * 29 / 2);
 
     // 31 images: retrieval with 20 neighbours each.
@@ -89,10 +76,7 @@ fn auto_is_exhaustive_up_to_the_limit_and_retrieval_above() {
     // Fewer than 20 same-scene mates each: all of them are among the neighbours.
     for (a, b) in exhaustive_pairs(31) {
         if scenes[a] == scenes[b] {
-            assert!(
-                large.contains(&(a, b)),
-                "pair ({a}, {b}) of one scene missing"
-            );
+            assert!(large.contains(&(a, b)), "pair ({a}, {b}) of one scene missing");
         }
     }
 }
@@ -102,10 +86,7 @@ fn sequential_pairs_follow_name_order_with_the_overlap() {
     // Names given out of order: pairs follow the sorted names.
     let mut shuffled = names(20);
     shuffled.reverse();
-    let options = SequentialOptions {
-        overlap: 3,
-        ..Default::default()
-    };
+    let options = SequentialOptions { overlap: 3, ..Default::default() };
     let pairs = sequential_pairs(&shuffled, &options, None);
     let expected: usize = (0..20).map(|i: usize| 3.min(19 - i)).sum();
     assert_eq!(pairs.len(), expected);
@@ -120,31 +101,14 @@ fn loop_closure_finds_the_revisited_place() {
     let scenes: Vec<usize> = (0..40).map(|k| k % 20).collect();
     let images = collection(&scenes, 8);
     let global = vlad_of(&images);
-    let closure = LoopClosure {
-        interval: 2,
-        num_neighbors: 1,
-    };
-    let options = SequentialOptions {
-        overlap: 2,
-        quadratic_overlap: false,
-        loop_closure: Some(closure),
-    };
+    let closure = LoopClosure { interval: 2, num_neighbors: 1 };
+    let options = SequentialOptions { overlap: 2, quadratic_overlap: false, loop_closure: Some(closure) };
     let pairs = sequential_pairs(&names(40), &options, Some(&global));
     for query in (0..40).step_by(2) {
         let partner = (query + 20) % 40;
-        assert!(
-            pairs.contains(&(query.min(partner), query.max(partner))),
-            "frame {query}"
-        );
+        assert!(pairs.contains(&(query.min(partner), query.max(partner))), "frame {query}");
     }
-    let window_only = sequential_pairs(
-        &names(40),
-        &SequentialOptions {
-            overlap: 2,
-            ..Default::default()
-        },
-        None,
-    );
+    let window_only = sequential_pairs(&names(40), &SequentialOptions { overlap: 2, ..Default::default() }, None);
     // 20 queries, each closing the loop with its partner: 10 distinct pairs.
     assert_eq!(pairs.len(), window_only.len() + 10);
 }
@@ -155,10 +119,7 @@ fn retrieval_finds_the_images_of_the_same_scene() {
     let scenes: Vec<usize> = (0..30).map(|k| k % 5).collect();
     let images = collection(&scenes, 3);
     let pairs: BTreeSet<ImagePair> = retrieval_pairs(&vlad_of(&images), 5).into_iter().collect();
-    let same_scene: BTreeSet<ImagePair> = exhaustive_pairs(30)
-        .into_iter()
-        .filter(|&(a, b)| scenes[a] == scenes[b])
-        .collect();
+    let same_scene: BTreeSet<ImagePair> = exhaustive_pairs(30).into_iter().filter(|&(a, b)| scenes[a] == scenes[b]).collect();
     assert_eq!(pairs, same_scene);
 }
 
@@ -190,15 +151,8 @@ fn pairs_file_is_read_with_errors_naming_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("pairs.txt");
     let mut file = std::fs::File::create(&path).unwrap();
-    writeln!(
-        file,
-        "img0002.png img0000.png\nimg0000.png img0002.png\nimg0001.png img0003.png"
-    )
-    .unwrap();
-    assert_eq!(
-        pairs_from_file(&path, &names(4)).unwrap(),
-        vec![(0, 2), (1, 3)]
-    );
+    writeln!(file, "img0002.png img0000.png\nimg0000.png img0002.png\nimg0001.png img0003.png").unwrap();
+    assert_eq!(pairs_from_file(&path, &names(4)).unwrap(), vec![(0, 2), (1, 3)]);
 
     std::fs::write(&path, "img0000.png img0001.png\nimg0000.png\n").unwrap();
     let error = pairs_from_file(&path, &names(4)).unwrap_err().to_string();
@@ -206,14 +160,8 @@ fn pairs_file_is_read_with_errors_naming_file_and_line() {
 
     std::fs::write(&path, "img0000.png img0009.png\n").unwrap();
     let error = pairs_from_file(&path, &names(4)).unwrap_err().to_string();
-    assert!(
-        error.contains("line 1: unknown image `img0009.png`"),
-        "{error}"
-    );
+    assert!(error.contains("line 1: unknown image `img0009.png`"), "{error}");
 
     let missing = dir.path().join("absent.txt");
-    assert!(matches!(
-        pairs_from_file(&missing, &names(4)),
-        Err(PairsError::Read { .. })
-    ));
+    assert!(matches!(pairs_from_file(&missing, &names(4)), Err(PairsError::Read { .. })));
 }

@@ -45,7 +45,9 @@ fn overfit(trainer: &mut Trainer) -> (Vec<LossRecord>, f64, f64) {
     let per_step = records.iter().map(|r| r.seconds).sum::<f64>() / STEPS as f64;
     eprintln!(
         "stage {}: L_K {first:.4} -> {last_few:.4} over {STEPS} steps ({per_step:.2} s a step at 128x128); first {:?}, last {:?}",
-        trainer.stage, records[0], records[STEPS - 1]
+        trainer.stage,
+        records[0],
+        records[STEPS - 1]
     );
     assert!(records.iter().all(|r| r.loss.is_finite() && r.keypoint.is_finite() && r.keypoint_matches > 0.0), "{records:?}");
     (records, first, last_few)

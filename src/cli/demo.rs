@@ -114,7 +114,13 @@ fn reconstruct(colmap: &Path, out: &Path, views: u32) -> anyhow::Result<()> {
     let Some(largest) = models.iter().max_by_key(|m| m.registered) else {
         bail!("colmap mapper built no model from {} (see {})", mapper::database_path(out).display(), mapper::log_path(out).display());
     };
-    println!("mapper: {} in {:.1} s; the largest, {}, registers {} of the {views} views", describe(&models), start.elapsed().as_secs_f64(), largest.path.display(), largest.registered);
+    println!(
+        "mapper: {} in {:.1} s; the largest, {}, registers {} of the {views} views",
+        describe(&models),
+        start.elapsed().as_secs_f64(),
+        largest.path.display(),
+        largest.registered
+    );
     Ok(())
 }
 

@@ -89,12 +89,7 @@ fn check_params(model: CameraModel, params: &[f64]) -> Result<()> {
     if params.len() == model.num_params() {
         Ok(())
     } else {
-        Err(ColmapError::CameraParams {
-            model: model.name(),
-            expected: model.num_params(),
-            info: model.params_info(),
-            got: params.len(),
-        })
+        Err(ColmapError::CameraParams { model: model.name(), expected: model.num_params(), info: model.params_info(), got: params.len() })
     }
 }
 

@@ -40,12 +40,7 @@ struct Layout {
     extra_init: &'static [f64],
 }
 
-const fn layout(
-    name: &'static str,
-    params_info: &'static str,
-    num_focal: usize,
-    extra_init: &'static [f64],
-) -> Layout {
+const fn layout(name: &'static str, params_info: &'static str, num_focal: usize, extra_init: &'static [f64]) -> Layout {
     Layout { name, params_info, num_focal, num_principal_point: 2, extra_init }
 }
 
@@ -80,33 +75,15 @@ impl CameraModel {
             SimpleRadial => layout("SIMPLE_RADIAL", "f, cx, cy, k", 1, &[0.0]),
             Radial => layout("RADIAL", "f, cx, cy, k1, k2", 1, &[0.0; 2]),
             OpenCv => layout("OPENCV", "fx, fy, cx, cy, k1, k2, p1, p2", 2, &[0.0; 4]),
-            OpenCvFisheye => layout(
-                "OPENCV_FISHEYE",
-                "fx, fy, cx, cy, k1, k2, k3, k4",
-                2,
-                &[0.0; 4],
-            ),
-            FullOpenCv => layout(
-                "FULL_OPENCV",
-                "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6",
-                2,
-                &[0.0; 8],
-            ),
+            OpenCvFisheye => layout("OPENCV_FISHEYE", "fx, fy, cx, cy, k1, k2, k3, k4", 2, &[0.0; 4]),
+            FullOpenCv => layout("FULL_OPENCV", "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6", 2, &[0.0; 8]),
             Fov => layout("FOV", "fx, fy, cx, cy, omega", 2, &[1e-2]),
             SimpleRadialFisheye => layout("SIMPLE_RADIAL_FISHEYE", "f, cx, cy, k", 1, &[0.0]),
             RadialFisheye => layout("RADIAL_FISHEYE", "f, cx, cy, k1, k2", 1, &[0.0; 2]),
-            ThinPrismFisheye => layout(
-                "THIN_PRISM_FISHEYE",
-                "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, sx1, sy1",
-                2,
-                &[0.0; 8],
-            ),
-            RadTanThinPrismFisheye => layout(
-                "RAD_TAN_THIN_PRISM_FISHEYE",
-                "fx, fy, cx, cy, k0, k1, k2, k3, k4, k5, p0, p1, s0, s1, s2, s3",
-                2,
-                &[0.0; 12],
-            ),
+            ThinPrismFisheye => layout("THIN_PRISM_FISHEYE", "fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, sx1, sy1", 2, &[0.0; 8]),
+            RadTanThinPrismFisheye => {
+                layout("RAD_TAN_THIN_PRISM_FISHEYE", "fx, fy, cx, cy, k0, k1, k2, k3, k4, k5, p0, p1, s0, s1, s2, s3", 2, &[0.0; 12])
+            }
             SimpleDivision => layout("SIMPLE_DIVISION", "f, cx, cy, k", 1, &[0.0]),
             Division => layout("DIVISION", "fx, fy, cx, cy, k", 2, &[0.0]),
             SimpleFisheye => layout("SIMPLE_FISHEYE", "f, cx, cy", 1, &[]),
@@ -114,13 +91,9 @@ impl CameraModel {
             Eucm => layout("EUCM", "fx, fy, cx, cy, alpha, beta", 2, &[0.0, 1.0]),
             // A spherical model: its two parameters are the image size, not
             // a focal length and principal point.
-            Equirectangular => Layout {
-                name: "EQUIRECTANGULAR",
-                params_info: "w,h",
-                num_focal: 0,
-                num_principal_point: 0,
-                extra_init: &[],
-            },
+            Equirectangular => {
+                Layout { name: "EQUIRECTANGULAR", params_info: "w,h", num_focal: 0, num_principal_point: 0, extra_init: &[] }
+            }
         }
     }
 
@@ -131,10 +104,7 @@ impl CameraModel {
 
     /// The model with COLMAP id `id`.
     pub fn from_id(id: i64) -> Result<Self> {
-        Self::ALL
-            .into_iter()
-            .find(|m| m.id() == id)
-            .ok_or_else(|| ColmapError::UnknownCameraModel(format!("id {id}")))
+        Self::ALL.into_iter().find(|m| m.id() == id).ok_or_else(|| ColmapError::UnknownCameraModel(format!("id {id}")))
     }
 
     /// COLMAP's model name, e.g. `SIMPLE_RADIAL`.
@@ -214,13 +184,7 @@ impl CameraModel {
         use CameraModel::*;
         matches!(
             self,
-            OpenCvFisheye
-                | SimpleRadialFisheye
-                | RadialFisheye
-                | ThinPrismFisheye
-                | RadTanThinPrismFisheye
-                | SimpleFisheye
-                | Fisheye
+            OpenCvFisheye | SimpleRadialFisheye | RadialFisheye | ThinPrismFisheye | RadTanThinPrismFisheye | SimpleFisheye | Fisheye
         )
     }
 }

@@ -240,7 +240,9 @@ mod tests {
         let CameraChoice::New(guessed) = assigner.assign("y.jpg", 1000, 500, &ExifCamera::default()).unwrap().choice else { panic!() };
         assert_eq!((guessed.params.clone(), guessed.has_prior_focal_length), (vec![1200.0, 500.0, 250.0, 0.0], false));
         let forced = CameraOptions { params: Some(vec![1.0, 2.0, 3.0, 4.0]), ..options(CameraSharing::ByExif) };
-        let CameraChoice::New(cam) = CameraAssigner::new(forced).unwrap().assign("z.jpg", 9, 9, &exif("A")).unwrap().choice else { panic!() };
+        let CameraChoice::New(cam) = CameraAssigner::new(forced).unwrap().assign("z.jpg", 9, 9, &exif("A")).unwrap().choice else {
+            panic!()
+        };
         assert_eq!((cam.params, cam.has_prior_focal_length), (vec![1.0, 2.0, 3.0, 4.0], true));
         let bad = CameraOptions { params: Some(vec![1.0]), ..options(CameraSharing::ByExif) };
         assert!(CameraAssigner::new(bad).is_err());

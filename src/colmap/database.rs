@@ -63,9 +63,8 @@ impl Database {
         // A foreign SQLite file is refused before we touch its journal mode.
         let tables = schema::table_names(&conn).map_err(|e| classify(&path, "read sqlite_master", e))?;
         check_colmap_tables(&path, &tables)?;
-        let mode: String = conn
-            .query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))
-            .map_err(|e| classify(&path, "set WAL journal mode", e))?;
+        let mode: String =
+            conn.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0)).map_err(|e| classify(&path, "set WAL journal mode", e))?;
         if !mode.eq_ignore_ascii_case("wal") {
             return Err(ColmapError::Invalid {
                 what: format!("database {}", path.display()),
@@ -111,9 +110,8 @@ impl Database {
     }
 
     fn read_column_flags(&mut self) -> Result<()> {
-        let has = |table: &str, column: &str| {
-            schema::has_column(&self.conn, table, column).map_err(|e| self.error("read table columns", e))
-        };
+        let has =
+            |table: &str, column: &str| schema::has_column(&self.conn, table, column).map_err(|e| self.error("read table columns", e));
         let flags = (has("descriptors", "type")?, has("two_view_geometries", "qvec")?);
         (self.descriptors_have_type, self.geometries_have_pose) = flags;
         Ok(())
@@ -232,11 +230,7 @@ impl Drop for DatabaseTransaction<'_> {
         if self.finished {
             return;
         }
-        let sql = if self.depth == 0 {
-            "ROLLBACK".to_string()
-        } else {
-            format!("ROLLBACK TO nested_{0}; RELEASE nested_{0}", self.depth)
-        };
+        let sql = if self.depth == 0 { "ROLLBACK".to_string() } else { format!("ROLLBACK TO nested_{0}; RELEASE nested_{0}", self.depth) };
         // Nothing to report to: a failed rollback leaves SQLite to discard
         // the transaction when the connection closes.
         let _ = self.db.conn.execute_batch(&sql);

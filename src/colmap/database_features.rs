@@ -27,9 +27,9 @@
 //! is refused.
 use rusqlite::{params, OptionalExtension};
 
+use super::camera::CameraId;
 use super::database::Database;
 use super::database_images::{CameraRef, ImageId};
-use super::camera::CameraId;
 use super::error::{ColmapError, Result};
 use super::pair_id::MAX_NUM_IMAGES;
 
@@ -174,7 +174,8 @@ impl Database {
         let what = || format!("descriptors of image {image_id}");
         let type_id = self.descriptor_type(image_id)?;
         let DescriptorFormat::Float32 { dim } = DescriptorFormat::classify(cols as i64, type_id) else {
-            return Err(self.bad_row(what(), format!("{cols} columns (type {type_id:?}) are not float32 descriptors written by rdd-colmap (SIFT?)")));
+            return Err(self
+                .bad_row(what(), format!("{cols} columns (type {type_id:?}) are not float32 descriptors written by rdd-colmap (SIFT?)")));
         };
         if data.len() != rows * cols {
             return Err(self.bad_row(what(), format!("{} bytes for {rows} x {cols}", data.len())));
@@ -276,10 +277,8 @@ impl Database {
 
     /// Total number of keypoints over all images.
     pub fn num_keypoints(&self) -> Result<usize> {
-        let n: Option<i64> = self
-            .conn
-            .query_row("SELECT SUM(rows) FROM keypoints", [], |r| r.get(0))
-            .map_err(|e| self.error("count keypoints", e))?;
+        let n: Option<i64> =
+            self.conn.query_row("SELECT SUM(rows) FROM keypoints", [], |r| r.get(0)).map_err(|e| self.error("count keypoints", e))?;
         Ok(n.unwrap_or(0) as usize)
     }
 

@@ -56,7 +56,15 @@ impl Database {
         let qvec = pose.map(|p| f64_blob(&[p.rotation.w, p.rotation.i, p.rotation.j, p.rotation.k]));
         let tvec = pose.map(|p| f64_blob(p.translation.vector.as_slice()));
         let pair = pair_id(id1, id2)? as i64;
-        let base = params![pair, g.inlier_matches.len() as i64, u32_blob(&g.inlier_matches), i64::from(g.config.code()), matrix(g.f), matrix(g.e), matrix(g.h)];
+        let base = params![
+            pair,
+            g.inlier_matches.len() as i64,
+            u32_blob(&g.inlier_matches),
+            i64::from(g.config.code()),
+            matrix(g.f),
+            matrix(g.e),
+            matrix(g.h)
+        ];
         let written = if self.geometries_have_pose {
             let mut values: Vec<&dyn rusqlite::ToSql> = base.to_vec();
             values.extend([&qvec as &dyn rusqlite::ToSql, &tvec]);

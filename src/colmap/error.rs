@@ -24,11 +24,7 @@ pub enum ColmapError {
     NotColmap { path: PathBuf, reason: String },
     /// A row holds data that COLMAP would not have written.
     #[error("COLMAP database {path}: {what}: {reason}")]
-    BadRow {
-        path: PathBuf,
-        what: String,
-        reason: String,
-    },
+    BadRow { path: PathBuf, what: String, reason: String },
     /// The caller passed a value COLMAP cannot store.
     #[error("invalid {what}: {reason}")]
     Invalid { what: String, reason: String },
@@ -37,12 +33,7 @@ pub enum ColmapError {
     UnknownCameraModel(String),
     /// Camera parameters that do not fit the model's layout.
     #[error("camera model {model} takes {expected} parameters ({info}), got {got}")]
-    CameraParams {
-        model: &'static str,
-        expected: usize,
-        info: &'static str,
-        got: usize,
-    },
+    CameraParams { model: &'static str, expected: usize, info: &'static str, got: usize },
     /// An I/O failure on a file we were asked to read.
     #[error("{path}: {source}")]
     Io {

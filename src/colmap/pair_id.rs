@@ -20,7 +20,10 @@ pub fn should_swap(id1: ImageId, id2: ImageId) -> bool {
 pub fn pair_id(id1: ImageId, id2: ImageId) -> Result<PairId> {
     for id in [id1, id2] {
         if u64::from(id) >= MAX_NUM_IMAGES {
-            return Err(ColmapError::Invalid { what: format!("image id {id}"), reason: format!("COLMAP allows at most {MAX_NUM_IMAGES} images") });
+            return Err(ColmapError::Invalid {
+                what: format!("image id {id}"),
+                reason: format!("COLMAP allows at most {MAX_NUM_IMAGES} images"),
+            });
         }
     }
     let (small, large) = if should_swap(id1, id2) { (id2, id1) } else { (id1, id2) };

@@ -236,11 +236,8 @@ pub(crate) fn cam_from_img(model: CameraModel, params: &[f64], xy: [f64; 2]) -> 
         }
         Eucm => eucm_cam_from_img(k[0], k[1], u, v)?,
         _ => {
-            let undistorted = if additive_distortion(model, k, u, v).is_some() {
-                iterative_undistortion(model, k, (u, v))?
-            } else {
-                (u, v)
-            };
+            let undistorted =
+                if additive_distortion(model, k, u, v).is_some() { iterative_undistortion(model, k, (u, v))? } else { (u, v) };
             if model.is_fisheye() {
                 normal_from_fisheye(undistorted.0, undistorted.1)
             } else {
@@ -326,10 +323,7 @@ fn equirectangular_img_from_cam(params: &[f64], [u, v, w]: [f64; 3]) -> Option<[
     }
     let theta = u.atan2(w);
     let phi = (-v).atan2(horizontal);
-    Some([
-        (theta / (2.0 * std::f64::consts::PI) + 0.5) * width,
-        (0.5 - phi / std::f64::consts::PI) * height,
-    ])
+    Some([(theta / (2.0 * std::f64::consts::PI) + 0.5) * width, (0.5 - phi / std::f64::consts::PI) * height])
 }
 
 fn equirectangular_cam_from_img(params: &[f64], [x, y]: [f64; 2]) -> Option<[f64; 2]> {

@@ -47,7 +47,9 @@ fn is_executable(path: &Path) -> bool {
 /// `mapper --database_path DIR/database.db --image_path DIR/images --output_path DIR/sparse`.
 pub fn mapper_arguments(output: &Path) -> Vec<OsString> {
     let mut args: Vec<OsString> = vec!["mapper".into()];
-    for (flag, path) in [("--database_path", database_path(output)), ("--image_path", image_folder(output)), ("--output_path", sparse_folder(output))] {
+    for (flag, path) in
+        [("--database_path", database_path(output)), ("--image_path", image_folder(output)), ("--output_path", sparse_folder(output))]
+    {
         args.push(flag.into());
         args.push(path.into_os_string());
     }
@@ -60,7 +62,11 @@ pub fn command_line(colmap: &Path, output: &Path) -> String {
         .chain(mapper_arguments(output))
         .map(|a| {
             let a = a.to_string_lossy().into_owned();
-            if a.contains(char::is_whitespace) { format!("'{a}'") } else { a }
+            if a.contains(char::is_whitespace) {
+                format!("'{a}'")
+            } else {
+                a
+            }
         })
         .collect::<Vec<_>>()
         .join(" ")
@@ -122,10 +128,7 @@ pub fn models(sparse: &Path) -> Result<Vec<Model>> {
         }
     }
     numbered.sort();
-    numbered
-        .into_iter()
-        .map(|(_, path)| Ok(Model { registered: registered_images(&path.join("images.bin"))?, path }))
-        .collect()
+    numbered.into_iter().map(|(_, path)| Ok(Model { registered: registered_images(&path.join("images.bin"))?, path })).collect()
 }
 
 /// The number of registered images of a model: the little-endian `u64`
@@ -177,6 +180,9 @@ mod tests {
     #[test]
     fn the_command_line_names_the_demo_folders() {
         let line = command_line(Path::new("colmap"), Path::new("out dir"));
-        assert_eq!(line, "colmap mapper --database_path 'out dir/database.db' --image_path 'out dir/images' --output_path 'out dir/sparse'");
+        assert_eq!(
+            line,
+            "colmap mapper --database_path 'out dir/database.db' --image_path 'out dir/images' --output_path 'out dir/sparse'"
+        );
     }
 }

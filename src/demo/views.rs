@@ -76,7 +76,10 @@ fn check(options: &ViewOptions) -> Result<()> {
         return Err(DemoError::InvalidOption { option: "views", reason: format!("{} views cannot be matched: at least 2", options.views) });
     }
     if options.width < MIN_WIDTH {
-        return Err(DemoError::InvalidOption { option: "size", reason: format!("{} px is too small: at least {MIN_WIDTH}", options.width) });
+        return Err(DemoError::InvalidOption {
+            option: "size",
+            reason: format!("{} px is too small: at least {MIN_WIDTH}", options.width),
+        });
     }
     Ok(())
 }

@@ -27,9 +27,17 @@ pub const MIN_NETWORK_SIZE: usize = 32;
 /// A job made ready for the network stage.
 pub enum Prepared {
     /// Decoded and resized, with its EXIF and the time that took.
-    Decoded { job: Job, image: NetworkImage, exif: ExifCamera, elapsed: Duration },
+    Decoded {
+        job: Job,
+        image: NetworkImage,
+        exif: ExifCamera,
+        elapsed: Duration,
+    },
     /// Complete already: only its EXIF, for camera sharing.
-    Kept { job: Job, exif: ExifCamera },
+    Kept {
+        job: Job,
+        exif: ExifCamera,
+    },
     Failed(Unusable),
 }
 

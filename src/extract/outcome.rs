@@ -77,12 +77,20 @@ pub struct Summary {
 impl Summary {
     /// Mean keypoints per extracted image (0 when none).
     pub fn mean_keypoints(&self) -> f64 {
-        if self.extracted == 0 { 0.0 } else { self.keypoints as f64 / self.extracted as f64 }
+        if self.extracted == 0 {
+            0.0
+        } else {
+            self.keypoints as f64 / self.extracted as f64
+        }
     }
 
     /// Wall seconds per extracted image (0 when none).
     pub fn seconds_per_image(&self) -> f64 {
-        if self.extracted == 0 { 0.0 } else { self.elapsed.as_secs_f64() / self.extracted as f64 }
+        if self.extracted == 0 {
+            0.0
+        } else {
+            self.elapsed.as_secs_f64() / self.extracted as f64
+        }
     }
 
     pub(crate) fn count(&mut self, outcome: &Outcome) {

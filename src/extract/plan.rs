@@ -44,12 +44,8 @@ pub fn plan(db: &Database, images: Vec<ImageFile>, overwrite: bool) -> Result<Ve
 /// Refuse a database holding descriptors that are not RDD's of dimension
 /// `dim`; with `overwrite`, remove all its features instead.
 pub fn check_descriptors(db: &Database, dim: usize, overwrite: bool, progress: &mut dyn Progress) -> Result<()> {
-    let foreign: Vec<String> = db
-        .descriptor_formats()?
-        .into_iter()
-        .filter(|f| *f != DescriptorFormat::Float32 { dim })
-        .map(describe)
-        .collect();
+    let foreign: Vec<String> =
+        db.descriptor_formats()?.into_iter().filter(|f| *f != DescriptorFormat::Float32 { dim }).map(describe).collect();
     if foreign.is_empty() {
         return Ok(());
     }

@@ -13,9 +13,17 @@ use crate::colmap::{Camera, CameraAssigner, CameraChoice, CameraRef, ColmapError
 /// What reaches the writer for one job, in name order.
 pub enum ToWrite {
     /// Features of an image, of `size` (width, height) pixels in its file.
-    Features { job: Job, size: (u32, u32), exif: ExifCamera, features: ColmapFeatures },
+    Features {
+        job: Job,
+        size: (u32, u32),
+        exif: ExifCamera,
+        features: ColmapFeatures,
+    },
     /// An image complete already.
-    Kept { job: Job, exif: ExifCamera },
+    Kept {
+        job: Job,
+        exif: ExifCamera,
+    },
     Failed(Unusable),
 }
 

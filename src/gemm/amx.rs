@@ -42,11 +42,7 @@ enum Part {
 /// `RDD_COLMAP_GEMM=fp32` asks for the AVX-512 path.
 pub fn available() -> bool {
     static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    *AVAILABLE.get_or_init(|| {
-        std::env::var("RDD_COLMAP_GEMM").map_or(true, |v| v != "fp32")
-            && cpu_has_amx()
-            && request_tile_data()
-    })
+    *AVAILABLE.get_or_init(|| std::env::var("RDD_COLMAP_GEMM").map_or(true, |v| v != "fp32") && cpu_has_amx() && request_tile_data())
 }
 
 fn cpu_has_amx() -> bool {
@@ -61,13 +57,7 @@ fn request_tile_data() -> bool {
     const XFEATURE_XTILEDATA: libc::c_long = 18;
     // SAFETY: arch_prctl with these arguments only changes this process's
     // permission to use the AMX state.
-    unsafe {
-        libc::syscall(
-            libc::SYS_arch_prctl,
-            ARCH_REQ_XCOMP_PERM,
-            XFEATURE_XTILEDATA,
-        ) == 0
-    }
+    unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) == 0 }
 }
 
 #[cfg(not(target_os = "linux"))]
@@ -86,14 +76,11 @@ pub fn accumulate_a_bt(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &m
     assert!(a.len() >= m * k && c.len() >= m * n, "amx gemm: operand sizes");
     let packed = PackedB::new(n, k, b);
     let done = m / BLOCK_ROWS * BLOCK_ROWS;
-    c[..done * n]
-        .par_chunks_mut(TASK_ROWS * n)
-        .zip(a[..done * k].par_chunks(TASK_ROWS * k))
-        .for_each(|(c, a)| {
-            let mut blocks = BlockProduct::new();
-            // SAFETY: `c` holds the task's rows of n values.
-            unsafe { blocks.multiply(a, &packed, Start::Output, c.as_mut_ptr()) };
-        });
+    c[..done * n].par_chunks_mut(TASK_ROWS * n).zip(a[..done * k].par_chunks(TASK_ROWS * k)).for_each(|(c, a)| {
+        let mut blocks = BlockProduct::new();
+        // SAFETY: `c` holds the task's rows of n values.
+        unsafe { blocks.multiply(a, &packed, Start::Output, c.as_mut_ptr()) };
+    });
     done
 }
 
@@ -338,7 +325,9 @@ unsafe fn multiply_tile_block(a0: *const u16, depth: usize, packed_b: &[u16], n:
     let (s00, s01, s10, s11, ss) = match start {
         Start::Output => (c00.cast_const(), c00.add(ROWS).cast_const(), c10.cast_const(), c10.add(ROWS).cast_const(), c_stride),
         // Row stride 0: every row of the accumulator is the bias.
-        Start::Bias(bias) => (bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), 0),
+        Start::Bias(bias) => {
+            (bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), bias.as_ptr().add(col), bias.as_ptr().add(col + ROWS), 0)
+        }
     };
     asm!(
         "tileloadd tmm0, [{s00} + {ss}*1]",
@@ -399,14 +388,8 @@ mod tests {
     #[test]
     fn split_parts_keep_sixteen_bits() {
         for x in [1.0f32, -3.141_592_7, 1e-3, 12345.678, -0.1] {
-            let (hi, lo) = (
-                f32::from_bits((part(x, Part::Hi) as u32) << 16),
-                f32::from_bits((part(x, Part::Lo) as u32) << 16),
-            );
-            assert!(
-                ((hi + lo) - x).abs() <= x.abs() * 2f32.powi(-16),
-                "{x}: {hi} + {lo}"
-            );
+            let (hi, lo) = (f32::from_bits((part(x, Part::Hi) as u32) << 16), f32::from_bits((part(x, Part::Lo) as u32) << 16));
+            assert!(((hi + lo) - x).abs() <= x.abs() * 2f32.powi(-16), "{x}: {hi} + {lo}");
         }
     }
 
@@ -457,37 +440,18 @@ mod tests {
             return;
         }
         let (m, n, k) = (70, 64, 300);
-        let a: Vec<f32> = (0..m * k)
-            .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
-            .collect();
-        let b: Vec<f32> = (0..n * k)
-            .map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5)
-            .collect();
+        let a: Vec<f32> = (0..m * k).map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5).collect();
+        let b: Vec<f32> = (0..n * k).map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5).collect();
         let mut c: Vec<f32> = (0..m * n).map(|i| (i % 5) as f32).collect();
         let done = accumulate_a_bt(m, n, k, &a, &b, &mut c);
         assert_eq!(done, 64);
         for i in 0..done {
             for j in 0..n {
-                let exact: f64 = (0..k)
-                    .map(|p| a[i * k + p] as f64 * b[j * k + p] as f64)
-                    .sum::<f64>()
-                    + ((i * n + j) % 5) as f64;
-                let scale: f64 = (0..k)
-                    .map(|p| (a[i * k + p] as f64 * b[j * k + p] as f64).abs())
-                    .sum();
-                assert!(
-                    (c[i * n + j] as f64 - exact).abs() <= 1e-5 * scale,
-                    "({i}, {j}): {} vs {exact}",
-                    c[i * n + j]
-                );
+                let exact: f64 = (0..k).map(|p| a[i * k + p] as f64 * b[j * k + p] as f64).sum::<f64>() + ((i * n + j) % 5) as f64;
+                let scale: f64 = (0..k).map(|p| (a[i * k + p] as f64 * b[j * k + p] as f64).abs()).sum();
+                assert!((c[i * n + j] as f64 - exact).abs() <= 1e-5 * scale, "({i}, {j}): {} vs {exact}", c[i * n + j]);
             }
         }
-        assert!(
-            c[done * n..]
-                .iter()
-                .enumerate()
-                .all(|(i, &v)| v == ((done * n + i) % 5) as f32),
-            "rows past `done` untouched"
-        );
+        assert!(c[done * n..].iter().enumerate().all(|(i, &v)| v == ((done * n + i) % 5) as f32), "rows past `done` untouched");
     }
 }

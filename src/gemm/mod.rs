@@ -234,7 +234,9 @@ impl<'a> Prepared<'a> {
             return 0;
         }
         // SAFETY: `out` holds the task's rows of n values; the bias n values.
-        unsafe { amx::BlockProduct::new().multiply(&x[..whole * self.layer.inputs()], tiles, amx::Start::Bias(self.layer.bias), out.as_mut_ptr()) };
+        unsafe {
+            amx::BlockProduct::new().multiply(&x[..whole * self.layer.inputs()], tiles, amx::Start::Bias(self.layer.bias), out.as_mut_ptr())
+        };
         whole
     }
 
@@ -245,7 +247,18 @@ impl<'a> Prepared<'a> {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn gemm_crate(parallelism: gemm::Parallelism, m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: bool, c: &mut [f32], alpha: f32, beta: f32) {
+fn gemm_crate(
+    parallelism: gemm::Parallelism,
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    b: &[f32],
+    b_transposed: bool,
+    c: &mut [f32],
+    alpha: f32,
+    beta: f32,
+) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "sgemm: operand sizes");
     if m == 0 || n == 0 {
         return;
@@ -255,8 +268,25 @@ fn gemm_crate(parallelism: gemm::Parallelism, m: usize, n: usize, k: usize, a: &
     // (m x n) and b under the strides above; gemm reads c only when beta != 0.
     unsafe {
         gemm::gemm(
-            m, n, k, c.as_mut_ptr(), 1, n as isize, beta != 0.0, a.as_ptr(), 1, k as isize, b.as_ptr(), b_cs, b_rs,
-            beta, alpha, false, false, false, parallelism,
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            beta != 0.0,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            beta,
+            alpha,
+            false,
+            false,
+            false,
+            parallelism,
         );
     }
 }
@@ -282,7 +312,9 @@ mod tests {
     /// `x . W^T + b`, row by row.
     fn naive_linear(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
         let k = w.len() / b.len();
-        x.chunks_exact(k).flat_map(|row| w.chunks_exact(k).zip(b).map(|(wr, bj)| bj + row.iter().zip(wr).map(|(p, q)| p * q).sum::<f32>())).collect()
+        x.chunks_exact(k)
+            .flat_map(|row| w.chunks_exact(k).zip(b).map(|(wr, bj)| bj + row.iter().zip(wr).map(|(p, q)| p * q).sum::<f32>()))
+            .collect()
     }
 
     #[test]

@@ -37,8 +37,26 @@ impl CamPoint {
 /// are eliminated by Gauss-Jordan, rows 4..9 (x^2 z, x^2, y^2 z, y^2, xyz, xy)
 /// then pair up into the 3x3 polynomial matrix in z.
 const MONOMIALS: [[u8; 3]; 20] = [
-    [3, 0, 0], [0, 3, 0], [2, 1, 0], [1, 2, 0], [2, 0, 1], [2, 0, 0], [0, 2, 1], [0, 2, 0], [1, 1, 1], [1, 1, 0],
-    [1, 0, 2], [1, 0, 1], [1, 0, 0], [0, 1, 2], [0, 1, 1], [0, 1, 0], [0, 0, 3], [0, 0, 2], [0, 0, 1], [0, 0, 0],
+    [3, 0, 0],
+    [0, 3, 0],
+    [2, 1, 0],
+    [1, 2, 0],
+    [2, 0, 1],
+    [2, 0, 0],
+    [0, 2, 1],
+    [0, 2, 0],
+    [1, 1, 1],
+    [1, 1, 0],
+    [1, 0, 2],
+    [1, 0, 1],
+    [1, 0, 0],
+    [0, 1, 2],
+    [0, 1, 1],
+    [0, 1, 0],
+    [0, 0, 3],
+    [0, 0, 2],
+    [0, 0, 1],
+    [0, 0, 0],
 ];
 
 /// A polynomial in (x, y, z) of degree <= 3, coefficients in [`MONOMIALS`] order.
@@ -97,11 +115,7 @@ fn essential_constraints(basis: &[Vector9; 4]) -> SMatrix<f64, 10, 20> {
     let trace = poly_add(&poly_add(&eet[0][0], &eet[1][1], 1.0), &eet[2][2], 1.0);
     let mut rows = SMatrix::<f64, 10, 20>::zeros();
     let det = (0..3).fold([0.0; 20], |acc, c| {
-        let minor = poly_add(
-            &poly_mul(&e[1][(c + 1) % 3], &e[2][(c + 2) % 3]),
-            &poly_mul(&e[1][(c + 2) % 3], &e[2][(c + 1) % 3]),
-            -1.0,
-        );
+        let minor = poly_add(&poly_mul(&e[1][(c + 1) % 3], &e[2][(c + 2) % 3]), &poly_mul(&e[1][(c + 2) % 3], &e[2][(c + 1) % 3]), -1.0);
         poly_add(&acc, &poly_mul(&e[0][c], &minor), 1.0)
     });
     rows.row_mut(0).copy_from_slice(&det);
@@ -354,7 +368,12 @@ fn pose_residuals(rotation: &Matrix3<f64>, t: &Vector3<f64>, x: &[CamPoint], y: 
 
 /// The pose moved by `delta`: a rotation increment (axis-angle, applied on the
 /// left) and a step in the tangent plane of the unit translation.
-fn perturb(rotation: &Matrix3<f64>, t: &Vector3<f64>, tangent: &[Vector3<f64>; 2], delta: &SVector<f64, 5>) -> (Matrix3<f64>, Vector3<f64>) {
+fn perturb(
+    rotation: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    tangent: &[Vector3<f64>; 2],
+    delta: &SVector<f64, 5>,
+) -> (Matrix3<f64>, Vector3<f64>) {
     let step = nalgebra::Rotation3::new(Vector3::new(delta[0], delta[1], delta[2])).into_inner();
     ((step * rotation), (t + tangent[0] * delta[3] + tangent[1] * delta[4]).normalize())
 }

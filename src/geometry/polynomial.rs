@@ -36,12 +36,7 @@ fn companion_eigenvalues(coeffs: &[f64]) -> Vec<f64> {
     for i in 0..degree {
         companion[(i, degree - 1)] = -coeffs[i] / lead;
     }
-    companion
-        .complex_eigenvalues()
-        .iter()
-        .filter(|z| z.im.abs() <= MAX_ROOT_IMAG && z.re.is_finite())
-        .map(|z| z.re)
-        .collect()
+    companion.complex_eigenvalues().iter().filter(|z| z.im.abs() <= MAX_ROOT_IMAG && z.re.is_finite()).map(|z| z.re).collect()
 }
 
 /// Product of two ascending-coefficient polynomials.

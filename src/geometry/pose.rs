@@ -25,13 +25,7 @@ pub fn is_in_front(ray1_in_cam2: &Vector3<f64>, ray2: &Vector3<f64>, t: &Vector3
 
 /// Indices of the ray pairs in front of both cameras of `cam2_from_cam1 = (R, t)`.
 pub fn cheiral_indices(rotation: &Matrix3<f64>, t: &Vector3<f64>, rays1: &[Vector3<f64>], rays2: &[Vector3<f64>]) -> Vec<usize> {
-    rays1
-        .iter()
-        .zip(rays2)
-        .enumerate()
-        .filter(|(_, (r1, r2))| is_in_front(&(rotation * *r1), r2, t))
-        .map(|(i, _)| i)
-        .collect()
+    rays1.iter().zip(rays2).enumerate().filter(|(_, (r1, r2))| is_in_front(&(rotation * *r1), r2, t)).map(|(i, _)| i).collect()
 }
 
 /// Mid-point triangulation in camera 1 of the rays `ray1`, `ray2`, or `None`

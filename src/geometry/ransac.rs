@@ -158,8 +158,7 @@ impl Support {
 
     /// COLMAP's `InlierSupportMeasurer::IsLeftBetter`.
     pub fn is_better_than(&self, other: &Support) -> bool {
-        self.num_inliers > other.num_inliers
-            || (self.num_inliers == other.num_inliers && self.residual_sum < other.residual_sum)
+        self.num_inliers > other.num_inliers || (self.num_inliers == other.num_inliers && self.residual_sum < other.residual_sum)
     }
 }
 
@@ -323,8 +322,7 @@ where
             for model in &models {
                 let scored = self.estimator.support_if_better(x, y, model, max_residual, &best_support, &mut buf.residuals);
                 if let Some(support) = scored {
-                    let (local_support, local_model, is_local) =
-                        self.optimize_locally(x, y, model, support, max_residual, &mut buf);
+                    let (local_support, local_model, is_local) = self.optimize_locally(x, y, model, support, max_residual, &mut buf);
                     if local_support.is_better_than(&best_support) {
                         best_support = local_support;
                         best_model = Some((local_model, is_local));

@@ -137,10 +137,8 @@ pub fn generate(spec: &SceneSpec) -> TwoViewScene {
     for i in (1..correspondences.len()).rev() {
         correspondences.swap(i, rng.random_range(0..=i));
     }
-    let cam2_from_cam1 = Rigid3::from_parts(
-        translation.into(),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation)),
-    );
+    let cam2_from_cam1 =
+        Rigid3::from_parts(translation.into(), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation)));
     TwoViewScene {
         camera1: camera.clone(),
         camera2: camera,

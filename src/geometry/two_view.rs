@@ -126,10 +126,7 @@ impl TwoViewGeometryOptions {
                 return Err(GeometryError::InvalidOption { name, value, reason: unit });
             }
         }
-        let positive = [
-            ("ransac.max_error", self.ransac.max_error),
-            ("watermark_detection_max_error", self.watermark_detection_max_error),
-        ];
+        let positive = [("ransac.max_error", self.ransac.max_error), ("watermark_detection_max_error", self.watermark_detection_max_error)];
         for (name, value) in positive {
             if !(value > 0.0) {
                 return Err(GeometryError::InvalidOption { name, value, reason: "must be positive" });
@@ -241,9 +238,7 @@ fn estimate_single(
         estimate_uncalibrated(&pair, options)
     };
     if let Some(mask) = geometry.chosen_mask.take() {
-        if options.detect_watermark
-            && is_watermark(camera1, &pair.pixels1, camera2, &pair.pixels2, &mask, &options.watermark())
-        {
+        if options.detect_watermark && is_watermark(camera1, &pair.pixels1, camera2, &pair.pixels2, &mask, &options.watermark()) {
             geometry.geometry.config = TwoViewConfig::Watermark;
         }
         if options.compute_relative_pose {
@@ -304,7 +299,12 @@ fn cam_points(camera: &impl ImageToCamera, pixels: &[Vector2<f64>]) -> Vec<CamPo
         .collect()
 }
 
-fn estimate_essential(camera1: &impl ImageToCamera, camera2: &impl ImageToCamera, pair: &MatchedPoints, ransac: &RansacOptions) -> Report<Matrix3<f64>> {
+fn estimate_essential(
+    camera1: &impl ImageToCamera,
+    camera2: &impl ImageToCamera,
+    pair: &MatchedPoints,
+    ransac: &RansacOptions,
+) -> Report<Matrix3<f64>> {
     let (cam1, cam2) = (cam_points(camera1, &pair.pixels1), cam_points(camera2, &pair.pixels2));
     LoRansac::new(ransac, EssentialFivePoint::default(), EssentialFivePoint::default()).estimate(&cam1, &cam2)
 }
@@ -315,7 +315,12 @@ fn estimate_fundamental(pair: &MatchedPoints, ransac: &RansacOptions) -> Report<
 
 /// The homography, with its trial budget cut to the inlier ratio it must reach
 /// to be chosen over `competitor_inliers` (COLMAP's budgeted H search).
-fn estimate_homography(pair: &MatchedPoints, ransac: &RansacOptions, max_h_inlier_ratio: f64, competitor_inliers: usize) -> Report<Matrix3<f64>> {
+fn estimate_homography(
+    pair: &MatchedPoints,
+    ransac: &RansacOptions,
+    max_h_inlier_ratio: f64,
+    competitor_inliers: usize,
+) -> Report<Matrix3<f64>> {
     let needed_ratio = max_h_inlier_ratio * competitor_inliers as f64 / pair.len() as f64;
     let options = RansacOptions { min_inlier_ratio: ransac.min_inlier_ratio.max(needed_ratio), ..ransac.clone() };
     LoRansac::new(&options, HomographyEstimator, HomographyEstimator).estimate(&pair.pixels1, &pair.pixels2)
@@ -331,16 +336,18 @@ fn ratio(a: &Report<Matrix3<f64>>, b: &Report<Matrix3<f64>>) -> f64 {
 
 /// COLMAP's `EstimateCalibratedTwoViewGeometry`: E, F and H; E wins when it keeps
 /// nearly all of F's inliers, H when it explains nearly as many as the winner.
-fn estimate_calibrated(camera1: &impl ImageToCamera, camera2: &impl ImageToCamera, pair: &MatchedPoints, options: &TwoViewGeometryOptions) -> Decided {
+fn estimate_calibrated(
+    camera1: &impl ImageToCamera,
+    camera2: &impl ImageToCamera,
+    pair: &MatchedPoints,
+    options: &TwoViewGeometryOptions,
+) -> Decided {
     let mut ransac = options.ransac.clone();
     if options.min_inlier_ratio > 0.0 {
         ransac.min_inlier_ratio = options.min_inlier_ratio;
     }
     // E and F are independent; H's trial budget needs both inlier counts.
-    let (e_report, f_report) = rayon::join(
-        || estimate_essential(camera1, camera2, pair, &ransac),
-        || estimate_fundamental(pair, &ransac),
-    );
+    let (e_report, f_report) = rayon::join(|| estimate_essential(camera1, camera2, pair, &ransac), || estimate_fundamental(pair, &ransac));
     let competitor = e_report.support.num_inliers.min(f_report.support.num_inliers);
     let h_report = estimate_homography(pair, &ransac, options.max_h_inlier_ratio, competitor);
     let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);
@@ -354,26 +361,27 @@ fn estimate_calibrated(camera1: &impl ImageToCamera, camera2: &impl ImageToCamer
     if all_failed || all_few {
         return Decided::degenerate(geometry);
     }
-    let (config, chosen) = if e_report.success && ratio(&e_report, &f_report) > options.min_e_f_inlier_ratio && e_report.support.num_inliers >= min {
-        let best = if e_report.support.num_inliers >= f_report.support.num_inliers { &e_report } else { &f_report };
-        if ratio(&h_report, &e_report) > options.max_h_inlier_ratio {
-            let chosen = if h_report.support.num_inliers > best.support.num_inliers { &h_report } else { best };
-            (TwoViewConfig::PlanarOrPanoramic, chosen)
+    let (config, chosen) =
+        if e_report.success && ratio(&e_report, &f_report) > options.min_e_f_inlier_ratio && e_report.support.num_inliers >= min {
+            let best = if e_report.support.num_inliers >= f_report.support.num_inliers { &e_report } else { &f_report };
+            if ratio(&h_report, &e_report) > options.max_h_inlier_ratio {
+                let chosen = if h_report.support.num_inliers > best.support.num_inliers { &h_report } else { best };
+                (TwoViewConfig::PlanarOrPanoramic, chosen)
+            } else {
+                (TwoViewConfig::Calibrated, best)
+            }
+        } else if usable(&f_report, min) {
+            if ratio(&h_report, &f_report) > options.max_h_inlier_ratio {
+                let chosen = if h_report.support.num_inliers > f_report.support.num_inliers { &h_report } else { &f_report };
+                (TwoViewConfig::PlanarOrPanoramic, chosen)
+            } else {
+                (TwoViewConfig::Uncalibrated, &f_report)
+            }
+        } else if usable(&h_report, min) {
+            (TwoViewConfig::PlanarOrPanoramic, &h_report)
         } else {
-            (TwoViewConfig::Calibrated, best)
-        }
-    } else if usable(&f_report, min) {
-        if ratio(&h_report, &f_report) > options.max_h_inlier_ratio {
-            let chosen = if h_report.support.num_inliers > f_report.support.num_inliers { &h_report } else { &f_report };
-            (TwoViewConfig::PlanarOrPanoramic, chosen)
-        } else {
-            (TwoViewConfig::Uncalibrated, &f_report)
-        }
-    } else if usable(&h_report, min) {
-        (TwoViewConfig::PlanarOrPanoramic, &h_report)
-    } else {
-        return Decided::degenerate(geometry);
-    };
+            return Decided::degenerate(geometry);
+        };
     let num_inliers = chosen.support.num_inliers;
     let mask = chosen.inlier_mask.clone();
     geometry.config = config;
@@ -505,10 +513,7 @@ mod tests {
             f: Some(Matrix3::new(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)),
             e: None,
             h: Some(Matrix3::new(2.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0, 1.0)),
-            cam2_from_cam1: Some(Rigid3::from_parts(
-                Translation3::new(1.0, 2.0, 3.0),
-                UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
-            )),
+            cam2_from_cam1: Some(Rigid3::from_parts(Translation3::new(1.0, 2.0, 3.0), UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3))),
         };
         let inv = g.inverted();
         assert_eq!(inv.inlier_matches, vec![[2, 1], [4, 3]]);

@@ -86,11 +86,8 @@ pub fn is_watermark(
     if num_inliers == 0 || (num_in_border as f64 / num_inliers as f64) < options.min_inlier_ratio {
         return false;
     }
-    let ransac_options = RansacOptions {
-        max_error: options.max_error,
-        min_inlier_ratio: options.min_inlier_ratio,
-        ..options.ransac.clone()
-    };
+    let ransac_options =
+        RansacOptions { max_error: options.max_error, min_inlier_ratio: options.min_inlier_ratio, ..options.ransac.clone() };
     let report = LoRansac::new(&ransac_options, TranslationEstimator, TranslationEstimator).estimate(&inliers1, &inliers2);
     report.support.num_inliers as f64 / num_inliers as f64 >= options.min_inlier_ratio
 }

@@ -31,10 +31,7 @@ impl ImageFeatures {
         let keypoints = db.keypoints(image.image_id)?.unwrap_or_default();
         let descriptors = db.descriptors(image.image_id)?;
         let descriptors = descriptors.map(|d| d.as_slice().to_vec()).unwrap_or_default();
-        let features = ImageFeatures {
-            points: keypoints.iter().map(|&[x, y]| Vector2::new(x as f64, y as f64)).collect(),
-            descriptors,
-        };
+        let features = ImageFeatures { points: keypoints.iter().map(|&[x, y]| Vector2::new(x as f64, y as f64)).collect(), descriptors };
         Ok(features)
     }
 }

@@ -48,9 +48,6 @@ impl MatchPipelineError {
     /// Whether the error is about what the database holds (not the run):
     /// the CLI gives these their own exit code.
     pub fn is_unsuitable_database(&self) -> bool {
-        matches!(
-            self,
-            Self::DatabaseMissing(_) | Self::ForeignDescriptors { .. } | Self::NoFeatures(_) | Self::MixedDimensions { .. }
-        )
+        matches!(self, Self::DatabaseMissing(_) | Self::ForeignDescriptors { .. } | Self::NoFeatures(_) | Self::MixedDimensions { .. })
     }
 }

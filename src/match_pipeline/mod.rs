@@ -70,7 +70,10 @@ impl MatchOptions {
     pub fn check(&self) -> Result<(), MatchPipelineError> {
         let threshold = self.matcher.threshold;
         if !(0.0..=1.0).contains(&threshold) {
-            return Err(MatchPipelineError::InvalidOption { name: "min-confidence", reason: format!("{threshold} is not a probability in [0, 1]") });
+            return Err(MatchPipelineError::InvalidOption {
+                name: "min-confidence",
+                reason: format!("{threshold} is not a probability in [0, 1]"),
+            });
         }
         let t = self.matcher.inv_temperature;
         if !(t.is_finite() && t > 0.0) {

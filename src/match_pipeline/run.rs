@@ -157,7 +157,9 @@ fn describe(strategy: &PairStrategy) -> String {
         PairStrategy::Exhaustive => "exhaustive".into(),
         PairStrategy::Sequential(o) => match &o.loop_closure {
             None => format!("sequential, overlap {}", o.overlap),
-            Some(l) => format!("sequential, overlap {}, loop closure every {} frames with {} neighbours", o.overlap, l.interval, l.num_neighbors),
+            Some(l) => {
+                format!("sequential, overlap {}, loop closure every {} frames with {} neighbours", o.overlap, l.interval, l.num_neighbors)
+            }
         },
         PairStrategy::Retrieval { num_neighbors } => format!("retrieval, {num_neighbors} neighbours"),
         PairStrategy::File(path) => format!("pairs file {}", path.display()),

@@ -109,9 +109,7 @@ impl SyntheticScene {
         let point_descriptors: Vec<Vec<f32>> = (0..spec.num_points).map(|_| unit_gaussian(&mut rng, spec.dim)).collect();
         let half_arc = spec.arc_degrees / 2.0;
         let facing: Vec<f64> = (0..spec.num_points).map(|_| rng.random_range(-half_arc..=half_arc)).collect();
-        let views = (0..spec.num_cameras)
-            .map(|k| view(spec, k, &points, &point_descriptors, &facing, &mut rng))
-            .collect();
+        let views = (0..spec.num_cameras).map(|k| view(spec, k, &points, &point_descriptors, &facing, &mut rng)).collect();
         SyntheticScene { views, dim: spec.dim }
     }
 
@@ -194,11 +192,8 @@ fn view(
 fn camera(spec: &SceneSpec, k: usize) -> Camera {
     let (w, h, f) = (spec.width, spec.height, spec.focal_length);
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
-    let (model, params) = if k % 2 == 0 {
-        (CameraModel::SimpleRadial, vec![f, cx, cy, -0.02])
-    } else {
-        (CameraModel::Pinhole, vec![f, f * 1.002, cx, cy])
-    };
+    let (model, params) =
+        if k % 2 == 0 { (CameraModel::SimpleRadial, vec![f, cx, cy, -0.02]) } else { (CameraModel::Pinhole, vec![f, f * 1.002, cx, cy]) };
     let mut camera = Camera::with_params(model, w, h, params).expect("the layouts of SIMPLE_RADIAL and PINHOLE");
     camera.has_prior_focal_length = spec.prior_focal_length;
     camera

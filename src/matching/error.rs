@@ -5,12 +5,7 @@
 pub enum MatchError {
     /// A descriptor buffer does not hold `count` rows of `dim` values.
     #[error("descriptors of image {image}: {len} values is not {count} rows of dimension {dim}")]
-    Shape {
-        image: usize,
-        len: usize,
-        count: usize,
-        dim: usize,
-    },
+    Shape { image: usize, len: usize, count: usize, dim: usize },
     /// A descriptor holds NaN or an infinity, which would poison both softmaxes.
     #[error("descriptors of image {image}: row {row} is not finite")]
     NonFinite { image: usize, row: usize },

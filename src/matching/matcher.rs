@@ -40,11 +40,7 @@ pub struct DualSoftmaxMatcher {
 
 impl Default for DualSoftmaxMatcher {
     fn default() -> Self {
-        Self {
-            inv_temperature: 20.0,
-            threshold: 0.01,
-            memory_budget_bytes: DEFAULT_MEMORY_BUDGET_BYTES,
-        }
+        Self { inv_temperature: 20.0, threshold: 0.01, memory_budget_bytes: DEFAULT_MEMORY_BUDGET_BYTES }
     }
 }
 
@@ -52,14 +48,7 @@ impl DualSoftmaxMatcher {
     /// Matches `n0` descriptors `d0` against `n1` descriptors `d1`, both
     /// row-major with `dim` values a row (unit rows, as RDD produces).
     /// Returns the matches in row-major order of `(i, j)`, as `torch.nonzero`.
-    pub fn match_descriptors(
-        &self,
-        d0: &[f32],
-        n0: usize,
-        d1: &[f32],
-        n1: usize,
-        dim: usize,
-    ) -> Result<Vec<Match>, MatchError> {
+    pub fn match_descriptors(&self, d0: &[f32], n0: usize, d1: &[f32], n1: usize, dim: usize) -> Result<Vec<Match>, MatchError> {
         if !self.inv_temperature.is_finite() {
             return Err(MatchError::InverseTemperature(self.inv_temperature));
         }
@@ -68,19 +57,13 @@ impl DualSoftmaxMatcher {
         if n0 == 0 || n1 == 0 {
             return Ok(Vec::new());
         }
-        let mut blocks =
-            SimilarityBlocks::new(d0, d1, self.inv_temperature, self.block_rows(n0, n1));
+        let mut blocks = SimilarityBlocks::new(d0, d1, self.inv_temperature, self.block_rows(n0, n1));
         let normalisers = SoftmaxNormalisers::compute(&mut blocks, n0, n1);
-        let maxima = mutual_maxima(
-            &mut blocks,
-            &normalisers.rows.values(),
-            &normalisers.cols.values(),
-        );
+        let maxima = mutual_maxima(&mut blocks, &normalisers.rows.values(), &normalisers.cols.values());
         let matches = maxima.into_iter().map(|m| Match {
             i: m.i,
             j: m.j,
-            confidence: normalisers.cols.softmax(m.j as usize, m.similarity)
-                * normalisers.rows.softmax(m.i as usize, m.similarity),
+            confidence: normalisers.cols.softmax(m.j as usize, m.similarity) * normalisers.rows.softmax(m.i as usize, m.similarity),
         });
         Ok(matches.filter(|m| m.confidence >= self.threshold).collect())
     }
@@ -99,28 +82,15 @@ impl DualSoftmaxMatcher {
 }
 
 /// Checks the shape and the finiteness of one image's descriptors.
-fn checked_descriptors(
-    image: usize,
-    data: &[f32],
-    count: usize,
-    dim: usize,
-) -> Result<Descriptors<'_>, MatchError> {
-    let shape_error = || MatchError::Shape {
-        image,
-        len: data.len(),
-        count,
-        dim,
-    };
+fn checked_descriptors(image: usize, data: &[f32], count: usize, dim: usize) -> Result<Descriptors<'_>, MatchError> {
+    let shape_error = || MatchError::Shape { image, len: data.len(), count, dim };
     if count.checked_mul(dim).ok_or_else(shape_error)? != data.len() || (dim == 0 && count > 0) {
         return Err(shape_error());
     }
     if u32::try_from(count).is_err() {
         return Err(MatchError::TooMany { image, count });
     }
-    if let Some(row) = data
-        .chunks_exact(dim.max(1))
-        .position(|r| r.iter().any(|x| !x.is_finite()))
-    {
+    if let Some(row) = data.chunks_exact(dim.max(1)).position(|r| r.iter().any(|x| !x.is_finite())) {
         return Err(MatchError::NonFinite { image, row });
     }
     Ok(Descriptors { data, count, dim })
@@ -134,9 +104,7 @@ mod tests {
 
     /// `count` random unit rows of `dim` values.
     fn unit_rows(rng: &mut ChaCha8Rng, count: usize, dim: usize) -> Vec<f32> {
-        let mut data: Vec<f32> = (0..count * dim)
-            .map(|_| rng.random::<f32>() - 0.5)
-            .collect();
+        let mut data: Vec<f32> = (0..count * dim).map(|_| rng.random::<f32>() - 0.5).collect();
         for row in data.chunks_exact_mut(dim) {
             let norm = row.iter().map(|x| x * x).sum::<f32>().sqrt();
             row.iter_mut().for_each(|x| *x /= norm);
@@ -153,14 +121,9 @@ mod tests {
                 m.inv_temperature as f64 * a.iter().zip(b).map(|(x, y)| (x * y) as f64).sum::<f64>()
             })
             .collect();
-        let softmax_sum =
-            |idx: &mut dyn Iterator<Item = usize>| -> f64 { idx.map(|k| s[k].exp()).sum() };
-        let row_z: Vec<f64> = (0..n0)
-            .map(|i| softmax_sum(&mut (0..n1).map(|j| i * n1 + j)))
-            .collect();
-        let col_z: Vec<f64> = (0..n1)
-            .map(|j| softmax_sum(&mut (0..n0).map(|i| i * n1 + j)))
-            .collect();
+        let softmax_sum = |idx: &mut dyn Iterator<Item = usize>| -> f64 { idx.map(|k| s[k].exp()).sum() };
+        let row_z: Vec<f64> = (0..n0).map(|i| softmax_sum(&mut (0..n1).map(|j| i * n1 + j))).collect();
+        let col_z: Vec<f64> = (0..n1).map(|j| softmax_sum(&mut (0..n0).map(|i| i * n1 + j))).collect();
         let p = |i: usize, j: usize| s[i * n1 + j].exp().powi(2) / (row_z[i] * col_z[j]);
         let mut out = Vec::new();
         for i in 0..n0 {
@@ -186,10 +149,7 @@ mod tests {
         let dim = 32;
         let d0 = unit_rows(&mut rng, 150, dim);
         // The first 100 rows of d1 are noisy copies of d0's, the rest distractors.
-        let mut d1: Vec<f32> = d0[..100 * dim]
-            .iter()
-            .map(|x| x + 0.05 * (rng.random::<f32>() - 0.5))
-            .collect();
+        let mut d1: Vec<f32> = d0[..100 * dim].iter().map(|x| x + 0.05 * (rng.random::<f32>() - 0.5)).collect();
         d1.extend(unit_rows(&mut rng, 70, dim));
         let matcher = DualSoftmaxMatcher::default();
         let ours = matcher.match_descriptors(&d0, 150, &d1, 170, dim).unwrap();
@@ -202,10 +162,7 @@ mod tests {
         // 2 * 60 is beyond the common-shift range: the maxima-shifted sums.
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let (d0, d1) = (unit_rows(&mut rng, 120, 8), unit_rows(&mut rng, 90, 8));
-        let matcher = DualSoftmaxMatcher {
-            inv_temperature: 60.0,
-            ..Default::default()
-        };
+        let matcher = DualSoftmaxMatcher { inv_temperature: 60.0, ..Default::default() };
         let ours = matcher.match_descriptors(&d0, 120, &d1, 90, 8).unwrap();
         assert_eq!(pairs(&ours), brute_force(&d0, &d1, 8, &matcher));
         assert!(ours.len() >= 20, "only {} matches", ours.len());
@@ -217,14 +174,8 @@ mod tests {
         let dim = 64;
         let d0 = unit_rows(&mut rng, 700, dim);
         let d1 = unit_rows(&mut rng, 650, dim);
-        let whole = DualSoftmaxMatcher {
-            threshold: 0.0,
-            ..Default::default()
-        };
-        let blocked = DualSoftmaxMatcher {
-            memory_budget_bytes: 70 * 650 * 4,
-            ..whole.clone()
-        };
+        let whole = DualSoftmaxMatcher { threshold: 0.0, ..Default::default() };
+        let blocked = DualSoftmaxMatcher { memory_budget_bytes: 70 * 650 * 4, ..whole.clone() };
         assert_eq!(blocked.block_rows(700, 650), 64);
         let a = whole.match_descriptors(&d0, 700, &d1, 650, dim).unwrap();
         let b = blocked.match_descriptors(&d0, 700, &d1, 650, dim).unwrap();
@@ -238,9 +189,7 @@ mod tests {
         // P[0, 2] tie for the maximum of row 0 and each tops its column.
         let d0 = [1.0, 0.0, 0.0, 1.0];
         let d1 = [0.0, 1.0, 1.0, 0.0, 1.0, 0.0];
-        let matches = DualSoftmaxMatcher::default()
-            .match_descriptors(&d0, 2, &d1, 3, 2)
-            .unwrap();
+        let matches = DualSoftmaxMatcher::default().match_descriptors(&d0, 2, &d1, 3, 2).unwrap();
         assert_eq!(pairs(&matches), vec![(0, 1), (0, 2), (1, 0)]);
         assert_eq!(matches[0].confidence, matches[1].confidence);
     }
@@ -249,21 +198,11 @@ mod tests {
     fn threshold_removes_weak_mutual_maxima() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let (d0, d1) = (unit_rows(&mut rng, 50, 16), unit_rows(&mut rng, 50, 16));
-        let all = DualSoftmaxMatcher {
-            threshold: 0.0,
-            ..Default::default()
-        };
-        let strict = DualSoftmaxMatcher {
-            threshold: 0.2,
-            ..all.clone()
-        };
+        let all = DualSoftmaxMatcher { threshold: 0.0, ..Default::default() };
+        let strict = DualSoftmaxMatcher { threshold: 0.2, ..all.clone() };
         let loose = all.match_descriptors(&d0, 50, &d1, 50, 16).unwrap();
         let kept = strict.match_descriptors(&d0, 50, &d1, 50, 16).unwrap();
-        let expected: Vec<Match> = loose
-            .iter()
-            .copied()
-            .filter(|m| m.confidence >= 0.2)
-            .collect();
+        let expected: Vec<Match> = loose.iter().copied().filter(|m| m.confidence >= 0.2).collect();
         assert!(kept.len() < loose.len());
         assert_eq!(kept, expected);
     }
@@ -271,44 +210,18 @@ mod tests {
     #[test]
     fn empty_images_have_no_matches() {
         let m = DualSoftmaxMatcher::default();
-        assert!(m
-            .match_descriptors(&[], 0, &[1.0, 0.0], 1, 2)
-            .unwrap()
-            .is_empty());
-        assert!(m
-            .match_descriptors(&[1.0, 0.0], 1, &[], 0, 2)
-            .unwrap()
-            .is_empty());
+        assert!(m.match_descriptors(&[], 0, &[1.0, 0.0], 1, 2).unwrap().is_empty());
+        assert!(m.match_descriptors(&[1.0, 0.0], 1, &[], 0, 2).unwrap().is_empty());
     }
 
     #[test]
     fn malformed_inputs_are_errors() {
         let m = DualSoftmaxMatcher::default();
-        let shape = m
-            .match_descriptors(&[1.0, 0.0, 0.0], 2, &[1.0, 0.0], 1, 2)
-            .unwrap_err();
-        assert!(
-            matches!(
-                shape,
-                MatchError::Shape {
-                    image: 0,
-                    len: 3,
-                    ..
-                }
-            ),
-            "{shape}"
-        );
-        let nan = m
-            .match_descriptors(&[1.0, 0.0], 1, &[0.0, 1.0, f32::NAN, 0.0], 2, 2)
-            .unwrap_err();
-        assert!(
-            matches!(nan, MatchError::NonFinite { image: 1, row: 1 }),
-            "{nan}"
-        );
-        let hot = DualSoftmaxMatcher {
-            inv_temperature: f32::INFINITY,
-            ..m
-        };
+        let shape = m.match_descriptors(&[1.0, 0.0, 0.0], 2, &[1.0, 0.0], 1, 2).unwrap_err();
+        assert!(matches!(shape, MatchError::Shape { image: 0, len: 3, .. }), "{shape}");
+        let nan = m.match_descriptors(&[1.0, 0.0], 1, &[0.0, 1.0, f32::NAN, 0.0], 2, 2).unwrap_err();
+        assert!(matches!(nan, MatchError::NonFinite { image: 1, row: 1 }), "{nan}");
+        let hot = DualSoftmaxMatcher { inv_temperature: f32::INFINITY, ..m };
         assert!(hot.match_descriptors(&[1.0], 1, &[1.0], 1, 1).is_err());
     }
 }

@@ -25,11 +25,7 @@ pub struct MutualMaximum {
 }
 
 /// All mutual maxima of `log P`, in row-major order.
-pub fn mutual_maxima(
-    blocks: &mut SimilarityBlocks,
-    row_lse: &[f32],
-    col_lse: &[f32],
-) -> Vec<MutualMaximum> {
+pub fn mutual_maxima(blocks: &mut SimilarityBlocks, row_lse: &[f32], col_lse: &[f32]) -> Vec<MutualMaximum> {
     let n1 = col_lse.len();
     let mut col_max = vec![f32::NEG_INFINITY; n1];
     let mut row_maxima = Vec::new();
@@ -53,12 +49,7 @@ pub fn mutual_maxima(
 
 /// The row maxima of a run of rows starting at `first_row`, and the run's
 /// column maxima of `log P`.
-fn row_maxima_of_chunk(
-    chunk: &[f32],
-    first_row: usize,
-    row_lse: &[f32],
-    col_lse: &[f32],
-) -> (Vec<MutualMaximum>, Vec<f32>) {
+fn row_maxima_of_chunk(chunk: &[f32], first_row: usize, row_lse: &[f32], col_lse: &[f32]) -> (Vec<MutualMaximum>, Vec<f32>) {
     let n1 = col_lse.len();
     let mut log_p = vec![0.0f32; n1];
     let mut col_max = vec![f32::NEG_INFINITY; n1];
@@ -68,12 +59,7 @@ fn row_maxima_of_chunk(
         let row_max = simd::log_dual_softmax(&mut log_p, &mut col_max, row, row_lse[r], col_lse);
         ties.clear();
         simd::find_equal(&log_p, row_max, &mut ties);
-        maxima.extend(ties.iter().map(|&j| MutualMaximum {
-            i: (first_row + r) as u32,
-            j: j as u32,
-            similarity: row[j],
-            log_p: row_max,
-        }));
+        maxima.extend(ties.iter().map(|&j| MutualMaximum { i: (first_row + r) as u32, j: j as u32, similarity: row[j], log_p: row_max }));
     }
     (maxima, col_max)
 }

@@ -20,10 +20,7 @@ const LANES: usize = 16;
 
 #[inline(always)]
 fn reduce_max(lanes: [f32; LANES], tail: &[f32]) -> f32 {
-    tail.iter()
-        .fold(lanes.into_iter().fold(f32::NEG_INFINITY, max), |m, &x| {
-            max(m, x)
-        })
+    tail.iter().fold(lanes.into_iter().fold(f32::NEG_INFINITY, max), |m, &x| max(m, x))
 }
 
 multiversion! {
@@ -146,9 +143,7 @@ mod tests {
 
     #[test]
     fn kernels_agree_with_scalar_definitions() {
-        let row: Vec<f32> = (0..37)
-            .map(|k| ((k * 7919) % 101) as f32 / 10.0 - 5.0)
-            .collect();
+        let row: Vec<f32> = (0..37).map(|k| ((k * 7919) % 101) as f32 / 10.0 - 5.0).collect();
         let scalar_max = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
         assert_eq!(row_max(&row), scalar_max);
 

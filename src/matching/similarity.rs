@@ -16,11 +16,7 @@ pub struct Descriptors<'a> {
 impl<'a> Descriptors<'a> {
     /// Rows `start..start + count`.
     fn rows(&self, start: usize, count: usize) -> Descriptors<'a> {
-        Descriptors {
-            data: &self.data[start * self.dim..(start + count) * self.dim],
-            count,
-            dim: self.dim,
-        }
+        Descriptors { data: &self.data[start * self.dim..(start + count) * self.dim], count, dim: self.dim }
     }
 }
 
@@ -35,11 +31,7 @@ pub fn scaled_dot_products(a: Descriptors, b: Descriptors, scale: f32, out: &mut
         return;
     }
     let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
+    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: the pointers and strides describe `out` (m x n, row-major),
     // `a` (m x k, row-major) and `b^T` (k x n: element (k, j) at j * dim + k),
     // all in bounds by the lengths checked above; `out` is not read.
@@ -90,13 +82,7 @@ impl<'a> SimilarityBlocks<'a> {
     /// is computed here, once.
     pub fn new(d0: Descriptors<'a>, d1: Descriptors<'a>, scale: f32, block_rows: usize) -> Self {
         let block_rows = block_rows.clamp(1, d0.count.max(1));
-        let mut blocks = Self {
-            d0,
-            d1,
-            scale,
-            block_rows,
-            buffer: SCRATCH.take(),
-        };
+        let mut blocks = Self { d0, d1, scale, block_rows, buffer: SCRATCH.take() };
         if blocks.is_whole() {
             blocks.compute_block(0, d0.count);
         }
@@ -105,13 +91,8 @@ impl<'a> SimilarityBlocks<'a> {
 
     /// A bound on `|S_ij|`: `|scale| max|d0_i| max|d1_j|` (Cauchy-Schwarz).
     pub fn magnitude_bound(&self) -> f32 {
-        let max_norm = |d: &Descriptors| {
-            d.data
-                .chunks_exact(d.dim.max(1))
-                .map(|r| r.iter().map(|x| x * x).sum::<f32>())
-                .fold(0.0, f32::max)
-                .sqrt()
-        };
+        let max_norm =
+            |d: &Descriptors| d.data.chunks_exact(d.dim.max(1)).map(|r| r.iter().map(|x| x * x).sum::<f32>()).fold(0.0, f32::max).sqrt();
         self.scale.abs() * max_norm(&self.d0) * max_norm(&self.d1)
     }
 
@@ -121,12 +102,7 @@ impl<'a> SimilarityBlocks<'a> {
 
     fn compute_block(&mut self, start: usize, rows: usize) {
         self.buffer.resize(rows * self.d1.count, 0.0);
-        scaled_dot_products(
-            self.d0.rows(start, rows),
-            self.d1,
-            self.scale,
-            &mut self.buffer,
-        );
+        scaled_dot_products(self.d0.rows(start, rows), self.d1, self.scale, &mut self.buffer);
     }
 
     /// Calls `visit(first_row, rows_of_S)` for every block, in row order.

@@ -37,10 +37,7 @@ pub struct LogSumExp {
 impl LogSumExp {
     /// `count` empty sets with a common shift.
     fn empty(count: usize, shift: f32) -> Self {
-        Self {
-            shift: vec![shift; count],
-            sum: vec![0.0; count],
-        }
+        Self { shift: vec![shift; count], sum: vec![0.0; count] }
     }
 
     /// Adds the numbers of `other`, set by set.
@@ -50,11 +47,7 @@ impl LogSumExp {
 
     /// `log(sum exp(x))` of every set.
     pub fn values(&self) -> Vec<f32> {
-        self.shift
-            .iter()
-            .zip(&self.sum)
-            .map(|(&a, &z)| a + z.ln())
-            .collect()
+        self.shift.iter().zip(&self.sum).map(|(&a, &z)| a + z.ln()).collect()
     }
 
     /// `exp(x - lse)` of a value `x` of set `k`: the softmax probability of
@@ -76,10 +69,7 @@ impl SoftmaxNormalisers {
     pub fn compute(blocks: &mut SimilarityBlocks, n0: usize, n1: usize) -> Self {
         let bound = blocks.magnitude_bound();
         let common_shift = (2.0 * bound <= COMMON_SHIFT_RANGE).then_some(bound);
-        let mut rows = LogSumExp {
-            shift: Vec::with_capacity(n0),
-            sum: Vec::with_capacity(n0),
-        };
+        let mut rows = LogSumExp { shift: Vec::with_capacity(n0), sum: Vec::with_capacity(n0) };
         let mut cols = LogSumExp::empty(n1, common_shift.unwrap_or(f32::NEG_INFINITY));
         blocks.for_each_block(|_, block| {
             let chunks: Vec<(LogSumExp, LogSumExp)> = block
@@ -102,24 +92,15 @@ impl SoftmaxNormalisers {
 /// Row sums and partial column sums of a run of complete rows, all shifted by `shift`.
 fn common_shift_sums(chunk: &[f32], n1: usize, shift: f32) -> (LogSumExp, LogSumExp) {
     let mut cols = LogSumExp::empty(n1, shift);
-    let row_sums: Vec<f32> = chunk
-        .chunks_exact(n1)
-        .map(|row| simd::add_exp_into_row_sum(&mut cols.sum, row, shift))
-        .collect();
-    let rows = LogSumExp {
-        shift: vec![shift; row_sums.len()],
-        sum: row_sums,
-    };
+    let row_sums: Vec<f32> = chunk.chunks_exact(n1).map(|row| simd::add_exp_into_row_sum(&mut cols.sum, row, shift)).collect();
+    let rows = LogSumExp { shift: vec![shift; row_sums.len()], sum: row_sums };
     (rows, cols)
 }
 
 /// Row sums and partial column sums of a run of complete rows, shifted by
 /// the row maxima and by the run's column maxima.
 fn maxima_shifted_sums(chunk: &[f32], n1: usize) -> (LogSumExp, LogSumExp) {
-    let mut rows = LogSumExp {
-        shift: Vec::new(),
-        sum: Vec::new(),
-    };
+    let mut rows = LogSumExp { shift: Vec::new(), sum: Vec::new() };
     let mut cols = LogSumExp::empty(n1, f32::NEG_INFINITY);
     for row in chunk.chunks_exact(n1) {
         let m = simd::row_max(row);

@@ -110,10 +110,9 @@ impl Architecture {
         let backbone = named_backbone(&d.backbone)?;
         let keypoint = match cfg.detector.kind {
             DetectorType::Legacy => KeypointArch::Legacy { block_dims: four(&cfg.detector.block_dims, "detector.block_dims")? },
-            DetectorType::SharedDescriptor => KeypointArch::SharedDescriptor {
-                input_dim: d.d_model,
-                upsample_dims: cfg.detector.upsample_dims.clone(),
-            },
+            DetectorType::SharedDescriptor => {
+                KeypointArch::SharedDescriptor { input_dim: d.d_model, upsample_dims: cfg.detector.upsample_dims.clone() }
+            }
         };
         let encoder = d.use_deformable_transformer.then(|| EncoderArch {
             layers: d.num_encoder_layers,
@@ -141,11 +140,7 @@ impl Architecture {
         let mut checks: Vec<(&str, String, String)> = vec![
             ("descriptor.d_model", d.d_model.to_string(), self.d_model.to_string()),
             ("descriptor.num_feature_levels", d.num_feature_levels.to_string(), self.num_levels.to_string()),
-            (
-                "descriptor.use_deformable_transformer",
-                d.use_deformable_transformer.to_string(),
-                self.encoder.is_some().to_string(),
-            ),
+            ("descriptor.use_deformable_transformer", d.use_deformable_transformer.to_string(), self.encoder.is_some().to_string()),
             ("detector.type", format!("{:?}", det.kind), format!("{:?}", self.detector_type())),
         ];
         if let Some(enc) = &self.encoder {
@@ -165,10 +160,7 @@ impl Architecture {
         checks.push(("descriptor.backbone", family.to_string(), self.backbone.family().to_string()));
         for (key, stated, found) in checks {
             if resolved.is_explicit(key) && stated != found {
-                return Err(Error::Config(format!(
-                    "{}: `{key}` is {stated} but the checkpoint's tensors say {found}",
-                    resolved.source
-                )));
+                return Err(Error::Config(format!("{}: `{key}` is {stated} but the checkpoint's tensors say {found}", resolved.source)));
             }
         }
         Ok(())
@@ -218,11 +210,9 @@ fn named_backbone(name: &str) -> Result<BackboneArch> {
         "convnext_base" => convnext([128, 256, 512, 1024], [3, 3, 27, 3]),
         "convnext_large" => convnext([192, 384, 768, 1536], [3, 3, 27, 3]),
         "convnext_xlarge" => convnext([256, 512, 1024, 2048], [3, 3, 27, 3]),
-        "resnet50" | "resnet_50" => Ok(BackboneArch::ResNet {
-            depths: [3, 4, 6, 3],
-            widths: [64, 128, 256, 512],
-            outputs: [256, 512, 1024, 2048],
-        }),
+        "resnet50" | "resnet_50" => {
+            Ok(BackboneArch::ResNet { depths: [3, 4, 6, 3], widths: [64, 128, 256, 512], outputs: [256, 512, 1024, 2048] })
+        }
         _ => Err(Error::Config(format!("unsupported backbone `{name}`"))),
     }
 }
@@ -251,9 +241,7 @@ fn infer_backbone(shapes: &Shapes) -> Result<BackboneArch> {
         }
         return Ok(BackboneArch::ResNet { depths, widths, outputs: dims });
     }
-    Err(Error::Config(format!(
-        "no backbone tensors (neither `{CONVNEXT_PREFIX}.*` nor `{RESNET_PREFIX}.*`): not an RDD checkpoint?"
-    )))
+    Err(Error::Config(format!("no backbone tensors (neither `{CONVNEXT_PREFIX}.*` nor `{RESNET_PREFIX}.*`): not an RDD checkpoint?")))
 }
 
 /// Heads and points cannot be read from shapes, only checked against them.
@@ -298,9 +286,7 @@ fn infer_keypoint(shapes: &Shapes) -> Result<KeypointArch> {
     }
     let blocks = shapes.count("detector.blocks");
     if blocks > 0 {
-        let upsample_dims = (0..blocks)
-            .map(|i| shapes.dim(&format!("detector.blocks.{i}.0.weight"), 0))
-            .collect::<Result<Vec<_>>>()?;
+        let upsample_dims = (0..blocks).map(|i| shapes.dim(&format!("detector.blocks.{i}.0.weight"), 0)).collect::<Result<Vec<_>>>()?;
         let input_dim = shapes.dim("detector.blocks.0.0.weight", 1)?;
         return Ok(KeypointArch::SharedDescriptor { input_dim, upsample_dims });
     }

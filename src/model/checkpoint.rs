@@ -77,27 +77,13 @@ pub enum CheckpointError {
     #[error("{path}: no state_dict found ({found})")]
     NoStateDict { path: PathBuf, found: String },
     #[error("{path}: tensor `{name}`: {reason}")]
-    BadTensor {
-        path: PathBuf,
-        name: String,
-        reason: String,
-    },
+    BadTensor { path: PathBuf, name: String, reason: String },
     #[error("{path}: tensor `{name}`: unsupported dtype {dtype}")]
     UnsupportedDtype { path: PathBuf, name: String, dtype: String },
     #[error("{path}: tensor `{name}`: its storage `data/{storage}` is missing from the archive")]
-    MissingStorage {
-        path: PathBuf,
-        name: String,
-        storage: String,
-    },
+    MissingStorage { path: PathBuf, name: String, storage: String },
     #[error("{path}: tensor `{name}`: storage `data/{storage}` holds {available} bytes but the tensor needs {needed} (truncated file?)")]
-    StorageTooShort {
-        path: PathBuf,
-        name: String,
-        storage: String,
-        needed: u64,
-        available: u64,
-    },
+    StorageTooShort { path: PathBuf, name: String, storage: String, needed: u64, available: u64 },
     #[error("{path}: not a valid safetensors file (truncated or damaged?): {reason}")]
     Safetensors { path: PathBuf, reason: String },
     #[error("{path}: embedded model config: {reason}")]
@@ -131,16 +117,9 @@ const MAX_SAFETENSORS_HEADER: u64 = 100 << 20;
 /// Tells the format by the first bytes: the zip local-header magic, or a
 /// safetensors header (a little-endian u64 length followed by a JSON object).
 fn sniff(path: &Path) -> Result<FileFormat, CheckpointError> {
-    let io_error = |source| CheckpointError::Io {
-        path: path.to_owned(),
-        source,
-    };
+    let io_error = |source| CheckpointError::Io { path: path.to_owned(), source };
     let mut head = Vec::with_capacity(9);
-    File::open(path)
-        .map_err(io_error)?
-        .take(9)
-        .read_to_end(&mut head)
-        .map_err(io_error)?;
+    File::open(path).map_err(io_error)?.take(9).read_to_end(&mut head).map_err(io_error)?;
     if head.starts_with(b"PK\x03\x04") || head.starts_with(b"PK\x05\x06") {
         return Ok(FileFormat::Zip);
     }
@@ -177,38 +156,25 @@ struct TensorRecord {
 fn load_pth(path: &Path) -> Result<Checkpoint, CheckpointError> {
     let mut archive = PthArchive::open(path)?;
     let pickle = archive.read_pickle()?;
-    let (form, state_dict) = find_state_dict(&pickle).ok_or_else(|| CheckpointError::NoStateDict {
-        path: path.to_owned(),
-        found: describe_root(&pickle),
-    })?;
+    let (form, state_dict) =
+        find_state_dict(&pickle).ok_or_else(|| CheckpointError::NoStateDict { path: path.to_owned(), found: describe_root(&pickle) })?;
     let records = tensor_records(&pickle, state_dict, form, path)?;
     archive.check_byte_order()?;
     let tensors = archive.read_tensors(records)?;
     let embedded_config = match form {
-        CheckpointForm::Lightning => lightning_model_config(&pickle).map_err(|reason| CheckpointError::Config {
-            path: path.to_owned(),
-            reason,
-        })?,
+        CheckpointForm::Lightning => {
+            lightning_model_config(&pickle).map_err(|reason| CheckpointError::Config { path: path.to_owned(), reason })?
+        }
         _ => None,
     };
-    Ok(Checkpoint {
-        path: path.to_owned(),
-        form,
-        tensors,
-        embedded_config,
-    })
+    Ok(Checkpoint { path: path.to_owned(), form, tensors, embedded_config })
 }
 
 impl PthArchive {
     fn open(path: &Path) -> Result<Self, CheckpointError> {
-        let file = File::open(path).map_err(|source| CheckpointError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let zip = zip::ZipArchive::new(BufReader::new(file)).map_err(|e| CheckpointError::Zip {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })?;
+        let file = File::open(path).map_err(|source| CheckpointError::Io { path: path.to_owned(), source })?;
+        let zip = zip::ZipArchive::new(BufReader::new(file))
+            .map_err(|e| CheckpointError::Zip { path: path.to_owned(), reason: e.to_string() })?;
         // The shallowest `.../data.pkl` is the saved object's pickle.
         let pickle_name = zip
             .file_names()
@@ -216,19 +182,12 @@ impl PthArchive {
             .min_by_key(|name| name.matches('/').count())
             .ok_or_else(|| CheckpointError::MissingPickle { path: path.to_owned() })?;
         let prefix = pickle_name.strip_suffix("data.pkl").unwrap_or_default().to_owned();
-        Ok(PthArchive {
-            path: path.to_owned(),
-            zip,
-            prefix,
-        })
+        Ok(PthArchive { path: path.to_owned(), zip, prefix })
     }
 
     /// The whole content of an entry, or None when the archive lacks it.
     fn read_entry(&mut self, name: &str) -> Result<Option<Vec<u8>>, CheckpointError> {
-        let zip_error = |e: &dyn std::fmt::Display| CheckpointError::Zip {
-            path: self.path.clone(),
-            reason: format!("{name}: {e}"),
-        };
+        let zip_error = |e: &dyn std::fmt::Display| CheckpointError::Zip { path: self.path.clone(), reason: format!("{name}: {e}") };
         let mut entry = match self.zip.by_name(name) {
             Ok(entry) => entry,
             Err(zip::result::ZipError::FileNotFound) => return Ok(None),
@@ -242,50 +201,35 @@ impl PthArchive {
 
     fn read_pickle(&mut self) -> Result<Pickle, CheckpointError> {
         let name = format!("{}data.pkl", self.prefix);
-        let bytes = self.read_entry(&name)?.ok_or_else(|| CheckpointError::MissingPickle {
-            path: self.path.clone(),
-        })?;
-        Pickle::parse(&bytes).map_err(|source| CheckpointError::Pickle {
-            path: self.path.clone(),
-            source,
-        })
+        let bytes = self.read_entry(&name)?.ok_or_else(|| CheckpointError::MissingPickle { path: self.path.clone() })?;
+        Pickle::parse(&bytes).map_err(|source| CheckpointError::Pickle { path: self.path.clone(), source })
     }
 
     /// Storages are raw memory dumps in the byte order of the machine that saved them.
     fn check_byte_order(&mut self) -> Result<(), CheckpointError> {
         let name = format!("{}byteorder", self.prefix);
         match self.read_entry(&name)? {
-            Some(order) if order.trim_ascii() == b"big" => Err(CheckpointError::BigEndian {
-                path: self.path.clone(),
-            }),
+            Some(order) if order.trim_ascii() == b"big" => Err(CheckpointError::BigEndian { path: self.path.clone() }),
             _ => Ok(()),
         }
     }
 
     /// Reads each storage once (several tensors may view the same one) and
     /// materialises its tensors; storages no tensor of the state_dict uses are never read.
-    fn read_tensors(
-        &mut self,
-        records: Vec<(String, TensorRecord)>,
-    ) -> Result<BTreeMap<String, Tensor>, CheckpointError> {
+    fn read_tensors(&mut self, records: Vec<(String, TensorRecord)>) -> Result<BTreeMap<String, Tensor>, CheckpointError> {
         let mut by_storage: BTreeMap<String, Vec<(String, TensorRecord)>> = BTreeMap::new();
         for (name, record) in records {
-            by_storage
-                .entry(record.storage.clone())
-                .or_default()
-                .push((name, record));
+            by_storage.entry(record.storage.clone()).or_default().push((name, record));
         }
         let mut tensors = BTreeMap::new();
         for (storage, views) in by_storage {
             let entry = format!("{}data/{storage}", self.prefix);
             let first_name = views[0].0.clone();
-            let bytes = self
-                .read_entry(&entry)?
-                .ok_or_else(|| CheckpointError::MissingStorage {
-                    path: self.path.clone(),
-                    name: first_name,
-                    storage: storage.clone(),
-                })?;
+            let bytes = self.read_entry(&entry)?.ok_or_else(|| CheckpointError::MissingStorage {
+                path: self.path.clone(),
+                name: first_name,
+                storage: storage.clone(),
+            })?;
             for (name, record) in views {
                 let tensor = self.materialise_view(&name, &record, &bytes)?;
                 tensors.insert(name, tensor);
@@ -297,15 +241,8 @@ impl PthArchive {
     fn materialise_view(&self, name: &str, record: &TensorRecord, bytes: &[u8]) -> Result<Tensor, CheckpointError> {
         let span = record.layout.span();
         if span > record.storage_numel {
-            let reason = format!(
-                "the view needs {span} elements but its storage declares {}",
-                record.storage_numel
-            );
-            return Err(CheckpointError::BadTensor {
-                path: self.path.clone(),
-                name: name.to_owned(),
-                reason,
-            });
+            let reason = format!("the view needs {span} elements but its storage declares {}", record.storage_numel);
+            return Err(CheckpointError::BadTensor { path: self.path.clone(), name: name.to_owned(), reason });
         }
         let needed = span as u64 * record.element.size() as u64;
         if (bytes.len() as u64) < needed {
@@ -328,11 +265,8 @@ impl PthArchive {
 /// Finds the model's state_dict in the saved object, trying the three forms in turn.
 fn find_state_dict(pickle: &Pickle) -> Option<(CheckpointForm, NodeId)> {
     let root = pickle.root();
-    let holds_tensors = |id: NodeId| {
-        pickle
-            .items(id)
-            .is_some_and(|items| items.iter().any(|&(_, v)| rebuild_tensor_args(pickle, v).is_some()))
-    };
+    let holds_tensors =
+        |id: NodeId| pickle.items(id).is_some_and(|items| items.iter().any(|&(_, v)| rebuild_tensor_args(pickle, v).is_some()));
     let nested = |key: &str| pickle.lookup(root, key).filter(|&id| holds_tensors(id));
     if let Some(sd) = nested("state_dict") {
         Some((CheckpointForm::Lightning, sd))
@@ -399,9 +333,7 @@ fn tensor_records(
 ) -> Result<Vec<(String, TensorRecord)>, CheckpointError> {
     let items = pickle.items(state_dict).unwrap_or_default();
     let strip_prefix = form == CheckpointForm::Lightning
-        && items
-            .iter()
-            .any(|&(k, _)| pickle.as_str(k).is_some_and(|k| k.starts_with(LIGHTNING_MODEL_PREFIX)));
+        && items.iter().any(|&(k, _)| pickle.as_str(k).is_some_and(|k| k.starts_with(LIGHTNING_MODEL_PREFIX)));
     let mut records = Vec::new();
     for (index, &(key, value)) in items.iter().enumerate() {
         let Some(args) = rebuild_tensor_args(pickle, value) else {
@@ -409,11 +341,7 @@ fn tensor_records(
         };
         let Some(name) = pickle.as_str(key) else {
             let reason = "the state_dict key is not a string".to_owned();
-            return Err(CheckpointError::BadTensor {
-                path: path.to_owned(),
-                name: format!("#{index}"),
-                reason,
-            });
+            return Err(CheckpointError::BadTensor { path: path.to_owned(), name: format!("#{index}"), reason });
         };
         let name = match (strip_prefix, name.strip_prefix(LIGHTNING_MODEL_PREFIX)) {
             (true, Some(stripped)) => stripped,
@@ -449,72 +377,43 @@ fn rebuild_tensor_args(pickle: &Pickle, id: NodeId) -> Option<NodeId> {
 /// Reads `_rebuild_tensor_v2(storage, storage_offset, size, stride, ...)` where
 /// storage is the persistent id `('storage', torch.<Type>Storage, key, location, numel)`.
 fn tensor_record(pickle: &Pickle, args: NodeId, path: &Path, name: &str) -> Result<TensorRecord, CheckpointError> {
-    let bad = |reason: &str| CheckpointError::BadTensor {
-        path: path.to_owned(),
-        name: name.to_owned(),
-        reason: reason.to_owned(),
-    };
-    let args = pickle
-        .sequence(args)
-        .ok_or_else(|| bad("tensor arguments are not a tuple"))?;
+    let bad = |reason: &str| CheckpointError::BadTensor { path: path.to_owned(), name: name.to_owned(), reason: reason.to_owned() };
+    let args = pickle.sequence(args).ok_or_else(|| bad("tensor arguments are not a tuple"))?;
     let [storage, offset, sizes, strides, ..] = args else {
         return Err(bad("_rebuild_tensor_v2 has fewer than 4 arguments"));
     };
     let Value::PersistentId(pid) = pickle.get(*storage) else {
         return Err(bad("the tensor's storage is not a persistent id"));
     };
-    let pid = pickle
-        .sequence(*pid)
-        .ok_or_else(|| bad("the storage record is not a tuple"))?;
+    let pid = pickle.sequence(*pid).ok_or_else(|| bad("the storage record is not a tuple"))?;
     let [tag, class, key, _location, numel, ..] = pid else {
         return Err(bad("the storage record has fewer than 5 fields"));
     };
     if pickle.as_str(*tag) != Some("storage") {
         return Err(bad("the persistent id is not a storage record"));
     }
-    let (_, class) = pickle
-        .global(*class)
-        .ok_or_else(|| bad("the storage type is not a class"))?;
+    let (_, class) = pickle.global(*class).ok_or_else(|| bad("the storage type is not a class"))?;
     let element = Element::from_storage_class(class).ok_or_else(|| CheckpointError::UnsupportedDtype {
         path: path.to_owned(),
         name: name.to_owned(),
         dtype: class.to_owned(),
     })?;
-    let storage = pickle
-        .as_str(*key)
-        .ok_or_else(|| bad("the storage key is not a string"))?
-        .to_owned();
+    let storage = pickle.as_str(*key).ok_or_else(|| bad("the storage key is not a string"))?.to_owned();
     let count = |id: NodeId, what: &str| {
-        pickle
-            .as_int(id)
-            .and_then(|v| usize::try_from(v).ok())
-            .ok_or_else(|| bad(&format!("{what} is not a non-negative integer")))
+        pickle.as_int(id).and_then(|v| usize::try_from(v).ok()).ok_or_else(|| bad(&format!("{what} is not a non-negative integer")))
     };
     let dims = |id: NodeId, what: &str| -> Result<Vec<usize>, CheckpointError> {
-        let values = pickle
-            .sequence(id)
-            .ok_or_else(|| bad(&format!("{what} is not a tuple")))?;
+        let values = pickle.sequence(id).ok_or_else(|| bad(&format!("{what} is not a tuple")))?;
         values.iter().map(|&v| count(v, what)).collect()
     };
-    let layout = StridedLayout::new(
-        count(*offset, "storage offset")?,
-        dims(*sizes, "size")?,
-        dims(*strides, "stride")?,
-    )
-    .map_err(|reason| bad(&reason))?;
-    Ok(TensorRecord {
-        storage,
-        element,
-        storage_numel: count(*numel, "storage size")?,
-        layout,
-    })
+    let layout = StridedLayout::new(count(*offset, "storage offset")?, dims(*sizes, "size")?, dims(*strides, "stride")?)
+        .map_err(|reason| bad(&reason))?;
+    Ok(TensorRecord { storage, element, storage_numel: count(*numel, "storage size")?, layout })
 }
 
 /// `hyper_parameters.model_config` of a Lightning checkpoint, as plain JSON.
 fn lightning_model_config(pickle: &Pickle) -> Result<Option<serde_json::Value>, String> {
-    let config = pickle
-        .lookup(pickle.root(), "hyper_parameters")
-        .and_then(|hp| pickle.lookup(hp, "model_config"));
+    let config = pickle.lookup(pickle.root(), "hyper_parameters").and_then(|hp| pickle.lookup(hp, "model_config"));
     config.map(|id| to_json(pickle, id, "model_config", 0)).transpose()
 }
 
@@ -528,21 +427,16 @@ fn to_json(pickle: &Pickle, id: NodeId, at: &str, depth: usize) -> Result<serde_
         Value::None => Json::Null,
         Value::Bool(b) => Json::Bool(*b),
         Value::Int(i) => Json::from(*i),
-        Value::Float(f) => serde_json::Number::from_f64(*f)
-            .map(Json::Number)
-            .ok_or_else(|| format!("`{at}` is {f}, which JSON cannot hold"))?,
+        Value::Float(f) => {
+            serde_json::Number::from_f64(*f).map(Json::Number).ok_or_else(|| format!("`{at}` is {f}, which JSON cannot hold"))?
+        }
         Value::Str(s) => Json::String(s.clone()),
         Value::Tuple(elements) | Value::List(elements) => {
-            let converted = elements
-                .iter()
-                .enumerate()
-                .map(|(i, &e)| to_json(pickle, e, &format!("{at}[{i}]"), depth + 1));
+            let converted = elements.iter().enumerate().map(|(i, &e)| to_json(pickle, e, &format!("{at}[{i}]"), depth + 1));
             Json::Array(converted.collect::<Result<_, _>>()?)
         }
         _ => {
-            let items = pickle
-                .items(id)
-                .ok_or_else(|| format!("`{at}` is {}, not plain data", describe(pickle, id)))?;
+            let items = pickle.items(id).ok_or_else(|| format!("`{at}` is {}, not plain data", describe(pickle, id)))?;
             let mut object = serde_json::Map::new();
             for &(k, v) in items {
                 let key = match pickle.get(k) {
@@ -641,25 +535,17 @@ impl StridedLayout {
             return Err(format!("{} sizes but {} strides", sizes.len(), strides.len()));
         }
         let overflow = || format!("size {sizes:?} with strides {strides:?} overflows");
-        let numel = sizes
-            .iter()
-            .try_fold(1usize, |n, &s| n.checked_mul(s))
-            .ok_or_else(overflow)?;
+        let numel = sizes.iter().try_fold(1usize, |n, &s| n.checked_mul(s)).ok_or_else(overflow)?;
         let span = if numel == 0 {
             0
         } else {
-            let last = sizes.iter().zip(&strides).try_fold(offset, |acc, (&size, &stride)| {
-                (size - 1).checked_mul(stride).and_then(|d| acc.checked_add(d))
-            });
+            let last = sizes
+                .iter()
+                .zip(&strides)
+                .try_fold(offset, |acc, (&size, &stride)| (size - 1).checked_mul(stride).and_then(|d| acc.checked_add(d)));
             last.and_then(|l| l.checked_add(1)).ok_or_else(overflow)?
         };
-        Ok(StridedLayout {
-            offset,
-            sizes,
-            strides,
-            numel,
-            span,
-        })
+        Ok(StridedLayout { offset, sizes, strides, numel, span })
     }
 
     fn contiguous(sizes: Vec<usize>) -> Result<Self, String> {
@@ -711,15 +597,9 @@ impl StridedLayout {
 fn gather<T>(bytes: &[u8], size: usize, layout: &StridedLayout, decode: impl Fn(&[u8]) -> T) -> Vec<T> {
     if layout.is_row_major() {
         let start = layout.offset * size;
-        return bytes[start..start + layout.numel * size]
-            .chunks_exact(size)
-            .map(decode)
-            .collect();
+        return bytes[start..start + layout.numel * size].chunks_exact(size).map(decode).collect();
     }
-    layout
-        .indices()
-        .map(|i| decode(&bytes[i * size..(i + 1) * size]))
-        .collect()
+    layout.indices().map(|i| decode(&bytes[i * size..(i + 1) * size])).collect()
 }
 
 /// A contiguous CPU tensor from stored little-endian values: floats as f32, integers as i64.
@@ -733,26 +613,12 @@ fn materialise(bytes: &[u8], element: Element, layout: &StridedLayout) -> candle
         Element::F32 => Tensor::from_vec(floats(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])), shape, cpu),
         Element::F16 => Tensor::from_vec(floats(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()), shape, cpu),
         Element::BF16 => Tensor::from_vec(floats(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()), shape, cpu),
-        Element::F64 => Tensor::from_vec(
-            floats(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32),
-            shape,
-            cpu,
-        ),
-        Element::I64 => Tensor::from_vec(
-            ints(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])),
-            shape,
-            cpu,
-        ),
-        Element::I32 => Tensor::from_vec(
-            ints(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]).into()),
-            shape,
-            cpu,
-        ),
-        Element::U32 => Tensor::from_vec(
-            ints(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]).into()),
-            shape,
-            cpu,
-        ),
+        Element::F64 => {
+            Tensor::from_vec(floats(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32), shape, cpu)
+        }
+        Element::I64 => Tensor::from_vec(ints(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])), shape, cpu),
+        Element::I32 => Tensor::from_vec(ints(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]).into()), shape, cpu),
+        Element::U32 => Tensor::from_vec(ints(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]).into()), shape, cpu),
         Element::I16 => Tensor::from_vec(ints(|b| i16::from_le_bytes([b[0], b[1]]).into()), shape, cpu),
         Element::I8 => Tensor::from_vec(ints(|b| i8::from_le_bytes([b[0]]).into()), shape, cpu),
         Element::U8 | Element::Bool => Tensor::from_vec(ints(|b| b[0].into()), shape, cpu),
@@ -766,10 +632,7 @@ fn materialise(bytes: &[u8], element: Element, layout: &StridedLayout) -> candle
 /// Reads the file through a memory map: reading a full-size model (135 MB)
 /// into a buffer first took ~0.1 s of copying and page faults on one thread.
 fn load_safetensors(path: &Path) -> Result<Checkpoint, CheckpointError> {
-    let io_error = |source| CheckpointError::Io {
-        path: path.to_owned(),
-        source,
-    };
+    let io_error = |source| CheckpointError::Io { path: path.to_owned(), source };
     let file = File::open(path).map_err(io_error)?;
     // SAFETY: the map is read only while decoding, into tensors of our own;
     // as with any memory map, another process truncating the file meanwhile
@@ -782,30 +645,26 @@ impl Checkpoint {
     /// Reads safetensors bytes held in memory (the built-in model); `path`
     /// names them in messages.
     pub fn from_safetensors_bytes(bytes: &[u8], path: &Path) -> Result<Checkpoint, CheckpointError> {
-        let invalid = |e: safetensors::SafeTensorError| CheckpointError::Safetensors {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        };
+        let invalid = |e: safetensors::SafeTensorError| CheckpointError::Safetensors { path: path.to_owned(), reason: e.to_string() };
         let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(invalid)?;
         let file = SafeTensors::deserialize(bytes).map_err(invalid)?;
         // Decoded in parallel: a full-size model is ~100 MB of values, and
         // this ran alone on the main thread before any of the network's work.
         let views: Vec<_> = file.iter().collect();
-        let tensors = views.into_par_iter().map(|(name, view)| {
-            let element = Element::from_safetensors(view.dtype()).ok_or_else(|| CheckpointError::UnsupportedDtype {
-                path: path.to_owned(),
-                name: name.to_owned(),
-                dtype: format!("{:?}", view.dtype()),
-            })?;
-            let bad = |reason: String| CheckpointError::BadTensor {
-                path: path.to_owned(),
-                name: name.to_owned(),
-                reason,
-            };
-            let layout = StridedLayout::contiguous(view.shape().to_vec()).map_err(bad)?;
-            let tensor = materialise(view.data(), element, &layout).map_err(|e| bad(e.to_string()))?;
-            Ok((name.to_owned(), tensor))
-        }).collect::<Result<BTreeMap<_, _>, CheckpointError>>()?;
+        let tensors = views
+            .into_par_iter()
+            .map(|(name, view)| {
+                let element = Element::from_safetensors(view.dtype()).ok_or_else(|| CheckpointError::UnsupportedDtype {
+                    path: path.to_owned(),
+                    name: name.to_owned(),
+                    dtype: format!("{:?}", view.dtype()),
+                })?;
+                let bad = |reason: String| CheckpointError::BadTensor { path: path.to_owned(), name: name.to_owned(), reason };
+                let layout = StridedLayout::contiguous(view.shape().to_vec()).map_err(bad)?;
+                let tensor = materialise(view.data(), element, &layout).map_err(|e| bad(e.to_string()))?;
+                Ok((name.to_owned(), tensor))
+            })
+            .collect::<Result<BTreeMap<_, _>, CheckpointError>>()?;
         let embedded_config = match metadata.metadata().as_ref().and_then(|m| m.get(CONFIG_METADATA_KEY)) {
             Some(json) => Some(serde_json::from_str(json).map_err(|e| CheckpointError::Config {
                 path: path.to_owned(),
@@ -813,12 +672,7 @@ impl Checkpoint {
             })?),
             None => None,
         };
-        Ok(Checkpoint {
-            path: path.to_owned(),
-            form: CheckpointForm::Safetensors,
-            tensors,
-            embedded_config,
-        })
+        Ok(Checkpoint { path: path.to_owned(), form: CheckpointForm::Safetensors, tensors, embedded_config })
     }
 }
 
@@ -845,16 +699,8 @@ impl View for &StoredTensor {
 }
 
 /// The values of `tensor` in row-major order, each converted to little-endian bytes.
-fn encode<T: candle_core::WithDType, const N: usize>(
-    tensor: &Tensor,
-    to_bytes: fn(T) -> [u8; N],
-) -> candle_core::Result<Vec<u8>> {
-    Ok(tensor
-        .flatten_all()?
-        .to_vec1::<T>()?
-        .into_iter()
-        .flat_map(to_bytes)
-        .collect())
+fn encode<T: candle_core::WithDType, const N: usize>(tensor: &Tensor, to_bytes: fn(T) -> [u8; N]) -> candle_core::Result<Vec<u8>> {
+    Ok(tensor.flatten_all()?.to_vec1::<T>()?.into_iter().flat_map(to_bytes).collect())
 }
 
 fn stored_tensor(tensor: &Tensor) -> Result<StoredTensor, String> {
@@ -870,11 +716,7 @@ fn stored_tensor(tensor: &Tensor) -> Result<StoredTensor, String> {
         other => return Err(format!("dtype {other:?} is not supported")),
     };
     let data = data.map_err(|e| e.to_string())?;
-    Ok(StoredTensor {
-        dtype,
-        shape: tensor.dims().to_vec(),
-        data,
-    })
+    Ok(StoredTensor { dtype, shape: tensor.dims().to_vec(), data })
 }
 
 /// Writes `tensors` as a safetensors file (e.g. random full-size weights, a trained model).
@@ -885,17 +727,10 @@ pub fn save_safetensors(
     metadata: Option<HashMap<String, String>>,
     path: &Path,
 ) -> Result<(), CheckpointError> {
-    let write_error = |reason: String| CheckpointError::Write {
-        path: path.to_owned(),
-        reason,
-    };
+    let write_error = |reason: String| CheckpointError::Write { path: path.to_owned(), reason };
     let stored = tensors
         .iter()
-        .map(|(name, t)| {
-            stored_tensor(t)
-                .map(|s| (name.as_str(), s))
-                .map_err(|e| write_error(format!("tensor `{name}`: {e}")))
-        })
+        .map(|(name, t)| stored_tensor(t).map(|s| (name.as_str(), s)).map_err(|e| write_error(format!("tensor `{name}`: {e}"))))
         .collect::<Result<Vec<_>, _>>()?;
     let views = stored.iter().map(|(name, s)| (*name, s));
     safetensors::tensor::serialize_to_file(views, metadata, path).map_err(|e| write_error(e.to_string()))
@@ -936,26 +771,10 @@ mod tests {
     fn state_dict(s: &mut Stream, views: &[View], prefix: &str) {
         s.global("collections", "OrderedDict").op(b')').op(b'R').op(b'(');
         for v in views {
-            s.str(&format!("{prefix}{}", v.name))
-                .global("torch._utils", "_rebuild_tensor_v2")
-                .op(b'(');
-            s.op(b'(')
-                .str("storage")
-                .global("torch", v.storage_class)
-                .str(v.storage)
-                .str("cpu")
-                .int(v.storage_numel);
-            s.op(b't')
-                .op(b'Q')
-                .int(v.offset)
-                .int_tuple(v.sizes)
-                .int_tuple(v.strides)
-                .op(0x89);
-            s.global("collections", "OrderedDict")
-                .op(b')')
-                .op(b'R')
-                .op(b't')
-                .op(b'R');
+            s.str(&format!("{prefix}{}", v.name)).global("torch._utils", "_rebuild_tensor_v2").op(b'(');
+            s.op(b'(').str("storage").global("torch", v.storage_class).str(v.storage).str("cpu").int(v.storage_numel);
+            s.op(b't').op(b'Q').int(v.offset).int_tuple(v.sizes).int_tuple(v.strides).op(0x89);
+            s.global("collections", "OrderedDict").op(b')').op(b'R').op(b't').op(b'R');
         }
         s.op(b'u');
     }
@@ -990,90 +809,27 @@ mod tests {
     fn pth_views_with_offsets_strides_and_dtypes() {
         let dir = tempfile::tempdir().unwrap();
         let storage: Vec<f32> = (0..8).map(|i| i as f32).collect();
-        let halves: Vec<u8> = [1.5f32, -2.0]
-            .iter()
-            .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
-            .collect();
-        let bf: Vec<u8> = [0.25f32, 3.0]
-            .iter()
-            .flat_map(|&v| half::bf16::from_f32(v).to_le_bytes())
-            .collect();
+        let halves: Vec<u8> = [1.5f32, -2.0].iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect();
+        let bf: Vec<u8> = [0.25f32, 3.0].iter().flat_map(|&v| half::bf16::from_f32(v).to_le_bytes()).collect();
         let doubles: Vec<u8> = [0.125f64].iter().flat_map(|v| v.to_le_bytes()).collect();
         let longs: Vec<u8> = [7i64, -3].iter().flat_map(|v| v.to_le_bytes()).collect();
         let views = [
             // The transpose of [[2 3 4] [5 6 7]] (storage from element 2), shared storage "0".
-            View {
-                name: "t",
-                storage_class: "FloatStorage",
-                storage: "0",
-                storage_numel: 8,
-                offset: 2,
-                sizes: &[3, 2],
-                strides: &[1, 3],
-            },
-            View {
-                name: "tail",
-                storage_class: "FloatStorage",
-                storage: "0",
-                storage_numel: 8,
-                offset: 6,
-                sizes: &[2],
-                strides: &[1],
-            },
-            View {
-                name: "h",
-                storage_class: "HalfStorage",
-                storage: "1",
-                storage_numel: 2,
-                offset: 0,
-                sizes: &[2],
-                strides: &[1],
-            },
-            View {
-                name: "b",
-                storage_class: "BFloat16Storage",
-                storage: "2",
-                storage_numel: 2,
-                offset: 0,
-                sizes: &[2],
-                strides: &[1],
-            },
-            View {
-                name: "d",
-                storage_class: "DoubleStorage",
-                storage: "3",
-                storage_numel: 1,
-                offset: 0,
-                sizes: &[],
-                strides: &[],
-            },
-            View {
-                name: "n",
-                storage_class: "LongStorage",
-                storage: "4",
-                storage_numel: 2,
-                offset: 1,
-                sizes: &[1],
-                strides: &[1],
-            },
+            View { name: "t", storage_class: "FloatStorage", storage: "0", storage_numel: 8, offset: 2, sizes: &[3, 2], strides: &[1, 3] },
+            View { name: "tail", storage_class: "FloatStorage", storage: "0", storage_numel: 8, offset: 6, sizes: &[2], strides: &[1] },
+            View { name: "h", storage_class: "HalfStorage", storage: "1", storage_numel: 2, offset: 0, sizes: &[2], strides: &[1] },
+            View { name: "b", storage_class: "BFloat16Storage", storage: "2", storage_numel: 2, offset: 0, sizes: &[2], strides: &[1] },
+            View { name: "d", storage_class: "DoubleStorage", storage: "3", storage_numel: 1, offset: 0, sizes: &[], strides: &[] },
+            View { name: "n", storage_class: "LongStorage", storage: "4", storage_numel: 2, offset: 1, sizes: &[1], strides: &[1] },
         ];
-        let storages = [
-            ("0", le_f32(&storage)),
-            ("1", halves),
-            ("2", bf),
-            ("3", doubles),
-            ("4", longs),
-        ];
+        let storages = [("0", le_f32(&storage)), ("1", halves), ("2", bf), ("3", doubles), ("4", longs)];
         let path = pth_file(dir.path(), &views, &storages);
         let ckpt = Checkpoint::load(&path).unwrap();
         assert_eq!(ckpt.form, CheckpointForm::StateDict);
         assert!(ckpt.embedded_config.is_none());
         let t = &ckpt.tensors["t"];
         assert_eq!(t.dims(), &[3, 2]);
-        assert_eq!(
-            t.to_vec2::<f32>().unwrap(),
-            vec![vec![2., 5.], vec![3., 6.], vec![4., 7.]]
-        );
+        assert_eq!(t.to_vec2::<f32>().unwrap(), vec![vec![2., 5.], vec![3., 6.], vec![4., 7.]]);
         assert_eq!(ckpt.tensors["tail"].to_vec1::<f32>().unwrap(), vec![6., 7.]);
         assert_eq!(ckpt.tensors["h"].to_vec1::<f32>().unwrap(), vec![1.5, -2.0]);
         assert_eq!(ckpt.tensors["b"].to_vec1::<f32>().unwrap(), vec![0.25, 3.0]);
@@ -1084,82 +840,24 @@ mod tests {
     #[test]
     fn pth_storage_too_short_or_missing_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
-        let view = View {
-            name: "w",
-            storage_class: "FloatStorage",
-            storage: "0",
-            storage_numel: 4,
-            offset: 0,
-            sizes: &[4],
-            strides: &[1],
-        };
+        let view = View { name: "w", storage_class: "FloatStorage", storage: "0", storage_numel: 4, offset: 0, sizes: &[4], strides: &[1] };
         let path = pth_file(dir.path(), &[view], &[("0", le_f32(&[1., 2., 3.]))]);
         let err = Checkpoint::load(&path).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                CheckpointError::StorageTooShort {
-                    needed: 16,
-                    available: 12,
-                    ..
-                }
-            ),
-            "{err}"
-        );
-        let view = View {
-            name: "w",
-            storage_class: "FloatStorage",
-            storage: "0",
-            storage_numel: 2,
-            offset: 0,
-            sizes: &[4],
-            strides: &[1],
-        };
+        assert!(matches!(err, CheckpointError::StorageTooShort { needed: 16, available: 12, .. }), "{err}");
+        let view = View { name: "w", storage_class: "FloatStorage", storage: "0", storage_numel: 2, offset: 0, sizes: &[4], strides: &[1] };
         let path = pth_file(dir.path(), &[view], &[("0", le_f32(&[1., 2., 3., 4.]))]);
-        assert!(matches!(
-            Checkpoint::load(&path).unwrap_err(),
-            CheckpointError::BadTensor { .. }
-        ));
-        let view = View {
-            name: "w",
-            storage_class: "FloatStorage",
-            storage: "9",
-            storage_numel: 1,
-            offset: 0,
-            sizes: &[1],
-            strides: &[1],
-        };
+        assert!(matches!(Checkpoint::load(&path).unwrap_err(), CheckpointError::BadTensor { .. }));
+        let view = View { name: "w", storage_class: "FloatStorage", storage: "9", storage_numel: 1, offset: 0, sizes: &[1], strides: &[1] };
         let path = pth_file(dir.path(), &[view], &[]);
-        assert!(matches!(
-            Checkpoint::load(&path).unwrap_err(),
-            CheckpointError::MissingStorage { .. }
-        ));
-        let view = View {
-            name: "w",
-            storage_class: "ComplexFloatStorage",
-            storage: "0",
-            storage_numel: 1,
-            offset: 0,
-            sizes: &[1],
-            strides: &[1],
-        };
+        assert!(matches!(Checkpoint::load(&path).unwrap_err(), CheckpointError::MissingStorage { .. }));
+        let view =
+            View { name: "w", storage_class: "ComplexFloatStorage", storage: "0", storage_numel: 1, offset: 0, sizes: &[1], strides: &[1] };
         let path = pth_file(dir.path(), &[view], &[("0", le_f32(&[1., 2.]))]);
-        assert!(matches!(
-            Checkpoint::load(&path).unwrap_err(),
-            CheckpointError::UnsupportedDtype { .. }
-        ));
+        assert!(matches!(Checkpoint::load(&path).unwrap_err(), CheckpointError::UnsupportedDtype { .. }));
     }
 
     fn scalar_view<'a>(name: &'a str, storage: &'a str) -> View<'a> {
-        View {
-            name,
-            storage_class: "FloatStorage",
-            storage,
-            storage_numel: 1,
-            offset: 0,
-            sizes: &[],
-            strides: &[],
-        }
+        View { name, storage_class: "FloatStorage", storage, storage_numel: 1, offset: 0, sizes: &[], strides: &[] }
     }
 
     #[test]
@@ -1180,39 +878,11 @@ mod tests {
         let mut s = Stream::new();
         s.op(b'}').op(b'(').str("state_dict");
         // Another attribute of the LightningModule ("teacher.") is not the model.
-        state_dict(
-            &mut s,
-            &[scalar_view("model.w", "0"), scalar_view("teacher.t", "1")],
-            "",
-        );
-        s.str("hyper_parameters")
-            .global("lightning.fabric.utilities.data", "AttributeDict")
-            .op(b')')
-            .op(0x81);
-        s.op(b'(')
-            .str("model_config")
-            .op(b'}')
-            .op(b'(')
-            .str("list")
-            .op(b'(')
-            .int(1)
-            .float(2.5)
-            .op(0x88)
-            .op(b'N')
-            .str("x");
-        s.op(b'l')
-            .str("nested")
-            .op(b'}')
-            .str("k")
-            .int(-7)
-            .op(b's')
-            .op(b'u')
-            .op(b'u');
-        s.str("optimizer_states")
-            .global("torch.optim", "Adam")
-            .op(b')')
-            .op(b'R')
-            .op(b'u');
+        state_dict(&mut s, &[scalar_view("model.w", "0"), scalar_view("teacher.t", "1")], "");
+        s.str("hyper_parameters").global("lightning.fabric.utilities.data", "AttributeDict").op(b')').op(0x81);
+        s.op(b'(').str("model_config").op(b'}').op(b'(').str("list").op(b'(').int(1).float(2.5).op(0x88).op(b'N').str("x");
+        s.op(b'l').str("nested").op(b'}').str("k").int(-7).op(b's').op(b'u').op(b'u');
+        s.str("optimizer_states").global("torch.optim", "Adam").op(b')').op(b'R').op(b'u');
         // Storage "1" (the teacher's) is absent: it must not be read.
         let path = pth_zip(dir.path(), &s.stop(), &[("0", le_f32(&[4.0]))]);
         let ckpt = Checkpoint::load(&path).unwrap();

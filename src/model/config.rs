@@ -136,19 +136,15 @@ pub fn resolve(yaml: Option<&Path>, embedded: Option<&Value>) -> Result<Resolved
     let mut merged = defaults();
     let mut explicit = Vec::new();
     merge(&mut merged, &overrides, "", &mut explicit)?;
-    let config: RddConfig = serde_json::from_value(merged)
-        .map_err(|e| Error::Config(format!("{source}: {e}")))?;
+    let config: RddConfig = serde_json::from_value(merged).map_err(|e| Error::Config(format!("{source}: {e}")))?;
     Ok(ResolvedConfig { config, source, explicit })
 }
 
 /// A yacs YAML file: upper-case keys, the model under `RDD:`.
 fn read_yacs_yaml(path: &Path) -> Result<Value> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
-    let yaml: serde_yaml::Value = serde_yaml::from_str(&text)
-        .map_err(|e| Error::Config(format!("{}: not YAML: {e}", path.display())))?;
-    let json = serde_json::to_value(yaml)
-        .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+    let yaml: serde_yaml::Value = serde_yaml::from_str(&text).map_err(|e| Error::Config(format!("{}: not YAML: {e}", path.display())))?;
+    let json = serde_json::to_value(yaml).map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
     let lowered = lower_keys(&json);
     match lowered.get("rdd") {
         Some(rdd) => Ok(rdd.clone()),
@@ -159,9 +155,7 @@ fn read_yacs_yaml(path: &Path) -> Result<Value> {
 /// The reference lower-cases every key (`lower_config`).
 fn lower_keys(value: &Value) -> Value {
     match value {
-        Value::Object(map) => {
-            Value::Object(map.iter().map(|(k, v)| (k.to_lowercase(), lower_keys(v))).collect())
-        }
+        Value::Object(map) => Value::Object(map.iter().map(|(k, v)| (k.to_lowercase(), lower_keys(v))).collect()),
         other => other.clone(),
     }
 }
@@ -181,9 +175,7 @@ fn merge(base: &mut Value, over: &Value, prefix: &str, explicit: &mut Vec<String
     };
     for (key, value) in over {
         let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
-        let slot = base
-            .get_mut(key.as_str())
-            .ok_or_else(|| Error::Config(format!("unknown key `{path}`")))?;
+        let slot = base.get_mut(key.as_str()).ok_or_else(|| Error::Config(format!("unknown key `{path}`")))?;
         if slot.is_object() {
             merge(slot, value, &path, explicit)?;
         } else {

@@ -149,7 +149,11 @@ impl DescriptorBranch {
         let levels = profile::stage("input projections", || self.project(&backbone[4 - self.backbone_levels..]))?;
         let Some(encoder) = &self.encoder else { return Ok((Vec::new(), levels)) };
         let shapes = levels.iter().map(|s| Ok((s.dim(2)?, s.dim(3)?))).collect::<Result<Vec<_>>>()?;
-        let positions = levels.iter().zip(&shapes).map(|(s, &(h, w))| sine_position_encoding(self.d_model, h, w, s.device())).collect::<Result<Vec<_>>>()?;
+        let positions = levels
+            .iter()
+            .zip(&shapes)
+            .map(|(s, &(h, w))| sine_position_encoding(self.d_model, h, w, s.device()))
+            .collect::<Result<Vec<_>>>()?;
         let only = read.map(|read| tokens_summed_into(&shapes, &read(shapes[0].0, shapes[0].1)));
         let encoded = encoder.forward(levels, &positions, only.as_deref())?;
         Ok((positions, encoded))

@@ -10,8 +10,8 @@ use super::deformable_attention::MsDeformAttn;
 use super::kernels::deformable_sampling::{AttentionLayers, DeformableLayout};
 use super::kernels::elementwise::add;
 use super::kernels::encoder_layer::{encoder_layer, EncoderLayerWeights};
-use super::kernels::use_cpu_kernels;
 use super::kernels::transpose::{tokens_of_levels, transposed};
+use super::kernels::use_cpu_kernels;
 use super::layers::{feed_forward, Epilogue, LayerNorm, Linear};
 use crate::profile;
 
@@ -76,7 +76,12 @@ impl EncoderLayer {
         let epilogue = self.epilogue();
         let activation = |block: &mut [f32]| epilogue.apply(block);
         let weights = EncoderLayerWeights {
-            attention: AttentionLayers { value: value.borrowed(), offsets: offsets.borrowed(), logits: logits.borrowed(), output: output.borrowed() },
+            attention: AttentionLayers {
+                value: value.borrowed(),
+                offsets: offsets.borrowed(),
+                logits: logits.borrowed(),
+                output: output.borrowed(),
+            },
             norm1: norm1.borrowed(),
             linear1: linear1.borrowed(),
             activation: &activation,
@@ -123,9 +128,8 @@ pub struct DeformableEncoder {
 impl DeformableEncoder {
     /// `vb` at `descriptor.transformer`.
     pub fn new(vb: VarBuilder, arch: &EncoderArch, d: usize, levels: usize) -> Result<Self> {
-        let layers = (0..arch.layers)
-            .map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), arch, d, levels))
-            .collect::<Result<_>>()?;
+        let layers =
+            (0..arch.layers).map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), arch, d, levels)).collect::<Result<_>>()?;
         Ok(Self { layers, level_embed: vb.get((levels, d), "level_embed")?, heads: arch.heads, points: arch.points })
     }
 

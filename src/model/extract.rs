@@ -6,9 +6,9 @@ use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 
 use super::dkd::{top_k, Detections, Dkd, ScoreMap};
+use super::kernels::point_sampling::{bicubic, image_to_map, mark_bicubic_taps, ChannelsLast};
 use super::kernels::transpose::transpose;
 use super::kernels::{cpu_f32, with_cpu_slice};
-use super::kernels::point_sampling::{bicubic, image_to_map, mark_bicubic_taps, ChannelsLast};
 use super::layers::resize_bilinear;
 use super::rdd::{Rdd, RddMaps};
 use crate::profile;
@@ -112,7 +112,13 @@ impl Rdd {
     }
 
     /// DKD on the score map, descriptors at the keypoints, dense points.
-    fn features_from_maps(&self, maps: RddMaps, options: &ExtractOptions, (w, h): (usize, usize), (w32, h32): (usize, usize)) -> Result<(Features, RddMaps)> {
+    fn features_from_maps(
+        &self,
+        maps: RddMaps,
+        options: &ExtractOptions,
+        (w, h): (usize, usize),
+        (w32, h32): (usize, usize),
+    ) -> Result<(Features, RddMaps)> {
         let sampler = DescriptorSampler::new(&maps.descriptor.descriptor_map, (w32, h32))?;
         let scale = scale((w, h), (w32, h32));
         let detections = detect(&maps.scoremap, options, (w32, h32))?;

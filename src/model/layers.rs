@@ -29,7 +29,15 @@ impl Conv2d {
     /// A convolution without bias followed by an eval-mode BatchNorm
     /// (`vb_bn`), folded into one convolution with bias.
     #[allow(clippy::too_many_arguments)]
-    pub fn with_batch_norm(vb: VarBuilder, vb_bn: VarBuilder, c_in: usize, c_out: usize, k: usize, stride: usize, bn: BatchNormKind) -> Result<Self> {
+    pub fn with_batch_norm(
+        vb: VarBuilder,
+        vb_bn: VarBuilder,
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        bn: BatchNormKind,
+    ) -> Result<Self> {
         let conv = Conv2d::new(vb, c_in, c_out, k, stride, k / 2, false)?;
         let (scale, shift) = batch_norm_scale_shift(vb_bn, c_out, bn)?;
         Ok(Self { weight: conv.weight.broadcast_mul(&scale.reshape((c_out, 1, 1, 1))?)?, bias: Some(shift), ..conv })
@@ -131,9 +139,7 @@ impl Module for GroupNorm {
         let centred = g.broadcast_sub(&mean)?;
         let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
         let normed = centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?.reshape((n, c, h, w))?;
-        normed
-            .broadcast_mul(&self.weight.reshape((1, c, 1, 1))?)?
-            .broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
+        normed.broadcast_mul(&self.weight.reshape((1, c, 1, 1))?)?.broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
     }
 }
 
@@ -266,15 +272,21 @@ pub fn feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &L
 /// one [`gemm::feed_forward`], `scale` folded into `second`'s rows and the
 /// residual added to each block of output rows while it is in cache: the
 /// 4x-wide hidden layer never reaches memory, and no pass adds the residual.
-pub fn scaled_residual_feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &Linear, scale: &Tensor, residual: &Tensor) -> Result<Tensor> {
+pub fn scaled_residual_feed_forward(
+    x: &Tensor,
+    first: &Linear,
+    activation: Epilogue,
+    second: &Linear,
+    scale: &Tensor,
+    residual: &Tensor,
+) -> Result<Tensor> {
     if !use_cpu_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias, scale, residual]) {
         return residual + second.forward(&first.forward_then(x, activation)?)?.broadcast_mul(scale)?;
     }
     let c_in = second.weight.dim(1)?;
     let scale = cpu_f32(scale)?;
-    let weight: Vec<f32> = with_cpu_slice(&second.weight, |w| {
-        w.chunks_exact(c_in).zip(&scale).flat_map(|(row, s)| row.iter().map(move |v| v * s)).collect()
-    })?;
+    let weight: Vec<f32> =
+        with_cpu_slice(&second.weight, |w| w.chunks_exact(c_in).zip(&scale).flat_map(|(row, s)| row.iter().map(move |v| v * s)).collect())?;
     let bias: Vec<f32> = cpu_f32(&second.bias)?.iter().zip(&scale).map(|(b, s)| b * s).collect();
     with_cpu_slice(residual, |r| cpu_feed_forward(x, first, activation, LinearWeights { weight: &weight, bias: &bias }, Some(r)))?
 }
@@ -284,9 +296,8 @@ pub fn scaled_residual_feed_forward(x: &Tensor, first: &Linear, activation: Epil
 fn cpu_feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: LinearWeights, residual: Option<&[f32]>) -> Result<Tensor> {
     let mut dims = x.dims().to_vec();
     *dims.last_mut().expect("non-empty") = second.bias.len();
-    let out = with_cpu_slice(x, |xs| {
-        first.with_weights(|w1| gemm::feed_forward(xs, w1, &|block| activation.apply(block), second, residual))
-    })??;
+    let out =
+        with_cpu_slice(x, |xs| first.with_weights(|w1| gemm::feed_forward(xs, w1, &|block| activation.apply(block), second, residual)))??;
     Tensor::from_vec(out, dims, x.device())
 }
 
@@ -315,9 +326,7 @@ impl Linear {
             let y = x.reshape((rows, c_in))?.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?;
             return epilogue.on_tensor(y)?.reshape(out_dims);
         }
-        let out = with_cpu_slice(x, |xs| {
-            self.with_weights(|layer| gemm::linear(xs, layer, &|block| epilogue.apply(block)))
-        })??;
+        let out = with_cpu_slice(x, |xs| self.with_weights(|layer| gemm::linear(xs, layer, &|block| epilogue.apply(block))))??;
         Tensor::from_vec(out, out_dims, x.device())
     }
 

@@ -41,12 +41,7 @@ impl Rdd {
         if let Some(first) = unused.first() {
             return Err(failed(format!("{} tensors that the model does not use, e.g. `{first}`", unused.len())));
         }
-        let parameters = tracked
-            .tensors()
-            .iter()
-            .filter(|(k, _)| !is_bookkeeping(k))
-            .map(|(_, t)| t.elem_count())
-            .sum();
+        let parameters = tracked.tensors().iter().filter(|(k, _)| !is_bookkeeping(k)).map(|(_, t)| t.elem_count()).sum();
         Ok((model, LoadReport { config_source: resolved.source, parameters, tensors: tracked.tensors().len() }))
     }
 }

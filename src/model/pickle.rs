@@ -123,20 +123,14 @@ impl Pickle {
         match self.get(id) {
             Value::Dict(items) => Some(items),
             Value::Object(o) if !o.items.is_empty() => Some(&o.items),
-            Value::Object(o) if o.elements.is_empty() && self.sequence(o.args).is_some_and(|a| a.is_empty()) => {
-                Some(&o.items)
-            }
+            Value::Object(o) if o.elements.is_empty() && self.sequence(o.args).is_some_and(|a| a.is_empty()) => Some(&o.items),
             _ => None,
         }
     }
 
     /// The value under string key `key` of a dict-like value; the last assignment wins, as in Python.
     pub fn lookup(&self, id: NodeId, key: &str) -> Option<NodeId> {
-        self.items(id)?
-            .iter()
-            .rev()
-            .find(|(k, _)| self.as_str(*k) == Some(key))
-            .map(|(_, v)| *v)
+        self.items(id)?.iter().rev().find(|(k, _)| self.as_str(*k) == Some(key)).map(|(_, v)| *v)
     }
 
     /// `(module, name)` of a class or function reference.
@@ -234,14 +228,7 @@ struct Machine<'a> {
 
 impl<'a> Machine<'a> {
     fn new(bytes: &'a [u8]) -> Self {
-        Machine {
-            bytes,
-            pos: 0,
-            op_start: 0,
-            stack: Vec::new(),
-            memo: HashMap::new(),
-            nodes: Vec::new(),
-        }
+        Machine { bytes, pos: 0, op_start: 0, stack: Vec::new(), memo: HashMap::new(), nodes: Vec::new() }
     }
 
     fn run(mut self) -> Result<Pickle, PickleError> {
@@ -250,10 +237,7 @@ impl<'a> Machine<'a> {
             let opcode = self.u8()?;
             if opcode == opcodes::STOP {
                 let root = self.pop()?;
-                return Ok(Pickle {
-                    nodes: self.nodes,
-                    root,
-                });
+                return Ok(Pickle { nodes: self.nodes, root });
             }
             self.step(opcode)?;
         }
@@ -411,12 +395,7 @@ impl<'a> Machine<'a> {
                 let i = u32::from_le_bytes(self.array()?);
                 self.memo_get(i)?
             }
-            opcode => {
-                return Err(PickleError::UnknownOpcode {
-                    offset: self.op_start,
-                    opcode,
-                })
-            }
+            opcode => return Err(PickleError::UnknownOpcode { offset: self.op_start, opcode }),
         }
         Ok(())
     }
@@ -425,9 +404,7 @@ impl<'a> Machine<'a> {
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], PickleError> {
         let end = self.pos.checked_add(n).filter(|&end| end <= self.bytes.len());
-        let end = end.ok_or(PickleError::Truncated {
-            offset: self.bytes.len(),
-        })?;
+        let end = end.ok_or(PickleError::Truncated { offset: self.bytes.len() })?;
         let slice = &self.bytes[self.pos..end];
         self.pos = end;
         Ok(slice)
@@ -449,17 +426,13 @@ impl<'a> Machine<'a> {
 
     fn len64(&mut self) -> Result<usize, PickleError> {
         let n = u64::from_le_bytes(self.array()?);
-        usize::try_from(n).map_err(|_| PickleError::Truncated {
-            offset: self.bytes.len(),
-        })
+        usize::try_from(n).map_err(|_| PickleError::Truncated { offset: self.bytes.len() })
     }
 
     /// A newline-terminated ASCII line (the operands of GLOBAL).
     fn line(&mut self) -> Result<String, PickleError> {
         let rest = &self.bytes[self.pos..];
-        let n = rest.iter().position(|&b| b == b'\n').ok_or(PickleError::Truncated {
-            offset: self.bytes.len(),
-        })?;
+        let n = rest.iter().position(|&b| b == b'\n').ok_or(PickleError::Truncated { offset: self.bytes.len() })?;
         let line = self.take(n + 1)?;
         String::from_utf8(line[..n].to_vec()).map_err(|_| self.malformed("GLOBAL name is not UTF-8"))
     }
@@ -493,10 +466,7 @@ impl<'a> Machine<'a> {
     // ---- the stack and the memo ----
 
     fn malformed(&self, reason: &str) -> PickleError {
-        PickleError::Malformed {
-            offset: self.op_start,
-            reason: reason.to_owned(),
-        }
+        PickleError::Malformed { offset: self.op_start, reason: reason.to_owned() }
     }
 
     fn push(&mut self, value: Value) {
@@ -505,14 +475,7 @@ impl<'a> Machine<'a> {
     }
 
     fn push_object(&mut self, class: NodeId, args: NodeId, kwargs: Option<NodeId>) {
-        let object = Object {
-            class,
-            args,
-            kwargs,
-            state: None,
-            items: Vec::new(),
-            elements: Vec::new(),
-        };
+        let object = Object { class, args, kwargs, state: None, items: Vec::new(), elements: Vec::new() };
         self.push(Value::Object(object))
     }
 
@@ -541,10 +504,7 @@ impl<'a> Machine<'a> {
         let mark = mark.ok_or_else(|| self.malformed("no MARK on the stack"))?;
         let values = self.stack.split_off(mark + 1);
         self.stack.pop();
-        Ok(values
-            .into_iter()
-            .filter_map(|s| if let Slot::Node(id) = s { Some(id) } else { None })
-            .collect())
+        Ok(values.into_iter().filter_map(|s| if let Slot::Node(id) = s { Some(id) } else { None }).collect())
     }
 
     fn pop_str(&mut self) -> Result<String, PickleError> {
@@ -569,10 +529,7 @@ impl<'a> Machine<'a> {
     }
 
     fn memo_get(&mut self, index: u32) -> Result<(), PickleError> {
-        let id = *self
-            .memo
-            .get(&index)
-            .ok_or_else(|| self.malformed(&format!("memo entry {index} is missing")))?;
+        let id = *self.memo.get(&index).ok_or_else(|| self.malformed(&format!("memo entry {index} is missing")))?;
         self.stack.push(Slot::Node(id));
         Ok(())
     }

@@ -6,9 +6,9 @@ use candle_nn::VarBuilder;
 
 use super::architecture::Architecture;
 use super::config::ConfigSource;
-use crate::profile;
 use super::descriptor_branch::{DescriptorBranch, DescriptorOutput};
 use super::keypoint_branch::KeypointBranch;
+use crate::profile;
 
 /// All dense outputs for one (multiple-of-32) image.
 pub struct RddMaps {

@@ -39,11 +39,7 @@ impl TrackedWeights {
     /// Tensors of the state_dict that no module used, bookkeeping excepted.
     pub fn unused(&self) -> Vec<String> {
         let used = self.used.lock().expect("weights lock");
-        self.tensors
-            .keys()
-            .filter(|k| !used.contains(*k) && !is_bookkeeping(k))
-            .cloned()
-            .collect()
+        self.tensors.keys().filter(|k| !used.contains(*k) && !is_bookkeeping(k)).cloned().collect()
     }
 
     pub fn tensors(&self) -> &BTreeMap<String, Tensor> {
@@ -61,10 +57,7 @@ impl SimpleBackend for TrackedWeights {
     }
 
     fn get_unchecked(&self, name: &str, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
-        let t = self
-            .tensors
-            .get(name)
-            .ok_or_else(|| candle_core::Error::Msg(format!("tensor `{name}`: missing from the checkpoint")))?;
+        let t = self.tensors.get(name).ok_or_else(|| candle_core::Error::Msg(format!("tensor `{name}`: missing from the checkpoint")))?;
         self.used.lock().expect("weights lock").insert(name.to_string());
         t.to_dtype(dtype)?.to_device(dev)
     }

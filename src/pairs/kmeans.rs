@@ -38,22 +38,12 @@ impl Codebook {
         let (n, k) = (points.len() / self.dim, self.words());
         let mut dots = vec![0.0f32; n * k];
         scaled_dot_products(
-            Descriptors {
-                data: points,
-                count: n,
-                dim: self.dim,
-            },
-            Descriptors {
-                data: &self.centroids,
-                count: k,
-                dim: self.dim,
-            },
+            Descriptors { data: points, count: n, dim: self.dim },
+            Descriptors { data: &self.centroids, count: k, dim: self.dim },
             1.0,
             &mut dots,
         );
-        let half_norms: Vec<f32> = (0..k)
-            .map(|c| 0.5 * squared_norm(self.centroid(c)))
-            .collect();
+        let half_norms: Vec<f32> = (0..k).map(|c| 0.5 * squared_norm(self.centroid(c))).collect();
         dots.chunks_exact(k.max(1))
             .map(|row| {
                 let score = |c: usize| row[c] - half_norms[c];
@@ -65,13 +55,7 @@ impl Codebook {
 
 /// Trains `words` centroids on the rows of `points` with at most
 /// `iterations` Lloyd iterations (fewer when the assignment settles).
-pub fn train(
-    points: &[f32],
-    dim: usize,
-    words: usize,
-    iterations: usize,
-    seed: u64,
-) -> Result<Codebook, PairsError> {
+pub fn train(points: &[f32], dim: usize, words: usize, iterations: usize, seed: u64) -> Result<Codebook, PairsError> {
     if words == 0 {
         return Err(PairsError::ZeroOption("the number of visual words"));
     }
@@ -83,10 +67,7 @@ pub fn train(
         return Err(PairsError::TooFewDescriptors { found: n, words });
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut codebook = Codebook {
-        centroids: seed_centroids(points, dim, words, &mut rng),
-        dim,
-    };
+    let mut codebook = Codebook { centroids: seed_centroids(points, dim, words, &mut rng), dim };
     let mut assignment = codebook.assign(points);
     for _ in 0..iterations {
         codebook.centroids = centroid_means(points, &codebook, &assignment);
@@ -105,9 +86,7 @@ fn seed_centroids(points: &[f32], dim: usize, words: usize, rng: &mut ChaCha8Rng
     let row = |k: usize| &points[k * dim..(k + 1) * dim];
     let n = points.len() / dim;
     let mut centroids = row(rng.random_range(0..n)).to_vec();
-    let mut nearest: Vec<f32> = (0..n)
-        .map(|k| squared_distance(row(k), &centroids))
-        .collect();
+    let mut nearest: Vec<f32> = (0..n).map(|k| squared_distance(row(k), &centroids)).collect();
     while centroids.len() < words * dim {
         let total: f64 = nearest.iter().map(|&d| d as f64).sum();
         let chosen = if total > 0.0 {
@@ -144,35 +123,17 @@ fn centroid_means(points: &[f32], codebook: &Codebook, assignment: &[usize]) -> 
             *s += x as f64;
         }
     }
-    let mut centroids: Vec<f32> = sums
-        .chunks_exact(dim)
-        .zip(&counts)
-        .flat_map(|(sum, &count)| sum.iter().map(move |&s| (s / count.max(1) as f64) as f32))
-        .collect();
+    let mut centroids: Vec<f32> =
+        sums.chunks_exact(dim).zip(&counts).flat_map(|(sum, &count)| sum.iter().map(move |&s| (s / count.max(1) as f64) as f32)).collect();
     let mut taken = vec![false; assignment.len()];
     for c in (0..words).filter(|&c| counts[c] == 0) {
         let farthest = (0..assignment.len())
             .filter(|&k| !taken[k])
-            .map(|k| {
-                (
-                    k,
-                    squared_distance(
-                        &points[k * dim..(k + 1) * dim],
-                        codebook.centroid(assignment[k]),
-                    ),
-                )
-            })
-            .fold((0, f32::NEG_INFINITY), |best, cand| {
-                if cand.1 > best.1 {
-                    cand
-                } else {
-                    best
-                }
-            })
+            .map(|k| (k, squared_distance(&points[k * dim..(k + 1) * dim], codebook.centroid(assignment[k]))))
+            .fold((0, f32::NEG_INFINITY), |best, cand| if cand.1 > best.1 { cand } else { best })
             .0;
         taken[farthest] = true;
-        centroids[c * dim..(c + 1) * dim]
-            .copy_from_slice(&points[farthest * dim..(farthest + 1) * dim]);
+        centroids[c * dim..(c + 1) * dim].copy_from_slice(&points[farthest * dim..(farthest + 1) * dim]);
     }
     centroids
 }
@@ -205,23 +166,14 @@ mod tests {
         for k in 3..300 {
             assert_eq!(assignment[k], assignment[k % 3], "point {k}");
         }
-        let mut found: Vec<(i32, i32)> = (0..3)
-            .map(|c| {
-                (
-                    codebook.centroid(c)[0].round() as i32,
-                    codebook.centroid(c)[1].round() as i32,
-                )
-            })
-            .collect();
+        let mut found: Vec<(i32, i32)> =
+            (0..3).map(|c| (codebook.centroid(c)[0].round() as i32, codebook.centroid(c)[1].round() as i32)).collect();
         found.sort();
         assert_eq!(found, vec![(0, 0), (0, 10), (10, 0)]);
     }
 
     #[test]
     fn too_few_points_is_an_error() {
-        assert!(matches!(
-            train(&[0.0, 1.0, 2.0, 3.0], 2, 3, 10, 0),
-            Err(PairsError::TooFewDescriptors { found: 2, words: 3 })
-        ));
+        assert!(matches!(train(&[0.0, 1.0, 2.0, 3.0], 2, 3, 10, 0), Err(PairsError::TooFewDescriptors { found: 2, words: 3 })));
     }
 }

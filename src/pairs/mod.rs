@@ -37,11 +37,7 @@ pub type ImagePair = (usize, usize);
 /// The canonical form of a list of pairs: each ordered smaller index first,
 /// self pairs dropped, sorted and deduplicated.
 pub fn canonical(pairs: impl IntoIterator<Item = (usize, usize)>) -> Vec<ImagePair> {
-    let mut out: Vec<ImagePair> = pairs
-        .into_iter()
-        .filter(|(a, b)| a != b)
-        .map(|(a, b)| (a.min(b), a.max(b)))
-        .collect();
+    let mut out: Vec<ImagePair> = pairs.into_iter().filter(|(a, b)| a != b).map(|(a, b)| (a.min(b), a.max(b))).collect();
     out.sort_unstable();
     out.dedup();
     out

@@ -27,10 +27,7 @@ impl GlobalDescriptors {
     /// Rows of `dim` values, one an image.
     pub fn new(data: Vec<f32>, dim: usize) -> Result<Self, PairsError> {
         if dim == 0 || !data.len().is_multiple_of(dim) {
-            return Err(PairsError::GlobalDescriptorShape {
-                len: data.len(),
-                dim,
-            });
+            return Err(PairsError::GlobalDescriptorShape { len: data.len(), dim });
         }
         Ok(Self { data, dim })
     }
@@ -51,20 +48,14 @@ impl GlobalDescriptors {
     }
 
     fn as_descriptors(&self) -> Descriptors<'_> {
-        Descriptors {
-            data: &self.data,
-            count: self.count(),
-            dim: self.dim,
-        }
+        Descriptors { data: &self.data, count: self.count(), dim: self.dim }
     }
 }
 
 /// Every image with its `num_neighbors` most similar images, canonical.
 pub fn retrieval_pairs(global: &GlobalDescriptors, num_neighbors: usize) -> Vec<ImagePair> {
     let queries: Vec<usize> = (0..global.count()).collect();
-    canonical(top_neighbors(global, &queries, num_neighbors, |q, db| {
-        q == db
-    }))
+    canonical(top_neighbors(global, &queries, num_neighbors, |q, db| q == db))
 }
 
 /// `(query, neighbour)` for each of `queries` and each of its `k` most
@@ -80,27 +71,12 @@ pub(crate) fn top_neighbors(
     let mut out = Vec::new();
     let mut similarities = Vec::new();
     for block in queries.chunks(QUERY_BLOCK) {
-        let rows: Vec<f32> = block
-            .iter()
-            .flat_map(|&q| global.row(q).iter().copied())
-            .collect();
-        let block_descriptors = Descriptors {
-            data: &rows,
-            count: block.len(),
-            dim: global.dim,
-        };
+        let rows: Vec<f32> = block.iter().flat_map(|&q| global.row(q).iter().copied()).collect();
+        let block_descriptors = Descriptors { data: &rows, count: block.len(), dim: global.dim };
         similarities.resize(block.len() * n, 0.0);
-        scaled_dot_products(
-            block_descriptors,
-            global.as_descriptors(),
-            1.0,
-            &mut similarities,
-        );
-        let neighbours: Vec<Vec<usize>> = similarities
-            .par_chunks(n)
-            .zip(block)
-            .map(|(scores, &q)| best_k(scores, k, |db| excluded(q, db)))
-            .collect();
+        scaled_dot_products(block_descriptors, global.as_descriptors(), 1.0, &mut similarities);
+        let neighbours: Vec<Vec<usize>> =
+            similarities.par_chunks(n).zip(block).map(|(scores, &q)| best_k(scores, k, |db| excluded(q, db))).collect();
         for (&q, found) in block.iter().zip(neighbours) {
             out.extend(found.into_iter().map(|db| (q, db)));
         }

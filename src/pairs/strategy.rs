@@ -3,8 +3,7 @@
 use std::path::PathBuf;
 
 use super::{
-    exhaustive_pairs, pairs_from_file, retrieval_pairs, sequential_pairs, GlobalDescriptors,
-    ImagePair, PairsError, SequentialOptions,
+    exhaustive_pairs, pairs_from_file, retrieval_pairs, sequential_pairs, GlobalDescriptors, ImagePair, PairsError, SequentialOptions,
 };
 
 /// Collections up to this many images are matched exhaustively by `auto`
@@ -25,18 +24,12 @@ pub enum PairStrategy {
     /// The pairs of an hloc pairs file.
     File(PathBuf),
     /// Exhaustive up to `exhaustive_if_fewer` images, retrieval above.
-    Auto {
-        exhaustive_if_fewer: usize,
-        num_neighbors: usize,
-    },
+    Auto { exhaustive_if_fewer: usize, num_neighbors: usize },
 }
 
 impl Default for PairStrategy {
     fn default() -> Self {
-        Self::Auto {
-            exhaustive_if_fewer: DEFAULT_EXHAUSTIVE_IF_FEWER,
-            num_neighbors: DEFAULT_NUM_NEIGHBORS,
-        }
+        Self::Auto { exhaustive_if_fewer: DEFAULT_EXHAUSTIVE_IF_FEWER, num_neighbors: DEFAULT_NUM_NEIGHBORS }
     }
 }
 
@@ -44,13 +37,8 @@ impl PairStrategy {
     /// What the policy amounts to for `count` images: `auto` resolved.
     pub fn resolve(&self, count: usize) -> PairStrategy {
         match self {
-            Self::Auto {
-                exhaustive_if_fewer,
-                ..
-            } if count <= *exhaustive_if_fewer => Self::Exhaustive,
-            Self::Auto { num_neighbors, .. } => Self::Retrieval {
-                num_neighbors: *num_neighbors,
-            },
+            Self::Auto { exhaustive_if_fewer, .. } if count <= *exhaustive_if_fewer => Self::Exhaustive,
+            Self::Auto { num_neighbors, .. } => Self::Retrieval { num_neighbors: *num_neighbors },
             other => other.clone(),
         }
     }

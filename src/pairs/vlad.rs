@@ -35,12 +35,7 @@ pub struct VladOptions {
 
 impl Default for VladOptions {
     fn default() -> Self {
-        Self {
-            words: 32,
-            iterations: 25,
-            sample_size: 50_000,
-            seed: 0,
-        }
+        Self { words: 32, iterations: 25, sample_size: 50_000, seed: 0 }
     }
 }
 
@@ -83,10 +78,7 @@ impl Vlad {
     fn residual_sums(&self, descriptors: &[f32]) -> Vec<f32> {
         let dim = self.codebook.dim();
         let mut sums = vec![0.0f32; self.encoding_len()];
-        for (x, k) in descriptors
-            .chunks_exact(dim)
-            .zip(self.codebook.assign(descriptors))
-        {
+        for (x, k) in descriptors.chunks_exact(dim).zip(self.codebook.assign(descriptors)) {
             let centroid = self.codebook.centroid(k);
             for ((s, &xv), &c) in sums[k * dim..(k + 1) * dim].iter_mut().zip(x).zip(centroid) {
                 *s += xv - c;
@@ -139,11 +131,7 @@ pub fn collection_vlad<E: From<PairsError>>(
 /// Checks that image `image`'s buffer holds whole rows of `dim` values.
 fn rows_of(image: usize, data: Vec<f32>, dim: usize) -> Result<Vec<f32>, PairsError> {
     if dim == 0 || !data.len().is_multiple_of(dim) {
-        return Err(PairsError::DescriptorShape {
-            image,
-            len: data.len(),
-            dim,
-        });
+        return Err(PairsError::DescriptorShape { image, len: data.len(), dim });
     }
     Ok(data)
 }
@@ -155,18 +143,13 @@ mod tests {
 
     fn unit_rows(count: usize, dim: usize, seed: u64) -> Vec<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut data: Vec<f32> = (0..count * dim)
-            .map(|_| rng.random::<f32>() - 0.5)
-            .collect();
+        let mut data: Vec<f32> = (0..count * dim).map(|_| rng.random::<f32>() - 0.5).collect();
         data.chunks_exact_mut(dim).for_each(normalise);
         data
     }
 
     fn trained(dim: usize) -> Vlad {
-        let options = VladOptions {
-            words: 8,
-            ..Default::default()
-        };
+        let options = VladOptions { words: 8, ..Default::default() };
         Vlad::train(&unit_rows(400, dim, 1), dim, &options).unwrap()
     }
 
@@ -194,10 +177,7 @@ mod tests {
         let raw = vlad.residual_sums(&x);
         let v = vlad.encode(&x);
         for (block_raw, block) in raw.chunks_exact(dim).zip(v.chunks_exact(dim)) {
-            let root: Vec<f32> = block_raw
-                .iter()
-                .map(|r| r.signum() * r.abs().sqrt())
-                .collect();
+            let root: Vec<f32> = block_raw.iter().map(|r| r.signum() * r.abs().sqrt()).collect();
             let scale = norm(block) / norm(&root).max(f32::MIN_POSITIVE);
             for (&a, &b) in root.iter().zip(block) {
                 assert!((a * scale - b).abs() < 1e-5);

@@ -83,9 +83,15 @@ impl HomographySampler {
         let (cx, cy) = ((w - 1.0) / 2.0, (h - 1.0) / 2.0);
         let symmetric = |rng: &mut dyn rand::RngCore, a: f64| if a > 0.0 { rng.random_range(-a..=a) } else { 0.0 };
         let tilt = Matrix3::new(
-            1.0, 0.0, 0.0,
-            0.0, 1.0, 0.0,
-            symmetric(rng, self.perspective) * 2.0 / w, symmetric(rng, self.perspective) * 2.0 / h, 1.0,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.0,
+            symmetric(rng, self.perspective) * 2.0 / w,
+            symmetric(rng, self.perspective) * 2.0 / h,
+            1.0,
         );
         let (lo, hi) = (self.scale.0.ln(), self.scale.1.ln());
         let s = if hi > lo { rng.random_range(lo..=hi).exp() } else { self.scale.0 };

@@ -102,16 +102,21 @@ fn warp_inside(h: &Homography, p: [f32; 2], (w, hh): (usize, usize)) -> Option<[
 /// Pairs `(i, j)` of points of A and B that are each other's nearest by the
 /// symmetric distance `(|H a_i - b_j| + |a_i - H^-1 b_j|) / 2` (L2), below
 /// `max_distance`; only points whose warp lands inside the other image take part.
-pub fn mutual_matches(a: &[[f32; 2]], b: &[[f32; 2]], h: &Homography, size_a: (usize, usize), size_b: (usize, usize), max_distance: f32) -> Vec<(usize, usize)> {
+pub fn mutual_matches(
+    a: &[[f32; 2]],
+    b: &[[f32; 2]],
+    h: &Homography,
+    size_a: (usize, usize),
+    size_b: (usize, usize),
+    max_distance: f32,
+) -> Vec<(usize, usize)> {
     let Some(h_inv) = h.inverse() else { return Vec::new() };
     let valid_a: Vec<(usize, [f32; 2])> = a.iter().enumerate().filter_map(|(i, &p)| Some((i, warp_inside(h, p, size_b)?))).collect();
     let valid_b: Vec<(usize, [f32; 2])> = b.iter().enumerate().filter_map(|(j, &p)| Some((j, warp_inside(&h_inv, p, size_a)?))).collect();
     let l2 = |p: [f32; 2], q: [f32; 2]| (p[0] - q[0]).hypot(p[1] - q[1]);
     let nb = valid_b.len();
-    let distances: Vec<f32> = valid_a
-        .iter()
-        .flat_map(|&(i, ab)| valid_b.iter().map(move |&(j, ba)| (l2(ab, b[j]) + l2(a[i], ba)) / 2.0))
-        .collect();
+    let distances: Vec<f32> =
+        valid_a.iter().flat_map(|&(i, ab)| valid_b.iter().map(move |&(j, ba)| (l2(ab, b[j]) + l2(a[i], ba)) / 2.0)).collect();
     // Row minima (nearest B of each A) and column minima (nearest A of each B), one pass.
     let mut row_best = vec![(usize::MAX, f32::INFINITY); valid_a.len()];
     let mut col_best = vec![(usize::MAX, f32::INFINITY); nb];
@@ -135,7 +140,13 @@ pub fn mutual_matches(a: &[[f32; 2]], b: &[[f32; 2]], h: &Homography, size_a: (u
 
 /// Mean symmetric L1 reprojection distance of the mutual matches whose two
 /// scores pass [`SCORE_THRESHOLD`], and their count (zero without matches).
-pub fn reprojection_loss(a: &TrainingKeypoints, b: &TrainingKeypoints, h: &Homography, size_a: (usize, usize), size_b: (usize, usize)) -> Result<(Tensor, usize)> {
+pub fn reprojection_loss(
+    a: &TrainingKeypoints,
+    b: &TrainingKeypoints,
+    h: &Homography,
+    size_a: (usize, usize),
+    size_b: (usize, usize),
+) -> Result<(Tensor, usize)> {
     let scored = |k: &TrainingKeypoints, i: usize| k.score_values[i] > SCORE_THRESHOLD;
     let matches: Vec<(usize, usize)> = mutual_matches(&a.points, &b.points, h, size_a, size_b, MATCH_DISTANCE)
         .into_iter()
@@ -146,7 +157,9 @@ pub fn reprojection_loss(a: &TrainingKeypoints, b: &TrainingKeypoints, h: &Homog
     if matches.is_empty() {
         return Ok((zero(device)?, 0));
     }
-    let ids = |pick: fn(&(usize, usize)) -> usize| Tensor::from_vec(matches.iter().map(|m| pick(m) as u32).collect::<Vec<_>>(), matches.len(), device);
+    let ids = |pick: fn(&(usize, usize)) -> usize| {
+        Tensor::from_vec(matches.iter().map(|m| pick(m) as u32).collect::<Vec<_>>(), matches.len(), device)
+    };
     let pa = a.positions.index_select(&ids(|m| m.0)?, 0)?;
     let pb = b.positions.index_select(&ids(|m| m.1)?, 0)?;
     let ab = (h.apply_tensor(&pa)? - &pb)?.abs()?.sum(1)?;
@@ -157,7 +170,14 @@ pub fn reprojection_loss(a: &TrainingKeypoints, b: &TrainingKeypoints, h: &Homog
 /// One direction of the reliability loss: the keypoints `k` of one image,
 /// `h` to the other image (`size_other`, its score map and descriptor map).
 /// `None` when no keypoint lands inside or all weights are zero.
-fn unreliability(k: &TrainingKeypoints, scoremap_other: &Tensor, desc: &Tensor, desc_other: &Tensor, h: &Homography, size_other: (usize, usize)) -> Result<Option<Tensor>> {
+fn unreliability(
+    k: &TrainingKeypoints,
+    scoremap_other: &Tensor,
+    desc: &Tensor,
+    desc_other: &Tensor,
+    h: &Homography,
+    size_other: (usize, usize),
+) -> Result<Option<Tensor>> {
     let (ids, targets): (Vec<u32>, Vec<[f32; 2]>) =
         k.points.iter().enumerate().filter_map(|(i, &p)| Some((i as u32, warp_inside(h, p, size_other)?))).unzip();
     if ids.is_empty() {

@@ -61,18 +61,26 @@ pub fn gaussian_blur(image: &mut PlanarImage, sigma: f32) {
     for plane in image.data.chunks_mut(w * h) {
         for y in 0..h {
             for x in 0..w {
-                tmp[y * w + x] = taps.iter().enumerate().map(|(k, t)| {
-                    let xx = (x as i64 + k as i64 - radius).clamp(0, w as i64 - 1) as usize;
-                    t * plane[y * w + xx]
-                }).sum();
+                tmp[y * w + x] = taps
+                    .iter()
+                    .enumerate()
+                    .map(|(k, t)| {
+                        let xx = (x as i64 + k as i64 - radius).clamp(0, w as i64 - 1) as usize;
+                        t * plane[y * w + xx]
+                    })
+                    .sum();
             }
         }
         for y in 0..h {
             for x in 0..w {
-                plane[y * w + x] = taps.iter().enumerate().map(|(k, t)| {
-                    let yy = (y as i64 + k as i64 - radius).clamp(0, h as i64 - 1) as usize;
-                    t * tmp[yy * w + x]
-                }).sum();
+                plane[y * w + x] = taps
+                    .iter()
+                    .enumerate()
+                    .map(|(k, t)| {
+                        let yy = (y as i64 + k as i64 - radius).clamp(0, h as i64 - 1) as usize;
+                        t * tmp[yy * w + x]
+                    })
+                    .sum();
             }
         }
     }

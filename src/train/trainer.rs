@@ -377,7 +377,8 @@ fn read_metadata(path: &Path, key: &str) -> Result<Option<String>, TrainError> {
 /// The step recorded in a safetensors file's metadata.
 fn read_step(path: &Path) -> Result<usize, TrainError> {
     let failed = |reason: String| TrainError::Checkpoint { path: path.to_owned(), reason };
-    let value = read_metadata(path, STEP_METADATA_KEY)?.ok_or_else(|| failed(format!("no `{STEP_METADATA_KEY}` metadata: not written by `rdd-colmap train`")))?;
+    let value = read_metadata(path, STEP_METADATA_KEY)?
+        .ok_or_else(|| failed(format!("no `{STEP_METADATA_KEY}` metadata: not written by `rdd-colmap train`")))?;
     value.parse().map_err(|_| failed(format!("`{STEP_METADATA_KEY}` is `{value}`, not a step count")))
 }
 
@@ -390,7 +391,9 @@ fn resumed_stage(path: &Path, requested: Option<Stage>) -> Result<Stage, TrainEr
         None => Stage::Descriptor,
     };
     match requested {
-        Some(r) if r != stored => Err(failed(format!("a stage-{stored} run; `--stage {r}` cannot resume it (start a new output with `--init`)"))),
+        Some(r) if r != stored => {
+            Err(failed(format!("a stage-{stored} run; `--stage {r}` cannot resume it (start a new output with `--init`)")))
+        }
         _ => Ok(stored),
     }
 }

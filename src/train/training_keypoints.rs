@@ -36,11 +36,8 @@ pub fn training_keypoints(scoremap: &Tensor, rng: &mut impl Rng) -> Result<Train
     let mut points = soft.positions.detach().to_vec2::<f32>()?.into_iter().map(|p| [p[0], p[1]]).collect::<Vec<_>>();
     let detected = points.len();
     let random = non_salient_points(&points, (w, h), rng);
-    let positions = if random.is_empty() {
-        soft.positions
-    } else {
-        Tensor::cat(&[&soft.positions, &points_tensor(&random, scoremap.device())?], 0)?
-    };
+    let positions =
+        if random.is_empty() { soft.positions } else { Tensor::cat(&[&soft.positions, &points_tensor(&random, scoremap.device())?], 0)? };
     points.extend(random);
     let scores = bilinear_at(scoremap, &positions)?;
     let score_values = scores.detach().to_vec1::<f32>()?;

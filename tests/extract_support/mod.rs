@@ -119,7 +119,11 @@ pub fn assert_every_image_complete(db: &Database) {
     if db.schema() == SchemaGeneration::Modern {
         let conn = rusqlite::Connection::open(db.path()).unwrap();
         let orphans: i64 = conn
-            .query_row("SELECT COUNT(*) FROM images WHERE image_id NOT IN (SELECT data_id FROM frame_data WHERE sensor_type = 0)", [], |r| r.get(0))
+            .query_row(
+                "SELECT COUNT(*) FROM images WHERE image_id NOT IN (SELECT data_id FROM frame_data WHERE sensor_type = 0)",
+                [],
+                |r| r.get(0),
+            )
             .unwrap();
         assert_eq!(orphans, 0, "images without a frame");
     }
@@ -133,11 +137,7 @@ pub fn lines_with<'a>(stderr: &'a str, needle: &str) -> Vec<&'a str> {
 /// `(extracted, skipped, failed)` from the summary line of `extract`.
 pub fn summary_counts(stderr: &str) -> (usize, usize, usize) {
     let line = stderr.lines().find(|l| l.contains(": extracted ")).unwrap_or_else(|| panic!("no summary line in:\n{stderr}"));
-    let numbers: Vec<usize> = line
-        .split(|c: char| !c.is_ascii_digit())
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse().unwrap())
-        .collect();
+    let numbers: Vec<usize> = line.split(|c: char| !c.is_ascii_digit()).filter(|s| !s.is_empty()).map(|s| s.parse().unwrap()).collect();
     let n = numbers.len();
     assert!(n >= 3, "summary line without three counts: {line}");
     (numbers[n - 3], numbers[n - 2], numbers[n - 1])

@@ -76,9 +76,8 @@ pub fn pycolmap_json(script: &str, args: &[&Path]) -> serde_json::Value {
 /// `R_i R_j^T` of every two registered images and the ground truth's:
 /// free of the similarity that relates a reconstruction to the truth.
 pub fn max_relative_rotation_error(estimated: &[(String, UnitQuaternion<f64>)], scene: &SyntheticScene) -> f64 {
-    let truth = |name: &str| {
-        scene.views.iter().find(|v| v.name == name).unwrap_or_else(|| panic!("unknown image {name}")).cam_from_world.rotation
-    };
+    let truth =
+        |name: &str| scene.views.iter().find(|v| v.name == name).unwrap_or_else(|| panic!("unknown image {name}")).cam_from_world.rotation;
     let mut worst: f64 = 0.0;
     for (i, (name_i, r_i)) in estimated.iter().enumerate() {
         for (name_j, r_j) in &estimated[i + 1..] {

@@ -33,7 +33,9 @@ pub fn tensors_without_gradient(trainer: &Trainer) -> Vec<String> {
         .params
         .trainable
         .iter()
-        .filter(|(_, var)| !grads.get(var.as_tensor()).is_some_and(|g| g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0))
+        .filter(|(_, var)| {
+            !grads.get(var.as_tensor()).is_some_and(|g| g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0)
+        })
         .map(|(name, _)| name.clone())
         .collect()
 }

@@ -20,11 +20,8 @@ struct Bottleneck {
 
 impl Bottleneck {
     fn new(vb: VarBuilder, c_in: usize, width: usize, c_out: usize, stride: usize) -> Result<Self> {
-        let skip = if c_in != c_out || stride != 1 {
-            Some(conv_bn(&vb, "downsample.0", "downsample.1", c_in, c_out, 1, stride)?)
-        } else {
-            None
-        };
+        let skip =
+            if c_in != c_out || stride != 1 { Some(conv_bn(&vb, "downsample.0", "downsample.1", c_in, c_out, 1, stride)?) } else { None };
         Ok(Self {
             reduce: conv_bn(&vb, "conv1", "bn1", c_in, width, 1, 1)?,
             spatial: conv_bn(&vb, "conv2", "bn2", width, width, 3, stride)?,
@@ -59,7 +56,8 @@ impl ResNet {
             let stride = if s == 0 { 1 } else { 2 };
             let blocks = (0..depths[s])
                 .map(|b| {
-                    let block = Bottleneck::new(vb.pp(format!("layer{}.{b}", s + 1)), c_in, widths[s], outputs[s], if b == 0 { stride } else { 1 });
+                    let block =
+                        Bottleneck::new(vb.pp(format!("layer{}.{b}", s + 1)), c_in, widths[s], outputs[s], if b == 0 { stride } else { 1 });
                     c_in = outputs[s];
                     block
                 })

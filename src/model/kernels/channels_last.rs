@@ -31,9 +31,7 @@ fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> 
     let (oh, ow) = (h / k, w / k);
     let patches = with_cpu_slice(x, |xs| gather_patches(xs, (h, w, c), k))?;
     // Patch order (c, ky, kx) matches the weight's [O, C, k, k] layout.
-    let out = with_cpu_slice(weight, |weight| {
-        with_cpu_slice(bias, |bias| linear(&patches, LinearWeights { weight, bias }, &|_| {}))
-    })??;
+    let out = with_cpu_slice(weight, |weight| with_cpu_slice(bias, |bias| linear(&patches, LinearWeights { weight, bias }, &|_| {})))??;
     Tensor::from_vec(out, (1, oh, ow, o), x.device())
 }
 

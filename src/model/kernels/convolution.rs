@@ -9,8 +9,8 @@
 use candle_core::{Device, Result, Tensor};
 use rayon::prelude::*;
 
-use super::{par_init, par_overwrite, par_zeros, use_cpu_kernels, with_cpu_slice};
 use super::activation::relu_serial;
+use super::{par_init, par_overwrite, par_zeros, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::sgemm;
 use crate::simd::multiversion;
 
@@ -43,12 +43,12 @@ pub fn conv2d_nchw(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, pa
     }
     let (n, c_in, h, w) = x.dims4()?;
     if c_in != c_in_w || h + 2 * padding < k || w + 2 * padding < k {
-        candle_core::bail!("conv2d: input [{n}, {c_in}, {h}, {w}] does not fit weight [{c_out}, {c_in_w}, {k}, {k}] with padding {padding}");
+        candle_core::bail!(
+            "conv2d: input [{n}, {c_in}, {h}, {w}] does not fit weight [{c_out}, {c_in_w}, {k}, {k}] with padding {padding}"
+        );
     }
     let s = Shape { c_in, h, w, k, stride, padding, h_out: (h + 2 * padding - k) / stride + 1, w_out: (w + 2 * padding - k) / stride + 1 };
-    let out = with_cpu_slice(x, |xs| {
-        with_cpu_slice(weight, |ws| with_cpu_slice(bias, |bs| convolve(xs, ws, bs, n, c_out, &s, relu)))
-    })???;
+    let out = with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(bias, |bs| convolve(xs, ws, bs, n, c_out, &s, relu))))???;
     Ok(Some(Tensor::from_vec(out, (n, c_out, s.h_out, s.w_out), &Device::Cpu)?))
 }
 
@@ -90,7 +90,11 @@ fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: 
 /// one GEMM `[c_out, c_in] . [c_in, H * W]` onto the bias, with no copy.
 #[allow(clippy::too_many_arguments)]
 fn pointwise(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, c_in: usize, plane: usize, relu: bool) -> Vec<f32> {
-    let mut out = par_init(n * c_out * plane, plane, |i, row| row.iter_mut().for_each(|v| { v.write(bias[i % c_out]); }));
+    let mut out = par_init(n * c_out * plane, plane, |i, row| {
+        row.iter_mut().for_each(|v| {
+            v.write(bias[i % c_out]);
+        })
+    });
     for (image, out) in x.chunks_exact(c_in * plane).zip(out.chunks_exact_mut(c_out * plane)) {
         sgemm(c_out, plane, c_in, weight, image, false, out, 1.0, 1.0);
     }
@@ -171,7 +175,11 @@ pub fn reduce_relu_score(x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<
     let (n, c_in, h, w) = x.dims4()?;
     let c_mid = reducer.dim(0)?;
     if reducer.elem_count() != c_mid * c_in || head.elem_count() != c_mid {
-        candle_core::bail!("reduce_relu_score: input [{n}, {c_in}, {h}, {w}] does not fit reducer {:?} and head {:?}", reducer.dims(), head.dims());
+        candle_core::bail!(
+            "reduce_relu_score: input [{n}, {c_in}, {h}, {w}] does not fit reducer {:?} and head {:?}",
+            reducer.dims(),
+            head.dims()
+        );
     }
     let plane = h * w;
     let out = with_cpu_slice(x, |xs| {
@@ -264,7 +272,16 @@ mod tests {
         // (c_in, c_out, h, w, k, stride, padding): the keypoint branch's 3x3
         // (direct), a 3x3 with 40 outputs (im2col), a 5x5 with less padding than k / 2,
         // ResNet's 7x7 stride-2 stem, a 1x1 and a strided 1x1, odd sizes.
-        for (c_in, c_out, h, w, k, stride, padding) in [(3, 8, 17, 23, 3, 1, 1), (5, 40, 9, 10, 3, 1, 1), (4, 6, 8, 9, 5, 1, 1), (7, 5, 9, 11, 1, 1, 0), (8, 16, 9, 12, 3, 1, 1), (3, 5, 21, 18, 7, 2, 3), (6, 4, 11, 13, 1, 2, 0), (4, 3, 5, 6, 3, 2, 1)] {
+        for (c_in, c_out, h, w, k, stride, padding) in [
+            (3, 8, 17, 23, 3, 1, 1),
+            (5, 40, 9, 10, 3, 1, 1),
+            (4, 6, 8, 9, 5, 1, 1),
+            (7, 5, 9, 11, 1, 1, 0),
+            (8, 16, 9, 12, 3, 1, 1),
+            (3, 5, 21, 18, 7, 2, 3),
+            (6, 4, 11, 13, 1, 2, 0),
+            (4, 3, 5, 6, 3, 2, 1),
+        ] {
             let x = Tensor::randn(0f32, 1.0, (2, c_in, h, w), &dev)?;
             let weight = Tensor::randn(0f32, 1.0, (c_out, c_in, k, k), &dev)?;
             let bias = Tensor::randn(0f32, 1.0, c_out, &dev)?;

@@ -18,7 +18,9 @@ pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
         with_cpu_slice(b, |ys| {
             par_init(xs.len(), CHUNK, |i, out| {
                 let (x, y) = (&xs[i * CHUNK..], &ys[i * CHUNK..]);
-                out.iter_mut().zip(x).zip(y).for_each(|((o, x), y)| { o.write(x + y); });
+                out.iter_mut().zip(x).zip(y).for_each(|((o, x), y)| {
+                    o.write(x + y);
+                });
             })
         })
     })??;

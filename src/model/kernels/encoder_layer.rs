@@ -72,12 +72,15 @@ pub fn encoder_layer(tokens: &mut [f32], pos: &[f32], weights: &EncoderLayerWeig
         }),
         Some(only) => {
             let gather = |ids: &[usize], x: &[f32]| ids.iter().flat_map(|&t| &x[t * d..(t + 1) * d]).copied().collect::<Vec<f32>>();
-            let chunks: Vec<Vec<f32>> = only.par_chunks(rows).map(|ids| {
-                let refs: Vec<[f32; 2]> = ids.iter().map(|&t| attention.reference_points()[t]).collect();
-                let mut x = gather(ids, tokens);
-                queries(&mut x, &gather(ids, pos), &refs);
-                x
-            }).collect();
+            let chunks: Vec<Vec<f32>> = only
+                .par_chunks(rows)
+                .map(|ids| {
+                    let refs: Vec<[f32; 2]> = ids.iter().map(|&t| attention.reference_points()[t]).collect();
+                    let mut x = gather(ids, tokens);
+                    queries(&mut x, &gather(ids, pos), &refs);
+                    x
+                })
+                .collect();
             for (&t, row) in only.iter().zip(chunks.iter().flat_map(|c| c.chunks_exact(d))) {
                 tokens[t * d..(t + 1) * d].copy_from_slice(row);
             }

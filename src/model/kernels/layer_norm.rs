@@ -80,7 +80,10 @@ mod tests {
         let (x, r) = (Tensor::randn(0.5f32, 2.0, (300, 40), &dev)?, Tensor::randn(0f32, 1.0, (300, 40), &dev)?);
         let (w, b) = (Tensor::randn(1f32, 0.2, 40, &dev)?, Tensor::randn(0f32, 0.2, 40, &dev)?);
         for residual in [None, Some(&r)] {
-            let sum = match residual { Some(r) => (&x + r)?, None => x.clone() };
+            let sum = match residual {
+                Some(r) => (&x + r)?,
+                None => x.clone(),
+            };
             let want = candle_nn::ops::layer_norm_slow(&sum, &w, &b, 1e-5)?;
             let got = layer_norm_cpu(&x, residual, &w, &b, 1e-5)?;
             let diff = (got - want)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;

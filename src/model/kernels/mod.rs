@@ -98,7 +98,11 @@ pub(crate) fn with_cpu_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Resu
 /// reuse (see `main`), so a large `vec![0.0; len]` is one serial memset on
 /// the calling thread while the workers wait.
 pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
-    par_init(len, 1 << 16, |_, chunk| chunk.iter_mut().for_each(|v| { v.write(0.0); }))
+    par_init(len, 1 << 16, |_, chunk| {
+        chunk.iter_mut().for_each(|v| {
+            v.write(0.0);
+        })
+    })
 }
 
 /// [`par_init`] for kernels written over `&mut [f32]`: a vector of `len`

@@ -58,15 +58,27 @@ fn transpose_into(x: &[f32], rows: usize, cols: usize, add: Option<&[f32]>, out:
 
 /// The values of the strip outside its first `blocked.0` input rows x
 /// `blocked.1` columns, one at a time.
-fn scalar_rest(x: &[f32], rows: usize, cols: usize, first: usize, add: Option<&[f32]>, dst: &mut [MaybeUninit<f32>], (done_rows, done_cols): (usize, usize)) {
+fn scalar_rest(
+    x: &[f32],
+    rows: usize,
+    cols: usize,
+    first: usize,
+    add: Option<&[f32]>,
+    dst: &mut [MaybeUninit<f32>],
+    (done_rows, done_cols): (usize, usize),
+) {
     let width = dst.len() / rows;
     for (i, row) in x.chunks_exact(cols).enumerate() {
         let skip = if i < done_rows { done_cols } else { 0 };
         let row = row[first..first + width].iter().enumerate().skip(skip);
         // Without `add`, values are copied as they are (adding 0 would turn -0 into +0).
         match add {
-            Some(a) => row.for_each(|(j, &v)| { dst[j * rows + i].write(v + a[i]); }),
-            None => row.for_each(|(j, &v)| { dst[j * rows + i].write(v); }),
+            Some(a) => row.for_each(|(j, &v)| {
+                dst[j * rows + i].write(v + a[i]);
+            }),
+            None => row.for_each(|(j, &v)| {
+                dst[j * rows + i].write(v);
+            }),
         }
     }
 }
@@ -79,7 +91,14 @@ mod avx {
     /// The strip's whole 8 x 8 blocks (columns `first..` of `x`, written
     /// as rows of `dst`); returns how many input rows and columns they cover.
     #[target_feature(enable = "avx")]
-    pub(super) unsafe fn blocks(x: &[f32], rows: usize, cols: usize, first: usize, add: Option<&[f32]>, dst: &mut [MaybeUninit<f32>]) -> (usize, usize) {
+    pub(super) unsafe fn blocks(
+        x: &[f32],
+        rows: usize,
+        cols: usize,
+        first: usize,
+        add: Option<&[f32]>,
+        dst: &mut [MaybeUninit<f32>],
+    ) -> (usize, usize) {
         let width = dst.len() / rows;
         let (block_rows, block_cols) = (rows / 8 * 8, width / 8 * 8);
         let dst = dst.as_mut_ptr().cast::<f32>();
@@ -100,11 +119,19 @@ mod avx {
         // Pairs of rows interleaved, then quadruples, then the 128-bit halves.
         let t: [__m256; 8] = std::array::from_fn(|k| {
             let (a, b) = (r[k / 4 * 4 + k % 4 / 2 * 2], r[k / 4 * 4 + k % 4 / 2 * 2 + 1]);
-            if k % 2 == 0 { _mm256_unpacklo_ps(a, b) } else { _mm256_unpackhi_ps(a, b) }
+            if k % 2 == 0 {
+                _mm256_unpacklo_ps(a, b)
+            } else {
+                _mm256_unpackhi_ps(a, b)
+            }
         });
         let u: [__m256; 8] = std::array::from_fn(|k| {
             let (lo, hi) = (t[k / 4 * 4 + k % 4 / 2], t[k / 4 * 4 + k % 4 / 2 + 2]);
-            if k % 2 == 0 { _mm256_shuffle_ps::<0x44>(lo, hi) } else { _mm256_shuffle_ps::<0xEE>(lo, hi) }
+            if k % 2 == 0 {
+                _mm256_shuffle_ps::<0x44>(lo, hi)
+            } else {
+                _mm256_shuffle_ps::<0xEE>(lo, hi)
+            }
         });
         for k in 0..8 {
             let (a, b) = (u[k % 4], u[k % 4 + 4]);

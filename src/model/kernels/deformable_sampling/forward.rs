@@ -107,7 +107,9 @@ pub(super) fn head_planes(tokens: usize, heads: usize, head_dim: usize, rows: im
     let start = line_start(values.spare_capacity_mut());
     let (before, rest) = values.spare_capacity_mut()[..len + slack].split_at_mut(start);
     let (planes, after) = rest.split_at_mut(len);
-    before.iter_mut().chain(after).for_each(|x| { x.write(0.0); });
+    before.iter_mut().chain(after).for_each(|x| {
+        x.write(0.0);
+    });
     // Each task gets its chunk's part of every plane.
     let mut tasks: Vec<Vec<&mut [MaybeUninit<f32>]>> = (0..tokens.div_ceil(QUERY_CHUNK)).map(|_| Vec::with_capacity(heads)).collect();
     for plane in planes.chunks_mut(tokens * head_dim) {
@@ -118,7 +120,9 @@ pub(super) fn head_planes(tokens: usize, heads: usize, head_dim: usize, rows: im
             rows(i * QUERY_CHUNK, chunk);
             for (t, row) in chunk.chunks_exact(d).enumerate() {
                 for (part, head) in parts.iter_mut().zip(row.chunks_exact(head_dim)) {
-                    part[t * head_dim..(t + 1) * head_dim].iter_mut().zip(head).for_each(|(p, v)| { p.write(*v); });
+                    part[t * head_dim..(t + 1) * head_dim].iter_mut().zip(head).for_each(|(p, v)| {
+                        p.write(*v);
+                    });
                 }
             }
         })
@@ -291,7 +295,6 @@ pub(super) fn pixel(reference: [f32; 2], (width, height): (f32, f32), offsets: &
 }
 
 impl HeadSampler<'_> {
-
     /// This head's values of level `l`, `[H_l * W_l, head_dim]`.
     #[inline(always)]
     pub fn level(&self, l: usize) -> &[f32] {
@@ -318,8 +321,12 @@ pub(super) fn bilinear_corners((lh, lw): (usize, usize), x: f32, y: f32) -> [Opt
     let (tx, ty) = (x - x0, y - y0);
     let (cx, cy) = (x0 as i64, y0 as i64);
     let corner = |px: i64, py: i64, wx: f32, wy: f32, sx: f32, sy: f32| {
-        (px >= 0 && py >= 0 && px < lw as i64 && py < lh as i64)
-            .then(|| Corner { token: py as usize * lw + px as usize, weight: wx * wy, d_dx: sx * wy, d_dy: wx * sy })
+        (px >= 0 && py >= 0 && px < lw as i64 && py < lh as i64).then(|| Corner {
+            token: py as usize * lw + px as usize,
+            weight: wx * wy,
+            d_dx: sx * wy,
+            d_dy: wx * sy,
+        })
     };
     // Along each axis the weight is `1 - t` (derivative -1) or `t` (derivative 1).
     [

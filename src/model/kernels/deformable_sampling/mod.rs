@@ -40,16 +40,21 @@ impl DeformableLayout {
     }
 
     pub(crate) fn level_starts(&self) -> Vec<usize> {
-        self.shapes.iter().scan(0, |acc, (h, w)| { let s = *acc; *acc += h * w; Some(s) }).collect()
+        self.shapes
+            .iter()
+            .scan(0, |acc, (h, w)| {
+                let s = *acc;
+                *acc += h * w;
+                Some(s)
+            })
+            .collect()
     }
 
     /// Normalised reference point `(x, y)` of every token.
     pub fn reference_points(&self) -> Vec<[f32; 2]> {
         self.shapes
             .iter()
-            .flat_map(|&(h, w)| {
-                (0..h * w).map(move |t| [((t % w) as f32 + 0.5) / w as f32, ((t / w) as f32 + 0.5) / h as f32])
-            })
+            .flat_map(|&(h, w)| (0..h * w).map(move |t| [((t % w) as f32 + 0.5) / w as f32, ((t / w) as f32 + 0.5) / h as f32]))
             .collect()
     }
 }
@@ -76,7 +81,11 @@ struct FusedSampling(DeformableLayout);
 impl FusedSampling {
     fn check(&self, value: &[f32], offsets: &[f32], logits: &[f32]) -> Result<()> {
         let (tokens, samples) = (self.0.tokens(), self.0.heads * self.0.levels() * self.0.points);
-        if tokens == 0 || value.len() % (tokens * self.0.heads) != 0 || offsets.len() != tokens * samples * 2 || logits.len() != tokens * samples {
+        if tokens == 0
+            || value.len() % (tokens * self.0.heads) != 0
+            || offsets.len() != tokens * samples * 2
+            || logits.len() != tokens * samples
+        {
             candle_core::bail!("deformable sampling: value, offsets or logits do not fit {} tokens and {samples} samples", tokens);
         }
         Ok(())
@@ -96,18 +105,35 @@ impl CustomOp3 for FusedSampling {
         "deformable-sampling"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let (value, offsets, logits) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
         self.check(value, offsets, logits)?;
         let out = forward::forward(&forward::Inputs { layout: &self.0, value, offsets, logits });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
-    fn bwd(&self, value: &Tensor, offsets: &Tensor, logits: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        value: &Tensor,
+        offsets: &Tensor,
+        logits: &Tensor,
+        _out: &Tensor,
+        grad_out: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grads = with_cpu_slice(value, |v| {
             with_cpu_slice(offsets, |o| {
                 with_cpu_slice(logits, |l| {
-                    with_cpu_slice(grad_out, |g| backward::backward(&forward::Inputs { layout: &self.0, value: v, offsets: o, logits: l }, g))
+                    with_cpu_slice(grad_out, |g| {
+                        backward::backward(&forward::Inputs { layout: &self.0, value: v, offsets: o, logits: l }, g)
+                    })
                 })
             })
         })????;
@@ -162,7 +188,9 @@ mod tests {
         let layout = DeformableLayout { shapes: vec![(20, 30), (10, 15), (3, 2)], heads: 2, points: 3 };
         let (t, d, samples) = (layout.tokens(), 64, 2 * 3 * 3);
         let (query, input) = (Tensor::randn(0f32, 1.0, (t, d), &dev)?, Tensor::randn(0f32, 1.0, (t, d), &dev)?);
-        let layer = |outputs: usize| -> Result<(Tensor, Tensor)> { Ok((Tensor::randn(0f32, 0.3, (outputs, d), &dev)?, Tensor::randn(0f32, 0.5, outputs, &dev)?)) };
+        let layer = |outputs: usize| -> Result<(Tensor, Tensor)> {
+            Ok((Tensor::randn(0f32, 0.3, (outputs, d), &dev)?, Tensor::randn(0f32, 0.5, outputs, &dev)?))
+        };
         let (value, offsets, logits, output) = (layer(d)?, layer(samples * 2)?, layer(samples)?, layer(d)?);
         let linear = |x: &Tensor, (w, b): &(Tensor, Tensor)| x.matmul(&w.t()?)?.broadcast_add(b);
         let sampled = deformable_sampling_ops(&linear(&input, &value)?, &linear(&query, &offsets)?, &linear(&query, &logits)?, &layout)?;

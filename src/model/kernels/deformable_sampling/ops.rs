@@ -15,8 +15,8 @@ pub fn deformable_sampling_ops(value: &Tensor, offsets: &Tensor, logits: &Tensor
     let offsets = offsets.reshape((tokens, heads, levels, points, 2))?;
     // `softmax` (not the fused `softmax_last_dim`, which has no backward pass
     // in candle 0.11 and silently cuts the gradient) so that training works.
-    let weights = candle_nn::ops::softmax(&logits.reshape((tokens, heads, levels * points))?, D::Minus1)?
-        .reshape((tokens, heads, levels, points))?;
+    let weights =
+        candle_nn::ops::softmax(&logits.reshape((tokens, heads, levels * points))?, D::Minus1)?.reshape((tokens, heads, levels, points))?;
     let chunk = 4096;
     let mut outs = Vec::new();
     for q0 in (0..tokens).step_by(chunk) {
@@ -65,4 +65,3 @@ fn bilinear_gather(level_value: &Tensor, px: &Tensor, w: &Tensor, (lh, lw): (usi
     }
     Ok(acc)
 }
-
