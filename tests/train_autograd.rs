@@ -8,6 +8,7 @@ mod train_common;
 use candle_core::{Device, Module, Tensor};
 use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
 use rdd_colmap::model::layers::{resize_bilinear, LayerNorm};
+use rdd_colmap::model::weights::seeded_normal;
 use rdd_colmap::model::weights::RandomWeights;
 use rdd_colmap::train::trainer::Trainer;
 
@@ -18,7 +19,7 @@ fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
 #[test]
 fn matrix_resize_equals_candles_upsample_bilinear() {
     use_candle_ops_on_cpu(true);
-    let x = Tensor::randn(0f32, 1.0, (1, 3, 5, 7), &Device::Cpu).unwrap();
+    let x = seeded_normal(0.0, 1.0, (1, 3, 5, 7), 101).unwrap();
     for (h, w) in [(10, 14), (20, 28), (5, 7), (13, 9)] {
         for align in [false, true] {
             let ours = resize_bilinear(&x, h, w, align).unwrap();
@@ -34,7 +35,7 @@ fn composed_layer_norm_equals_the_fused_one() {
     let random = RandomWeights::new(3);
     let norm = LayerNorm::new(random.var_builder(&Device::Cpu).pp("n"), 16, 1e-6).unwrap();
     let t = random.tensors();
-    let x = Tensor::randn(0f32, 2.0, (2, 5, 16), &Device::Cpu).unwrap();
+    let x = seeded_normal(0.0, 2.0, (2, 5, 16), 102).unwrap();
     let fused = candle_nn::ops::layer_norm(&x, &t["n.weight"], &t["n.bias"], 1e-6).unwrap();
     assert!(max_abs_diff(&norm.forward(&x).unwrap(), &fused) < 1e-5);
 }

@@ -40,6 +40,19 @@ pub fn sgemm_fp32(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transpos
     gemm_crate(parallelism, m, n, k, a, b, b_transposed, c, alpha, beta)
 }
 
+/// Bound on the error of a dot product of `depth` terms as [`sgemm`] and
+/// the layers here compute it, relative to `sum |a_i b_i|`. Where products
+/// run on AMX, bf16x3 drops `lo_a lo_b` and what each operand's two bf16
+/// parts leave of it, each within 2^-16 of `|a b|`; fp32's rounding adds at
+/// most 2^-24 a term (product and sum) on every path.
+pub fn dot_error_bound(depth: usize) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    let split = if amx::available() { 3.0 * 2f32.powi(-16) } else { 0.0 };
+    #[cfg(not(target_arch = "x86_64"))]
+    let split = 0.0;
+    split + (depth + 1) as f32 * 2f32.powi(-24)
+}
+
 /// One linear layer's weights: `weight` `n x k` (PyTorch's layout), `bias` `n`.
 #[derive(Clone, Copy)]
 pub struct LinearWeights<'a> {

@@ -67,6 +67,20 @@ impl SimpleBackend for TrackedWeights {
     }
 }
 
+/// A tensor of seeded normal values (Box-Muller over ChaCha8), so that
+/// tests and benches see the same inputs on every run and every machine.
+pub fn seeded_normal(mean: f32, std: f32, shape: impl Into<Shape>, seed: u64) -> candle_core::Result<Tensor> {
+    let shape = shape.into();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let values = (0..shape.elem_count())
+        .map(|_| {
+            let (u, v): (f32, f32) = (rng.random_range(f32::EPSILON..1.0), rng.random());
+            mean + std * (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+        })
+        .collect();
+    Tensor::from_vec(values, shape, &Device::Cpu)
+}
+
 /// Seeded random tensors, recorded so that they can be saved as a checkpoint.
 ///
 /// Values are chosen so that no layer is trivial and activations stay in a

@@ -121,9 +121,9 @@ multiversion! {
 
 #[cfg(test)]
 mod tests {
-    use candle_core::Device;
 
     use super::*;
+    use crate::model::weights::seeded_normal;
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
@@ -131,12 +131,11 @@ mod tests {
 
     #[test]
     fn kernels_match_candle_convolutions() -> Result<()> {
-        let dev = Device::Cpu;
-        let x = Tensor::randn(0f32, 1.0, (1, 12, 8, 5), &dev)?;
-        let w = Tensor::randn(0f32, 1.0, (7, 5, 2, 2), &dev)?;
-        let b = Tensor::randn(0f32, 1.0, 7, &dev)?;
-        let dw = Tensor::randn(0f32, 1.0, (5, 1, 7, 7), &dev)?;
-        let db = Tensor::randn(0f32, 1.0, 5, &dev)?;
+        let x = seeded_normal(0.0, 1.0, (1, 12, 8, 5), 101)?;
+        let w = seeded_normal(0.0, 1.0, (7, 5, 2, 2), 102)?;
+        let b = seeded_normal(0.0, 1.0, 7, 103)?;
+        let dw = seeded_normal(0.0, 1.0, (5, 1, 7, 7), 104)?;
+        let db = seeded_normal(0.0, 1.0, 5, 105)?;
         let fast = (patch_conv_nhwc_cpu(&x, &w, &b, 2)?, depthwise_conv_nhwc_cpu(&x, &dw, &db, 3)?);
         let slow = (patch_conv_nhwc_ops(&x, &w, &b, 2)?, depthwise_conv_nhwc_ops(&x, &dw, &db, 3)?);
         assert!(max_diff(&fast.0, &slow.0) < 1e-4);

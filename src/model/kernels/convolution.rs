@@ -249,15 +249,15 @@ fn im2col(image: &[f32], s: &Shape, y0: usize, rows: usize, patches: &mut [f32])
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::weights::seeded_normal;
 
     #[test]
     fn reduce_relu_score_is_two_convolutions_and_a_relu() -> Result<()> {
-        let dev = Device::Cpu;
         // 3 x 700 pixels: chunks straddle the images.
         let (n, c_in, c_mid, h, w) = (3, 5, 7, 20, 35);
-        let x = Tensor::randn(0f32, 1.0, (n, c_in, h, w), &dev)?;
-        let reducer = Tensor::randn(0f32, 1.0, (c_mid, c_in, 1, 1), &dev)?;
-        let head = Tensor::randn(0f32, 1.0, (1, c_mid, 1, 1), &dev)?;
+        let x = seeded_normal(0.0, 1.0, (n, c_in, h, w), 101)?;
+        let reducer = seeded_normal(0.0, 1.0, (c_mid, c_in, 1, 1), 102)?;
+        let head = seeded_normal(0.0, 1.0, (1, c_mid, 1, 1), 103)?;
         let ours = reduce_relu_score(&x, &reducer, &head)?.expect("the CPU kernel applies");
         let candle = x.conv2d(&reducer, 0, 1, 1, 1)?.relu()?.conv2d(&head, 0, 1, 1, 1)?;
         assert_eq!(ours.dims(), candle.dims());
@@ -268,7 +268,6 @@ mod tests {
 
     #[test]
     fn agrees_with_candles_conv2d() -> Result<()> {
-        let dev = Device::Cpu;
         // (c_in, c_out, h, w, k, stride, padding): the keypoint branch's 3x3
         // (direct), a 3x3 with 40 outputs (im2col), a 5x5 with less padding than k / 2,
         // ResNet's 7x7 stride-2 stem, a 1x1 and a strided 1x1, odd sizes.
@@ -282,9 +281,9 @@ mod tests {
             (6, 4, 11, 13, 1, 2, 0),
             (4, 3, 5, 6, 3, 2, 1),
         ] {
-            let x = Tensor::randn(0f32, 1.0, (2, c_in, h, w), &dev)?;
-            let weight = Tensor::randn(0f32, 1.0, (c_out, c_in, k, k), &dev)?;
-            let bias = Tensor::randn(0f32, 1.0, c_out, &dev)?;
+            let x = seeded_normal(0.0, 1.0, (2, c_in, h, w), 104)?;
+            let weight = seeded_normal(0.0, 1.0, (c_out, c_in, k, k), 105)?;
+            let bias = seeded_normal(0.0, 1.0, c_out, 106)?;
             let candle = x.conv2d(&weight, padding, stride, 1, 1)?.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
             for (relu, candle) in [(false, candle.clone()), (true, candle.relu()?)] {
                 let ours = conv2d_nchw(&x, &weight, &bias, stride, padding, relu)?.expect("the CPU kernel applies");

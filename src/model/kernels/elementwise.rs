@@ -30,11 +30,11 @@ pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use crate::model::weights::seeded_normal;
 
     #[test]
     fn sums_like_candle() -> Result<()> {
-        let (a, b) = (Tensor::randn(0f32, 1.0, (3, 50_000), &Device::Cpu)?, Tensor::randn(0f32, 1.0, (3, 50_000), &Device::Cpu)?);
+        let (a, b) = (seeded_normal(0.0, 1.0, (3, 50_000), 101)?, seeded_normal(0.0, 1.0, (3, 50_000), 102)?);
         let diff = (add(&a, &b)? - (&a + &b)?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
         assert_eq!(diff, 0.0);
         Ok(())

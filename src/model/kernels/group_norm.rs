@@ -50,13 +50,12 @@ fn sum(values: &[f32], f: impl Fn(f32) -> f32 + Copy) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use crate::model::weights::seeded_normal;
 
     #[test]
     fn matches_the_definition() -> Result<()> {
-        let dev = Device::Cpu;
-        let x = Tensor::randn(0.5f32, 2.0, (2, 12, 5, 7), &dev)?;
-        let (w, b) = (Tensor::randn(1f32, 0.2, 12, &dev)?, Tensor::randn(0f32, 0.2, 12, &dev)?);
+        let x = seeded_normal(0.5, 2.0, (2, 12, 5, 7), 101)?;
+        let (w, b) = (seeded_normal(1.0, 0.2, 12, 102)?, seeded_normal(0.0, 0.2, 12, 103)?);
         let got = group_norm_cpu(&x, 4, &w, &b, 1e-5)?;
         // Each group of 3 channels normalised over its 3 x 5 x 7 values.
         let g = x.reshape((2, 4, 3 * 5 * 7))?;

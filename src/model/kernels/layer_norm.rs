@@ -72,13 +72,12 @@ multiversion! {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use crate::model::weights::seeded_normal;
 
     #[test]
     fn matches_candles_layer_norm_with_and_without_residual() -> Result<()> {
-        let dev = Device::Cpu;
-        let (x, r) = (Tensor::randn(0.5f32, 2.0, (300, 40), &dev)?, Tensor::randn(0f32, 1.0, (300, 40), &dev)?);
-        let (w, b) = (Tensor::randn(1f32, 0.2, 40, &dev)?, Tensor::randn(0f32, 0.2, 40, &dev)?);
+        let (x, r) = (seeded_normal(0.5, 2.0, (300, 40), 101)?, seeded_normal(0.0, 1.0, (300, 40), 102)?);
+        let (w, b) = (seeded_normal(1.0, 0.2, 40, 103)?, seeded_normal(0.0, 0.2, 40, 104)?);
         for residual in [None, Some(&r)] {
             let sum = match residual {
                 Some(r) => (&x + r)?,

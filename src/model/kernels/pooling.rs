@@ -33,12 +33,12 @@ pub fn max_pool2d(x: &Tensor, k: usize) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use crate::model::weights::seeded_normal;
 
     #[test]
     fn matches_candles_max_pool() -> Result<()> {
         // Sizes that leave rows and columns out of the last windows.
-        let x = Tensor::randn(0f32, 1.0, (2, 3, 17, 22), &Device::Cpu)?;
+        let x = seeded_normal(0.0, 1.0, (2, 3, 17, 22), 101)?;
         for k in [2, 4] {
             let (ours, candle) = (max_pool2d(&x, k)?, x.max_pool2d(k)?);
             assert_eq!(ours.dims(), candle.dims());

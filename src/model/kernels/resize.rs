@@ -81,11 +81,11 @@ fn interpolate_row(src: &[f32], cols: &[LinearTap], line: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use crate::model::weights::seeded_normal;
 
     #[test]
     fn matches_candles_upsample_bilinear2d() -> Result<()> {
-        let x = Tensor::randn(0f32, 1.0, (1, 3, 7, 10), &Device::Cpu)?;
+        let x = seeded_normal(0.0, 1.0, (1, 3, 7, 10), 101)?;
         for (h, w) in [(14, 20), (5, 8), (7, 10), (21, 3)] {
             for align in [false, true] {
                 let ours = resize_bilinear_cpu(&x, h, w, align)?;

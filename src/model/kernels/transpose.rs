@@ -200,14 +200,13 @@ fn tokens_of_levels_ops(levels: &[Tensor], level_rows: Option<&Tensor>) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use crate::model::weights::seeded_normal;
 
     #[test]
     fn tokens_of_levels_matches_the_tensor_ops() -> Result<()> {
-        let dev = Device::Cpu;
         // 13 channels: whole 8 x 8 blocks and a remainder of rows.
-        let levels = [Tensor::randn(0f32, 1.0, (1, 13, 7, 9), &dev)?, Tensor::randn(0f32, 1.0, (1, 13, 3, 2), &dev)?];
-        let rows = Tensor::randn(0f32, 1.0, (2, 13), &dev)?;
+        let levels = [seeded_normal(0.0, 1.0, (1, 13, 7, 9), 101)?, seeded_normal(0.0, 1.0, (1, 13, 3, 2), 102)?];
+        let rows = seeded_normal(0.0, 1.0, (2, 13), 103)?;
         for add in [None, Some(&rows)] {
             let (fast, slow) = (tokens_of_levels(&levels, add)?, tokens_of_levels_ops(&levels, add)?);
             assert_eq!(fast.dims(), &[69, 13]);
@@ -220,7 +219,7 @@ mod tests {
     #[test]
     fn matches_candles_transpose() -> Result<()> {
         for (r, c) in [(37, 50), (1, 5), (64, 16), (5, 1), (8, 8), (17, 9)] {
-            let x = Tensor::randn(0f32, 1.0, (r, c), &Device::Cpu)?;
+            let x = seeded_normal(0.0, 1.0, (r, c), 104)?;
             let diff = (transposed(&x)? - x.t()?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
             assert_eq!(diff, 0.0, "{r}x{c}");
         }

@@ -145,17 +145,17 @@ impl CustomOp3 for FusedSampling {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::weights::seeded_normal;
     use candle_core::{Device, Var};
 
     /// A small layout whose offsets of a few cells send some samples
     /// outside; two heads of `d / 2` channels.
     fn inputs(d: usize) -> Result<(DeformableLayout, Var, Var, Var)> {
-        let dev = Device::Cpu;
         let layout = DeformableLayout { shapes: vec![(6, 5), (3, 3), (2, 1)], heads: 2, points: 3 };
         let t = layout.tokens();
-        let value = Var::randn(0f32, 1.0, (t, d), &dev)?;
-        let offsets = Var::randn(0f32, 2.0, (t, 2 * 3 * 3 * 2), &dev)?;
-        let logits = Var::randn(0f32, 1.0, (t, 2 * 3 * 3), &dev)?;
+        let value = Var::from_tensor(&seeded_normal(0.0, 1.0, (t, d), 101)?)?;
+        let offsets = Var::from_tensor(&seeded_normal(0.0, 2.0, (t, 2 * 3 * 3 * 2), 102)?)?;
+        let logits = Var::from_tensor(&seeded_normal(0.0, 1.0, (t, 2 * 3 * 3), 103)?)?;
         Ok((layout, value, offsets, logits))
     }
 
@@ -180,20 +180,31 @@ mod tests {
         Ok(())
     }
 
+    /// `max |x| . |w|^T`: the largest `sum |a_i b_i|` of a linear layer's dot products.
+    fn largest_abs_dot(x: &Tensor, w: &Tensor) -> Result<f32> {
+        x.abs()?.matmul(&w.abs()?.t()?)?.flatten_all()?.max(0)?.to_scalar::<f32>()
+    }
+
+    fn max_abs(x: &Tensor) -> Result<f32> {
+        x.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+    }
+
     #[test]
     fn fused_attention_matches_linear_layers_and_sampling() -> Result<()> {
+        use crate::gemm::dot_error_bound;
         // Chunks of 100 queries (the value projection's are 256), two heads
         // of 32 channels.
         let dev = Device::Cpu;
         let layout = DeformableLayout { shapes: vec![(20, 30), (10, 15), (3, 2)], heads: 2, points: 3 };
         let (t, d, samples) = (layout.tokens(), 64, 2 * 3 * 3);
-        let (query, input) = (Tensor::randn(0f32, 1.0, (t, d), &dev)?, Tensor::randn(0f32, 1.0, (t, d), &dev)?);
-        let layer = |outputs: usize| -> Result<(Tensor, Tensor)> {
-            Ok((Tensor::randn(0f32, 0.3, (outputs, d), &dev)?, Tensor::randn(0f32, 0.5, outputs, &dev)?))
+        let (query, input) = (seeded_normal(0.0, 1.0, (t, d), 1)?, seeded_normal(0.0, 1.0, (t, d), 2)?);
+        let layer = |outputs: usize, seed: u64| -> Result<(Tensor, Tensor)> {
+            Ok((seeded_normal(0.0, 0.3, (outputs, d), seed)?, seeded_normal(0.0, 0.5, outputs, seed + 1)?))
         };
-        let (value, offsets, logits, output) = (layer(d)?, layer(samples * 2)?, layer(samples)?, layer(d)?);
+        let (value, offsets, logits, output) = (layer(d, 3)?, layer(samples * 2, 5)?, layer(samples, 7)?, layer(d, 9)?);
         let linear = |x: &Tensor, (w, b): &(Tensor, Tensor)| x.matmul(&w.t()?)?.broadcast_add(b);
-        let sampled = deformable_sampling_ops(&linear(&input, &value)?, &linear(&query, &offsets)?, &linear(&query, &logits)?, &layout)?;
+        let projected = linear(&input, &value)?;
+        let sampled = deformable_sampling_ops(&projected, &linear(&query, &offsets)?, &linear(&query, &logits)?, &layout)?;
         let want = linear(&sampled, &output)?;
         let values = |x: &Tensor| x.flatten_all()?.to_vec1::<f32>();
         let weights = |(w, b): &(Tensor, Tensor)| -> Result<(Vec<f32>, Vec<f32>)> { Ok((values(w)?, values(b)?)) };
@@ -205,8 +216,21 @@ mod tests {
             attention.chunk(&attention.reference_points()[i * 100..], q, out);
         }
         let got = Tensor::from_vec(got, (t, d), &dev)?;
+        // First-order worst case of the products' error (fp32 or bf16x3, as
+        // this CPU runs them): a value error passes the sampling's convex
+        // weights unchanged; a logit error e moves the softmax weights by at
+        // most 2e in sum, and an offset error e (pixels) a bilinear sample by
+        // at most 2e max|v|; each sample's summation order adds 2^-24 a term;
+        // the output projection sums what reaches it.
+        let error = |x: &Tensor, (w, _): &(Tensor, Tensor)| -> Result<f32> { Ok(dot_error_bound(d) * largest_abs_dot(x, w)?) };
+        let value_scale = max_abs(&projected)?;
+        let sampled_error = error(&input, &value)?
+            + 2.0 * value_scale * (error(&query, &logits)? + error(&query, &offsets)?)
+            + (4 * samples) as f32 * 2f32.powi(-24) * value_scale;
+        let output_gain = output.0.abs()?.sum(1)?.max(0)?.to_scalar::<f32>()?;
+        let bound = sampled_error * output_gain + error(&sampled, &output)?;
         let diff = max_abs_diff(&got, &want)?;
-        assert!(diff < 1e-4, "max difference {diff}");
+        assert!(diff <= bound, "max difference {diff}, bound {bound} (output scale {})", max_abs(&want)?);
         Ok(())
     }
 
@@ -214,7 +238,7 @@ mod tests {
     fn cpu_backward_matches_autograd_of_tensor_ops() -> Result<()> {
         let (layout, value, offsets, logits) = inputs(8)?;
         // A loss that weighs every output element differently.
-        let weights = Tensor::randn(0f32, 1.0, value.shape(), value.device())?;
+        let weights = seeded_normal(0.0, 1.0, value.shape(), 104)?;
         let loss = |out: Tensor| (out * &weights)?.sum_all();
         let fast = loss(deformable_sampling_cpu(&value, &offsets, &logits, &layout)?)?.backward()?;
         let slow = loss(deformable_sampling_ops(&value, &offsets, &logits, &layout)?)?.backward()?;
