@@ -184,7 +184,7 @@ fn pycolmap_4_2_1_extract_features_makes_our_cameras_rigs_and_frames() {
             Some(id) => CameraRef::Existing(*id),
             None => CameraRef::New(camera),
         };
-        let (camera_id, _) = db.add_image_with_features(&name, camera_ref, &[[0.5, 0.5]], &descriptors).unwrap();
+        let (camera_id, _) = db.add_image_with_features(&name, camera_ref, &[[0.5, 0.5]], &descriptors, "test").unwrap();
         written.insert(camera.camera_id, camera_id);
     }
     drop(db);

@@ -148,7 +148,7 @@ fn write_fixture(path: &Path, schema: SchemaGeneration) -> Fixture {
         let desc = fixture_descriptors(i, kps.len());
         // Image 1 reuses camera 1; the others each bring a new camera.
         let camera = if i == 1 { CameraRef::Existing(cameras[0].camera_id) } else { CameraRef::New(&cameras[i.saturating_sub(1)]) };
-        let (camera_id, image_id) = db.add_image_with_features(name, camera, &kps, &desc).unwrap();
+        let (camera_id, image_id) = db.add_image_with_features(name, camera, &kps, &desc, "test").unwrap();
         if i != 1 {
             cameras[i.saturating_sub(1)].camera_id = camera_id;
         }
@@ -481,7 +481,7 @@ fn an_aborted_transaction_leaves_nothing() {
     assert_eq!(db.images().unwrap(), vec![ImageRow { image_id, name: "a.jpg".into(), camera_id }]);
     // Keypoints and descriptors of different lengths are refused whole.
     let descriptors = Descriptors::new(64, vec![0.125; 64 * 3]).unwrap();
-    assert!(db.write_features(image_id, &[[0.5, 0.5]], &descriptors).is_err());
+    assert!(db.write_features(image_id, &[[0.5, 0.5]], &descriptors, "test").is_err());
     assert!(!db.has_keypoints(image_id).unwrap() && !db.has_descriptors(image_id).unwrap());
     assert!(db.add_image("a.jpg", camera_id).is_err(), "names are unique");
     assert!(db.add_image("dir\\b.jpg", camera_id).is_err(), "COLMAP names use /");
@@ -543,7 +543,7 @@ fn kill_9_child_writer() {
     for i in 0.. {
         let camera = Camera::with_focal_length(CameraModel::SimpleRadial, 100.0 + i as f64, 640, 480);
         let name = format!("writer{}/{i:05}.jpg", std::process::id());
-        db.add_image_with_features(&name, CameraRef::New(&camera), &keypoints, &descriptors).unwrap();
+        db.add_image_with_features(&name, CameraRef::New(&camera), &keypoints, &descriptors, "test").unwrap();
     }
 }
 

@@ -101,6 +101,7 @@ impl Args {
             max_keypoints: self.max_keypoints as usize,
             max_image_size: self.max_image_size,
             overwrite: self.overwrite,
+            feature_model: self.weights.feature_model(),
             ..BatchOptions::new(&self.image_path)
         }
     }

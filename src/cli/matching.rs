@@ -6,8 +6,7 @@ use std::process::ExitCode;
 
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rdd_colmap::match_pipeline::{match_database, MatchOptions, Progress, DEFAULT_CACHE_BUDGET_BYTES};
-use rdd_colmap::matching::DualSoftmaxMatcher;
+use rdd_colmap::match_pipeline::{match_database, MatchOptions, MatcherSettings, Progress, DEFAULT_CACHE_BUDGET_BYTES};
 use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
 
 /// Exit code of a database that cannot be matched (see the help text).
@@ -48,12 +47,13 @@ pub struct Args {
     /// Match the pairs of this file instead (one `name1 name2` a line, hloc's format).
     #[arg(long, value_name = "FILE")]
     pairs_file: Option<PathBuf>,
-    /// Smallest dual-softmax probability of a match.
-    #[arg(long, default_value_t = 0.01)]
-    min_confidence: f32,
-    /// Factor on the descriptor similarities before the softmaxes.
-    #[arg(long, default_value_t = 20.0)]
-    inv_temperature: f32,
+    /// Smallest dual-softmax probability of a match [default: the features' model's own:
+    /// 0.001 for the built-in model, the reference's 0.01 for checkpoints].
+    #[arg(long)]
+    min_confidence: Option<f32>,
+    /// Factor on the descriptor similarities before the softmaxes [default: 20].
+    #[arg(long)]
+    inv_temperature: Option<f32>,
     /// Write matches only, no two-view geometries (leave verification to COLMAP).
     #[arg(long)]
     no_verify: bool,
@@ -79,7 +79,7 @@ enum Pairs {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let options = MatchOptions {
         strategy: strategy(&args),
-        matcher: DualSoftmaxMatcher { inv_temperature: args.inv_temperature, threshold: args.min_confidence, ..Default::default() },
+        matcher: MatcherSettings { inv_temperature: args.inv_temperature, threshold: args.min_confidence },
         verification: if args.no_verify { None } else { MatchOptions::default().verification },
         overwrite: args.overwrite,
         cache_budget_bytes: args.cache_mb.max(1) << 20,

@@ -3,6 +3,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 use candle_core::Device;
+use rdd_colmap::model::feature_model::{builtin_model_id, weights_model_id};
 use rdd_colmap::model::rdd::LoadReport;
 use rdd_colmap::model::Rdd;
 
@@ -18,6 +19,11 @@ pub struct WeightsArgs {
 }
 
 impl WeightsArgs {
+    /// The name a database records for the features of this model.
+    pub fn feature_model(&self) -> String {
+        self.weights.as_deref().map_or_else(|| builtin_model_id().to_string(), weights_model_id)
+    }
+
     pub fn load(&self) -> anyhow::Result<(Rdd, LoadReport)> {
         let Some(weights) = &self.weights else {
             if self.model_config.is_some() {

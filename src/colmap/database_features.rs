@@ -216,8 +216,9 @@ impl Database {
         Ok(self.descriptor_formats()?.contains(&DescriptorFormat::Sift))
     }
 
-    /// Keypoints and descriptors of an existing image, written together.
-    pub fn write_features(&self, image_id: ImageId, keypoints: &[[f32; 2]], descriptors: &Descriptors) -> Result<()> {
+    /// Keypoints and descriptors of an existing image, written together with
+    /// the name of the `model` that made them.
+    pub fn write_features(&self, image_id: ImageId, keypoints: &[[f32; 2]], descriptors: &Descriptors, model: &str) -> Result<()> {
         if keypoints.len() != descriptors.len() {
             return Err(ColmapError::Invalid {
                 what: format!("features of image {image_id}"),
@@ -227,6 +228,7 @@ impl Database {
         let tx = self.begin()?;
         self.write_keypoints(image_id, keypoints)?;
         self.write_descriptors(image_id, descriptors)?;
+        self.write_feature_model(image_id, model)?;
         tx.commit()
     }
 
@@ -239,10 +241,11 @@ impl Database {
         camera: CameraRef<'_>,
         keypoints: &[[f32; 2]],
         descriptors: &Descriptors,
+        model: &str,
     ) -> Result<(CameraId, ImageId)> {
         let tx = self.begin()?;
         let (camera_id, image_id) = self.add_image_with_camera(name, camera)?;
-        self.write_features(image_id, keypoints, descriptors)?;
+        self.write_features(image_id, keypoints, descriptors, model)?;
         tx.commit()?;
         Ok((camera_id, image_id))
     }
@@ -262,6 +265,7 @@ impl Database {
                 .execute(&format!("DELETE FROM {table} WHERE pair_id / ?1 = ?2 OR pair_id % ?1 = ?2"), params![MAX_NUM_IMAGES, image_id])
                 .map_err(|e| self.error(&format!("delete {table} of image {image_id}"), e))?;
         }
+        self.delete_feature_model(Some(image_id))?;
         tx.commit()
     }
 
@@ -272,6 +276,7 @@ impl Database {
         for table in ["keypoints", "descriptors", "matches", "two_view_geometries"] {
             self.conn.execute(&format!("DELETE FROM {table}"), []).map_err(|e| self.error(&format!("clear {table}"), e))?;
         }
+        self.delete_feature_model(None)?;
         tx.commit()
     }
 

@@ -13,6 +13,7 @@ pub mod camera;
 pub mod camera_model;
 pub mod camera_sharing;
 pub mod database;
+mod database_feature_models;
 mod database_features;
 mod database_images;
 mod database_matches;

@@ -19,7 +19,8 @@ pub enum ExtractError {
         source: std::io::Error,
     },
     /// The database holds descriptors that RDD's must not be mixed with
-    /// (COLMAP's SIFT, another extractor's, or RDD's of another dimension).
+    /// (COLMAP's SIFT, another extractor's, RDD's of another dimension or
+    /// of another model).
     #[error("{path} already holds {found}; RDD features ({dim}-dimensional) must not be mixed with them: pass --overwrite to replace all features of the database, or use a new database")]
     ForeignFeatures { path: PathBuf, found: String, dim: usize },
     /// `--schema` asks for another generation than the existing database has.

@@ -22,6 +22,7 @@ use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
 use super::plan::{check_descriptors, plan, Job};
 use super::writer::{ToWrite, Writer};
 use crate::colmap::{CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, FocalLengthRule, SchemaGeneration};
+use crate::model::feature_model::builtin_model_id;
 use crate::model::Rdd;
 
 /// Feature sets waiting for the writer (small: a few MB each).
@@ -45,6 +46,9 @@ pub struct BatchOptions {
     pub overwrite: bool,
     /// Images decoded at once.
     pub decode_window: usize,
+    /// The name recorded with every image's features
+    /// ([`crate::model::feature_model`]): `match` chooses its settings by it.
+    pub feature_model: String,
 }
 
 impl BatchOptions {
@@ -61,6 +65,7 @@ impl BatchOptions {
             max_image_size: 1024,
             overwrite: false,
             decode_window: rayon::current_num_threads().clamp(1, 4),
+            feature_model: builtin_model_id().to_string(),
         }
     }
 }
@@ -91,7 +96,7 @@ pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, pro
         sharing: options.camera_sharing,
         focal_rule: FocalLengthRule::for_schema(db.schema()),
     })?;
-    check_descriptors(db, model.arch.d_model, options.overwrite, progress)?;
+    check_descriptors(db, model.arch.d_model, &options.feature_model, options.overwrite, progress)?;
     let jobs = plan(db, collection.images, options.overwrite)?;
 
     let mut summary = Summary::default();
@@ -121,7 +126,7 @@ fn run_stages(
     let (write_tx, write_rx) = sync_channel::<ToWrite>(WRITE_QUEUE);
     thread::scope(|scope| {
         let decoder = scope.spawn(move || decode_stage(jobs, options.max_image_size, options.decode_window, &decoded_tx));
-        let writer = scope.spawn(move || write_stage(Writer::new(&*db, cameras), write_rx, summary, progress));
+        let writer = scope.spawn(move || write_stage(Writer::new(&*db, cameras, &options.feature_model), write_rx, summary, progress));
         let mut times = network_stage(model, options.max_keypoints, decoded_rx, write_tx);
         let written = writer.join().map_err(|_| ExtractError::Internal { stage: "writer" })?;
         decoder.join().map_err(|_| ExtractError::Internal { stage: "decoder" })?;

@@ -42,10 +42,12 @@ pub fn plan(db: &Database, images: Vec<ImageFile>, overwrite: bool) -> Result<Ve
 }
 
 /// Refuse a database holding descriptors that are not RDD's of dimension
-/// `dim`; with `overwrite`, remove all its features instead.
-pub fn check_descriptors(db: &Database, dim: usize, overwrite: bool, progress: &mut dyn Progress) -> Result<()> {
-    let foreign: Vec<String> =
-        db.descriptor_formats()?.into_iter().filter(|f| *f != DescriptorFormat::Float32 { dim }).map(describe).collect();
+/// `dim`, or that another model than `model` made; with `overwrite`,
+/// remove all its features instead.
+pub fn check_descriptors(db: &Database, dim: usize, model: &str, overwrite: bool, progress: &mut dyn Progress) -> Result<()> {
+    let formats = db.descriptor_formats()?.into_iter().filter(|f| *f != DescriptorFormat::Float32 { dim }).map(describe);
+    let models = db.feature_models()?.into_iter().filter(|m| m != model).map(|m| format!("features of the model {m}"));
+    let foreign: Vec<String> = formats.chain(models).collect();
     if foreign.is_empty() {
         return Ok(());
     }

@@ -34,11 +34,13 @@ type ImageWritten = std::result::Result<(), String>;
 pub struct Writer<'db> {
     db: &'db Database,
     cameras: CameraAssigner,
+    /// Recorded with each image's features.
+    feature_model: &'db str,
 }
 
 impl<'db> Writer<'db> {
-    pub fn new(db: &'db Database, cameras: CameraAssigner) -> Self {
-        Writer { db, cameras }
+    pub fn new(db: &'db Database, cameras: CameraAssigner, feature_model: &'db str) -> Self {
+        Writer { db, cameras, feature_model }
     }
 
     /// Write one item. A problem of this image alone (its size does not fit
@@ -80,7 +82,7 @@ impl<'db> Writer<'db> {
             CameraChoice::Existing(id) => CameraRef::Existing(*id),
             CameraChoice::New(camera) => CameraRef::New(camera),
         };
-        let (camera_id, _) = self.db.add_image_with_features(&job.file.name, camera, &f.keypoints, &f.descriptors)?;
+        let (camera_id, _) = self.db.add_image_with_features(&job.file.name, camera, &f.keypoints, &f.descriptors, self.feature_model)?;
         self.cameras.confirm(decision, camera_id);
         Ok(Ok(()))
     }
@@ -97,7 +99,7 @@ impl<'db> Writer<'db> {
         }
         let tx = self.db.begin()?;
         self.db.delete_features(row.image_id)?;
-        self.db.write_features(row.image_id, &f.keypoints, &f.descriptors)?;
+        self.db.write_features(row.image_id, &f.keypoints, &f.descriptors, self.feature_model)?;
         tx.commit()?;
         self.cameras.adopt(&row.name, &camera, exif);
         Ok(Ok(()))

@@ -3,6 +3,7 @@
 use std::collections::HashMap;
 
 use crate::colmap::{Camera, CameraId, Database, DescriptorFormat, ImageRow};
+use crate::model::feature_model::{matching_defaults, MatchingDefaults, REFERENCE_MATCHING};
 
 use super::error::MatchPipelineError;
 
@@ -15,6 +16,8 @@ pub struct Collection {
     pub dim: usize,
     /// Images in the database without keypoints or descriptors (left out).
     pub without_features: usize,
+    /// The model that made the features, where the database records it.
+    pub feature_model: Option<String>,
 }
 
 impl Collection {
@@ -22,6 +25,7 @@ impl Collection {
     /// SIFT), one dimension, a camera row for every image.
     pub fn read(db: &Database) -> Result<Self, MatchPipelineError> {
         let dim = descriptor_dimension(db)?;
+        let feature_model = feature_model(db)?;
         let cameras: HashMap<CameraId, Camera> = db.cameras()?.into_iter().map(|c| (c.camera_id, c)).collect();
         let mut images = Vec::new();
         let mut without_features = 0;
@@ -38,7 +42,13 @@ impl Collection {
         if images.is_empty() {
             return Err(MatchPipelineError::NoFeatures(db.path().to_path_buf()));
         }
-        Ok(Collection { images, cameras, dim, without_features })
+        Ok(Collection { images, cameras, dim, without_features, feature_model })
+    }
+
+    /// The matcher settings of the features' model; the reference's where
+    /// the database does not say.
+    pub fn matching_defaults(&self) -> MatchingDefaults {
+        self.feature_model.as_deref().map_or(REFERENCE_MATCHING, matching_defaults)
     }
 
     /// The names of the images, by index.
@@ -49,6 +59,16 @@ impl Collection {
     /// The camera of image `index`.
     pub fn camera(&self, index: usize) -> &Camera {
         &self.cameras[&self.images[index].camera_id]
+    }
+}
+
+/// The one model recorded for the database's features, if any: the
+/// descriptors of two models do not compare.
+fn feature_model(db: &Database) -> Result<Option<String>, MatchPipelineError> {
+    let mut models = db.feature_models()?;
+    match models.len() {
+        0 | 1 => Ok(models.pop()),
+        _ => Err(MatchPipelineError::MixedFeatureModels { path: db.path().to_path_buf(), models }),
     }
 }
 
@@ -74,5 +94,61 @@ fn descriptor_dimension(db: &Database) -> Result<usize, MatchPipelineError> {
         [] => Err(MatchPipelineError::NoFeatures(path())),
         [dim] => Ok(dim),
         _ => Err(MatchPipelineError::MixedDimensions { path: path(), dims }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::colmap::SchemaGeneration;
+    use crate::extract::plan::check_descriptors;
+    use crate::extract::ExtractError;
+    use crate::match_pipeline::synthetic::{SceneSpec, SyntheticScene, SYNTHETIC_FEATURE_MODEL};
+    use crate::model::feature_model::{builtin_model_id, BUILTIN_MATCHING};
+
+    /// A database of a small synthetic scene and its image ids.
+    fn scene_database(dir: &std::path::Path) -> (Database, Vec<crate::colmap::ImageId>) {
+        let db = Database::open(dir.join("scene.db"), SchemaGeneration::Legacy).unwrap();
+        let ids =
+            SyntheticScene::generate(&SceneSpec { num_cameras: 3, num_points: 50, seed: 4, ..Default::default() }).write(&db).unwrap();
+        (db, ids)
+    }
+
+    #[test]
+    fn matching_defaults_follow_the_recorded_model() {
+        let dir = tempfile::tempdir().unwrap();
+        let (db, ids) = scene_database(dir.path());
+        let collection = Collection::read(&db).unwrap();
+        assert_eq!(collection.feature_model.as_deref(), Some(SYNTHETIC_FEATURE_MODEL));
+        assert_eq!(collection.matching_defaults(), REFERENCE_MATCHING);
+
+        ids.iter().for_each(|&id| db.write_feature_model(id, builtin_model_id()).unwrap());
+        assert_eq!(Collection::read(&db).unwrap().matching_defaults(), BUILTIN_MATCHING);
+
+        db.write_feature_model(ids[0], "weights:RDD-v2.pth").unwrap();
+        assert!(matches!(Collection::read(&db), Err(MatchPipelineError::MixedFeatureModels { models, .. }) if models.len() == 2));
+
+        // A database written before the table existed: the reference's settings.
+        db.conn.execute_batch("DROP TABLE rdd_feature_models").unwrap();
+        let collection = Collection::read(&db).unwrap();
+        assert_eq!((collection.feature_model.clone(), collection.matching_defaults()), (None, REFERENCE_MATCHING));
+    }
+
+    #[test]
+    fn extract_refuses_another_models_features_unless_overwriting() {
+        let dir = tempfile::tempdir().unwrap();
+        let (db, _) = scene_database(dir.path());
+        let dim = SceneSpec::default().dim;
+        check_descriptors(&db, dim, SYNTHETIC_FEATURE_MODEL, false, &mut ()).unwrap();
+        let refused = check_descriptors(&db, dim, builtin_model_id(), false, &mut ());
+        assert!(matches!(refused, Err(ExtractError::ForeignFeatures { found, .. }) if found.contains(SYNTHETIC_FEATURE_MODEL)));
+        check_descriptors(&db, dim, builtin_model_id(), true, &mut ()).unwrap();
+        assert!(db.feature_models().unwrap().is_empty());
+        // Removing one image's features forgets its model.
+        let again = tempfile::tempdir().unwrap();
+        let (db, ids) = scene_database(again.path());
+        db.delete_features(ids[0]).unwrap();
+        let left: i64 = db.conn.query_row("SELECT COUNT(*) FROM rdd_feature_models", [], |r| r.get(0)).unwrap();
+        assert_eq!(left as usize, ids.len() - 1);
     }
 }

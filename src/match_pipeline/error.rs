@@ -24,6 +24,9 @@ pub enum MatchPipelineError {
     /// Images were extracted with different descriptor dimensions.
     #[error("COLMAP database {path} mixes descriptor dimensions {dims:?}; re-extract all images with one model")]
     MixedDimensions { path: PathBuf, dims: Vec<usize> },
+    /// Images were extracted by different models, whose descriptors do not compare.
+    #[error("COLMAP database {path} holds features of several models ({}); re-extract all images with one model", models.join(", "))]
+    MixedFeatureModels { path: PathBuf, models: Vec<String> },
     /// An image points to a camera row that does not exist.
     #[error("image {image} refers to camera {camera_id}, which the database does not have")]
     MissingCamera { image: String, camera_id: u32 },
@@ -48,6 +51,13 @@ impl MatchPipelineError {
     /// Whether the error is about what the database holds (not the run):
     /// the CLI gives these their own exit code.
     pub fn is_unsuitable_database(&self) -> bool {
-        matches!(self, Self::DatabaseMissing(_) | Self::ForeignDescriptors { .. } | Self::NoFeatures(_) | Self::MixedDimensions { .. })
+        matches!(
+            self,
+            Self::DatabaseMissing(_)
+                | Self::ForeignDescriptors { .. }
+                | Self::NoFeatures(_)
+                | Self::MixedDimensions { .. }
+                | Self::MixedFeatureModels { .. }
+        )
     }
 }

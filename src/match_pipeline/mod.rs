@@ -30,6 +30,7 @@ pub use summary::{config_name, MatchSummary};
 
 use crate::geometry::TwoViewGeometryOptions;
 use crate::matching::DualSoftmaxMatcher;
+use crate::model::feature_model::MatchingDefaults;
 use crate::pairs::PairStrategy;
 
 /// Default memory for cached image features: 2 GiB (about 250 images of
@@ -41,8 +42,9 @@ pub const DEFAULT_CACHE_BUDGET_BYTES: usize = 2 << 30;
 pub struct MatchOptions {
     /// Which pairs to match.
     pub strategy: PairStrategy,
-    /// The dual-softmax matcher (temperature, threshold).
-    pub matcher: DualSoftmaxMatcher,
+    /// The dual-softmax settings; what is not given comes from the model
+    /// that made the database's features.
+    pub matcher: MatcherSettings,
     /// COLMAP's verification options; `None` writes matches only.
     pub verification: Option<TwoViewGeometryOptions>,
     /// Redo pairs the database already has.
@@ -57,7 +59,7 @@ impl Default for MatchOptions {
     fn default() -> Self {
         MatchOptions {
             strategy: PairStrategy::default(),
-            matcher: DualSoftmaxMatcher::default(),
+            matcher: MatcherSettings::default(),
             verification: Some(TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() }),
             overwrite: false,
             cache_budget_bytes: DEFAULT_CACHE_BUDGET_BYTES,
@@ -65,18 +67,35 @@ impl Default for MatchOptions {
     }
 }
 
+/// Dual-softmax settings given on the command line; `None`: the defaults
+/// of the features' model ([`crate::model::feature_model::matching_defaults`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MatcherSettings {
+    pub inv_temperature: Option<f32>,
+    pub threshold: Option<f32>,
+}
+
+impl MatcherSettings {
+    /// The matcher of these settings, `defaults` where they are silent.
+    pub fn resolve(&self, defaults: MatchingDefaults) -> DualSoftmaxMatcher {
+        DualSoftmaxMatcher {
+            inv_temperature: self.inv_temperature.unwrap_or(defaults.inv_temperature),
+            threshold: self.threshold.unwrap_or(defaults.threshold),
+            ..Default::default()
+        }
+    }
+}
+
 impl MatchOptions {
     /// Checks the options before any work.
     pub fn check(&self) -> Result<(), MatchPipelineError> {
-        let threshold = self.matcher.threshold;
-        if !(0.0..=1.0).contains(&threshold) {
+        if let Some(threshold) = self.matcher.threshold.filter(|t| !(0.0..=1.0).contains(t)) {
             return Err(MatchPipelineError::InvalidOption {
                 name: "min-confidence",
                 reason: format!("{threshold} is not a probability in [0, 1]"),
             });
         }
-        let t = self.matcher.inv_temperature;
-        if !(t.is_finite() && t > 0.0) {
+        if let Some(t) = self.matcher.inv_temperature.filter(|t| !(t.is_finite() && *t > 0.0)) {
             return Err(MatchPipelineError::InvalidOption { name: "inv-temperature", reason: format!("{t} is not a positive number") });
         }
         if let Some(verification) = &self.verification {

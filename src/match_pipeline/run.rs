@@ -48,6 +48,7 @@ pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progre
     }
     let writer = Database::open(path, SchemaGeneration::Legacy)?;
     let collection = Collection::read(&writer)?;
+    let matcher = options.matcher.resolve(collection.matching_defaults());
     let reader = Database::open(path, SchemaGeneration::Legacy)?;
     let tile = tile_size(options.cache_budget_bytes, mean_image_bytes(&writer, &collection)?, collection.images.len());
     let verify = options.verification.is_some();
@@ -59,16 +60,15 @@ pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progre
         pairs_selected: schedule.selected,
         pairs_already_done: schedule.already_done,
         verification: verify,
+        feature_model: collection.feature_model.clone(),
+        min_confidence: matcher.threshold,
+        inv_temperature: matcher.inv_temperature,
         ..Default::default()
     };
     progress.start(schedule.pairs.len());
     let cache = FeatureCache::new(reader, &collection.images, collection.dim, options.cache_budget_bytes);
-    let processor = PairProcessor {
-        collection: &collection,
-        cache: &cache,
-        matcher: options.matcher.clone(),
-        verification: options.verification.clone(),
-    };
+    let processor =
+        PairProcessor { collection: &collection, cache: &cache, matcher: matcher.clone(), verification: options.verification.clone() };
     let (sender, receiver) = sync_channel::<PairResult>(IN_FLIGHT);
     let counts = &mut summary;
     let (written, processed) = std::thread::scope(|scope| {

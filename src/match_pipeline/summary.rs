@@ -32,6 +32,11 @@ pub struct MatchSummary {
     pub total_inliers: u64,
     /// Matched pairs by COLMAP configuration id.
     pub configs: BTreeMap<i32, usize>,
+    /// The model recorded for the features (`None`: not recorded).
+    pub feature_model: Option<String>,
+    /// The dual-softmax settings the run matched with.
+    pub min_confidence: f32,
+    pub inv_temperature: f32,
     /// Images read from the database into the feature cache.
     pub feature_loads: usize,
     /// Wall time of the run.
@@ -91,6 +96,12 @@ impl fmt::Display for MatchSummary {
             f,
             "pairs:           {} selected ({}), {} already in the database, {} matched",
             self.pairs_selected, self.strategy, self.pairs_already_done, self.pairs_matched
+        )?;
+        let model = self.feature_model.as_deref().unwrap_or("not recorded");
+        writeln!(
+            f,
+            "dual-softmax:    min confidence {}, inverse temperature {} (features of {model})",
+            self.min_confidence, self.inv_temperature
         )?;
         writeln!(f, "mean matches:    {:.1} a matched pair", self.mean_matches())?;
         if self.verification {

@@ -18,6 +18,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::colmap::{self, Camera, CameraModel, CameraRef, Database, Descriptors, ImageId};
 use crate::geometry::Rigid3;
 
+/// The feature model recorded for synthetic scenes (no network made them).
+pub const SYNTHETIC_FEATURE_MODEL: &str = "synthetic";
+
 /// The shape of a synthetic scene.
 #[derive(Clone, Debug)]
 pub struct SceneSpec {
@@ -120,7 +123,8 @@ impl SyntheticScene {
             .iter()
             .map(|v| {
                 let descriptors = Descriptors::new(self.dim, v.descriptors.clone())?;
-                let (_, id) = db.add_image_with_features(&v.name, CameraRef::New(&v.camera), &v.keypoints, &descriptors)?;
+                let (_, id) =
+                    db.add_image_with_features(&v.name, CameraRef::New(&v.camera), &v.keypoints, &descriptors, SYNTHETIC_FEATURE_MODEL)?;
                 Ok(id)
             })
             .collect()

@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 
 /// The default model, trained with `rdd-colmap train` (see
 /// `models/MODEL_CARD.md`): the network used when no `--weights` is given.
-const BUILTIN_MODEL: &[u8] = include_bytes!("../../models/rdd-small.safetensors");
+pub(crate) const BUILTIN_MODEL: &[u8] = include_bytes!("../../models/rdd-small.safetensors");
 /// How messages and `model-info` name the built-in model.
 pub const BUILTIN_MODEL_NAME: &str = "built-in rdd-small (models/rdd-small.safetensors)";
 

@@ -18,6 +18,7 @@ pub mod descriptor_branch;
 pub mod dkd;
 pub mod encoder;
 pub mod extract;
+pub mod feature_model;
 pub mod kernels;
 pub mod keypoint_branch;
 pub mod layers;
