@@ -7,7 +7,14 @@
 # the columns of the baseline table in ../shared/images/README.md, the SIFT
 # baseline rows beside ours.
 #
-# Usage: scripts/eval_strecha.sh [--weights FILE] [--max-image-size S] WORK_DIR
+# Usage: scripts/eval_strecha.sh [--weights FILE] [--max-image-size S]
+#          [--cameras single|default] [--min-confidence P] [--features-from DIR]
+#          [--sets "SET..."] WORK_DIR
+#   --cameras default: COLMAP's defaults (one camera an image: these files
+#   have no EXIF) instead of one camera for the set; --min-confidence: match's
+#   threshold (default: match's own); --features-from: copy each set's
+#   database from an earlier WORK_DIR and match it again (--overwrite)
+#   instead of extracting; --sets: default all three Strecha sets.
 #   WORK_DIR/<set>/ gets the database, the sparse models and one log per step;
 #   WORK_DIR/results.md the table. Exit status 1 when a step fails (named on stderr).
 # Environment: RDD_COLMAP (binary; default target/release/rdd-colmap),
@@ -19,9 +26,12 @@ shared=$repo/../shared
 bin=${RDD_COLMAP:-$repo/target/release/rdd-colmap}
 colmap=${COLMAP:-colmap}
 python=${PYTHON:-$repo/.venv-colmap/bin/python}
-sets=(fountain-P11 Herz-Jesus-P8)
+sets=(fountain-P11 Herz-Jesus-P8 Herz-Jesus-P25)
+camera_args=(--single-camera --camera-model SIMPLE_RADIAL)
+match_args=()
+features_from=
 
-usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] WORK_DIR" >&2; exit 2; }
+usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] [--cameras single|default] [--min-confidence P] [--features-from DIR] [--sets \"SET...\"] WORK_DIR" >&2; exit 2; }
 die() { echo "eval_strecha: $*" >&2; exit 1; }
 
 model_args=()
@@ -30,7 +40,12 @@ while [ $# -gt 0 ]; do
   case $1 in
     --weights) [ $# -ge 2 ] || usage; model_args+=(--weights "$2"); weights=$2; shift 2 ;;
     --max-image-size) [ $# -ge 2 ] || usage; model_args+=(--max-image-size "$2"); max_size=$2; shift 2 ;;
-    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --cameras) [ $# -ge 2 ] || usage
+      case $2 in single) ;; default) camera_args=() ;; *) usage ;; esac; cameras=$2; shift 2 ;;
+    --min-confidence) [ $# -ge 2 ] || usage; match_args+=(--min-confidence "$2"); min_confidence=$2; shift 2 ;;
+    --features-from) [ $# -ge 2 ] || usage; features_from=$(cd "$2" && pwd); shift 2 ;;
+    --sets) [ $# -ge 2 ] || usage; read -r -a sets <<< "$2"; shift 2 ;;
+    -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) usage ;;
     *) [ -z "$work" ] || usage; work=$1; shift ;;
   esac
@@ -76,7 +91,8 @@ map_step() {
   fi
 }
 
-# evaluate SET: the pipeline on one set; prints "registered auc5 auc10 auc20 extract_s match_s mapper_s models".
+# evaluate SET: the pipeline on one set; prints "registered auc5 auc10 auc20
+# extract_s match_s mapper_s models verified_pairs mean_inliers".
 evaluate() {
   local set=$1
   local images=$shared/images/strecha/$set/images cameras=$shared/images/strecha/$set/cameras
@@ -86,10 +102,14 @@ evaluate() {
 
   local t0 t1 t2 t3
   t0=$(now)
-  run_step "$set" extract "$bin" extract --database "$db" --image-path "$images" \
-    --single-camera --camera-model SIMPLE_RADIAL --quiet "${model_args[@]}"
+  if [ -n "$features_from" ]; then
+    cp "$features_from/$set/database.db" "$db"
+  else
+    run_step "$set" extract "$bin" extract --database "$db" --image-path "$images" \
+      "${camera_args[@]}" --quiet "${model_args[@]}"
+  fi
   t1=$(now)
-  run_step "$set" match "$bin" match --database "$db" --pairs exhaustive --quiet
+  run_step "$set" match "$bin" match --database "$db" --pairs exhaustive --overwrite --quiet "${match_args[@]}"
   t2=$(now)
   map_step "$set" "$images" "$db" "$dir/sparse"
   t3=$(now)
@@ -100,8 +120,11 @@ evaluate() {
   "$python" -c '
 import json, sys
 s = json.loads([l for l in open(sys.argv[1]) if l.startswith("{")][-1])
-print("%d/%d" % (s["registered"], s["total"]), s["auc5"], s["auc10"], s["auc20"], *sys.argv[2:])
-' "$dir/score.log" "$(seconds "$t0" "$t1")" "$(seconds "$t1" "$t2")" "$(seconds "$t2" "$t3")" "$models"
+import sqlite3
+rows = sqlite3.connect(sys.argv[2]).execute("SELECT rows FROM two_view_geometries WHERE config >= 2").fetchall()
+inliers = sum(r for (r,) in rows) / max(len(rows), 1)
+print("%d/%d" % (s["registered"], s["total"]), s["auc5"], s["auc10"], s["auc20"], *sys.argv[3:], len(rows), "%.0f" % inliers)
+' "$dir/score.log" "$db" "$(seconds "$t0" "$t1")" "$(seconds "$t1" "$t2")" "$(seconds "$t2" "$t3")" "$models"
 }
 
 # baseline_row SET: the SIFT row of ../shared/images/README.md, cells separated by spaces.
@@ -130,20 +153,21 @@ done
 
 {
   echo "Strecha reconstruction: rdd-colmap extract + match (exhaustive) + colmap mapper"
-  echo "RDD weights: ${weights:-the binary default} ($(step_of)); --max-image-size ${max_size:-1024 (default)}"
+  echo "RDD weights: ${weights:-the binary default} ($(step_of)); --max-image-size ${max_size:-1024 (default)};" \
+    "cameras ${cameras:-single}; --min-confidence ${min_confidence:-the match default}"
   echo
-  echo "| set | registered | AUC@5 | AUC@10 | AUC@20 | extract s | match s | mapper s |"
-  echo "|---|---|---|---|---|---|---|---|"
+  echo "| set | registered | AUC@5 | AUC@10 | AUC@20 | extract s | match s | mapper s | verified pairs, mean inliers |"
+  echo "|---|---|---|---|---|---|---|---|---|"
   for set in "${sets[@]}"; do
-    read -r reg a5 a10 a20 te tm tr models <<< "${ours[$set]}"
-    echo "| $set (RDD) | $reg | $a5 | $a10 | $a20 | $te | $tm | $tr |"
-    read -r sreg sa5 sa10 sa20 ste stm str <<< "$(baseline_row "$set")"
-    echo "| $set (SIFT, README) | $sreg | $sa5 | $sa10 | $sa20 | $ste | $stm | $str |"
+    read -r reg a5 a10 a20 te tm tr models pairs inliers <<< "${ours[$set]}"
+    echo "| $set (RDD) | $reg | $a5 | $a10 | $a20 | $te | $tm | $tr | $pairs pairs, $inliers |"
+    read -r sreg sa5 sa10 sa20 ste stm str sinl <<< "$(baseline_row "$set")"
+    echo "| $set (SIFT, README) | $sreg | $sa5 | $sa10 | $sa20 | $ste | $stm | $str | $sinl |"
   done
   echo
   for set in "${sets[@]}"; do
-    read -r reg a5 a10 a20 te tm tr models <<< "${ours[$set]}"
-    read -r sreg sa5 sa10 sa20 ste stm str <<< "$(baseline_row "$set")"
+    read -r reg a5 a10 a20 te tm tr models pairs inliers <<< "${ours[$set]}"
+    read -r sreg sa5 sa10 sa20 ste stm str sinl <<< "$(baseline_row "$set")"
     goal="not met"
     [ "${reg%/*}" = "${reg#*/}" ] && awk -v a="$a10" -v b="$sa10" 'BEGIN { exit !(a >= 0.9 * b) }' && goal=met
     case $models in 0) models="no model" ;; 1) models="1 model" ;; *) models="$models models, the largest scored" ;; esac
