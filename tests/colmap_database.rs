@@ -527,6 +527,25 @@ print(json.dumps(image_id))
     assert_eq!(db.keypoints(image_id).unwrap().unwrap(), vec![[0.0, 0.0]; 2], "4-column keypoints read as x, y");
 }
 
+#[test]
+fn our_features_are_still_ours_after_pycolmap_migrates_a_legacy_database() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("legacy.db");
+    let fixture = write_fixture(&path, SchemaGeneration::Legacy);
+    // Opening it is what COLMAP 4's tools do: the migration to the modern
+    // schema gives our descriptor rows type 0, COLMAP's SIFT.
+    let script = r#"
+import sys, json, pycolmap, sqlite3
+pycolmap.Database.open(sys.argv[1]).close()
+print(json.dumps(sorted({t for (t,) in sqlite3.connect(sys.argv[1]).execute("SELECT type FROM descriptors")})))
+"#;
+    assert_eq!(pycolmap_json(script, &[path.to_str().unwrap()]), serde_json::json!([0]), "the migration's descriptor type");
+    let db = Database::open(&path, SchemaGeneration::Legacy).unwrap();
+    assert_eq!(db.schema(), SchemaGeneration::Modern);
+    assert!(!db.has_sift_descriptors().unwrap());
+    assert_we_read_fixture(&db, &fixture);
+}
+
 // ---------------------------------------------------------------- kill -9
 
 const KILL_DB_ENV: &str = "RDD_COLMAP_KILL_TEST_DB";

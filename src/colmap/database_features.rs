@@ -103,10 +103,14 @@ pub enum DescriptorFormat {
 
 impl DescriptorFormat {
     fn classify(cols: i64, type_id: Option<i64>) -> Self {
+        // COLMAP 4 migrates a legacy database by giving every row type 0
+        // (SIFT), ours too: there the column count tells them apart, since
+        // SIFT rows are 128 uint8 columns and ours never are.
         match type_id {
-            Some(SIFT_DESCRIPTOR_TYPE) => DescriptorFormat::Sift,
-            None if cols == SIFT_COLS => DescriptorFormat::Sift,
-            Some(RDD_DESCRIPTOR_TYPE) | None if cols % 4 == 0 && cols > 0 => DescriptorFormat::Float32 { dim: cols as usize / 4 },
+            Some(SIFT_DESCRIPTOR_TYPE) | None if cols == SIFT_COLS => DescriptorFormat::Sift,
+            Some(RDD_DESCRIPTOR_TYPE | SIFT_DESCRIPTOR_TYPE) | None if cols % 4 == 0 && cols > 0 => {
+                DescriptorFormat::Float32 { dim: cols as usize / 4 }
+            }
             _ => DescriptorFormat::Other { cols: cols as usize, type_id },
         }
     }
