@@ -97,12 +97,8 @@ impl fmt::Display for MatchSummary {
             "pairs:           {} selected ({}), {} already in the database, {} matched",
             self.pairs_selected, self.strategy, self.pairs_already_done, self.pairs_matched
         )?;
-        let model = self.feature_model.as_deref().unwrap_or("not recorded");
-        writeln!(
-            f,
-            "dual-softmax:    min confidence {}, inverse temperature {} (features of {model})",
-            self.min_confidence, self.inv_temperature
-        )?;
+        let model = self.feature_model.as_ref().map_or_else(|| "model not recorded".to_string(), |m| format!("features of {m}"));
+        writeln!(f, "dual-softmax:    min confidence {}, inverse temperature {} ({model})", self.min_confidence, self.inv_temperature)?;
         writeln!(f, "mean matches:    {:.1} a matched pair", self.mean_matches())?;
         if self.verification {
             writeln!(f, "verified:        {} of {} matched pairs", self.pairs_verified, self.pairs_matched)?;
