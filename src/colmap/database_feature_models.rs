@@ -38,7 +38,8 @@ impl Database {
             .map_err(|e| self.error("read the feature models", e))
     }
 
-    /// Forget the model of image `image_id` (its features are being removed).
+    /// Forget the model of image `image_id`, or of every image with `None`
+    /// (their features are being removed).
     pub(crate) fn delete_feature_model(&self, image_id: Option<ImageId>) -> Result<()> {
         if !self.has_feature_model_table()? {
             return Ok(());

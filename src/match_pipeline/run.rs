@@ -67,8 +67,7 @@ pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progre
     };
     progress.start(schedule.pairs.len());
     let cache = FeatureCache::new(reader, &collection.images, collection.dim, options.cache_budget_bytes);
-    let processor =
-        PairProcessor { collection: &collection, cache: &cache, matcher: matcher.clone(), verification: options.verification.clone() };
+    let processor = PairProcessor { collection: &collection, cache: &cache, matcher, verification: options.verification.clone() };
     let (sender, receiver) = sync_channel::<PairResult>(IN_FLIGHT);
     let counts = &mut summary;
     let (written, processed) = std::thread::scope(|scope| {

@@ -11,6 +11,7 @@ use super::error::MatchError;
 use super::mutual::mutual_maxima;
 use super::similarity::{Descriptors, SimilarityBlocks};
 use super::softmax::{SoftmaxNormalisers, CHUNK_ROWS};
+use crate::model::feature_model::{MatchingDefaults, REFERENCE_MATCHING};
 
 /// Default memory for the similarity matrix: 128 MiB, so that 4096 x 4096
 /// keypoints (64 MiB) take the single-GEMM path.
@@ -40,7 +41,8 @@ pub struct DualSoftmaxMatcher {
 
 impl Default for DualSoftmaxMatcher {
     fn default() -> Self {
-        Self { inv_temperature: 20.0, threshold: 0.01, memory_budget_bytes: DEFAULT_MEMORY_BUDGET_BYTES }
+        let MatchingDefaults { inv_temperature, threshold } = REFERENCE_MATCHING;
+        Self { inv_temperature, threshold, memory_budget_bytes: DEFAULT_MEMORY_BUDGET_BYTES }
     }
 }
 

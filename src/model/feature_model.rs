@@ -11,8 +11,9 @@ use super::load::BUILTIN_MODEL;
 /// The reference matcher's inverse temperature and threshold.
 pub const REFERENCE_MATCHING: MatchingDefaults = MatchingDefaults { inv_temperature: 20.0, threshold: 0.01 };
 
-/// The built-in model's threshold, chosen on the measuring sets (`models/MODEL_CARD.md`).
-pub const BUILTIN_MATCHING: MatchingDefaults = MatchingDefaults { inv_temperature: 20.0, threshold: 0.001 };
+/// The built-in model's threshold, chosen on the measuring sets
+/// (`models/MODEL_CARD.md`); the inverse temperature is the reference's.
+pub const BUILTIN_MATCHING: MatchingDefaults = MatchingDefaults { inv_temperature: REFERENCE_MATCHING.inv_temperature, threshold: 0.001 };
 
 const BUILTIN_PREFIX: &str = "builtin:";
 

@@ -163,8 +163,12 @@ mod tests {
         crate::gemm::LinearWeights { weight, bias }
     }
 
+    fn max_abs(x: &Tensor) -> Result<f32> {
+        x.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+    }
+
     fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
-        (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+        max_abs(&(a - b)?)
     }
 
     #[test]
@@ -183,10 +187,6 @@ mod tests {
     /// `max |x| . |w|^T`: the largest `sum |a_i b_i|` of a linear layer's dot products.
     fn largest_abs_dot(x: &Tensor, w: &Tensor) -> Result<f32> {
         x.abs()?.matmul(&w.abs()?.t()?)?.flatten_all()?.max(0)?.to_scalar::<f32>()
-    }
-
-    fn max_abs(x: &Tensor) -> Result<f32> {
-        x.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
     }
 
     #[test]
@@ -244,7 +244,7 @@ mod tests {
         let slow = loss(deformable_sampling_ops(&value, &offsets, &logits, &layout)?)?.backward()?;
         for (name, var) in [("value", &value), ("offsets", &offsets), ("logits", &logits)] {
             let (f, s) = (fast.get(var).expect("cpu gradient"), slow.get(var).expect("ops gradient"));
-            let scale = s.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+            let scale = max_abs(s)?;
             let diff = max_abs_diff(f, s)?;
             assert!(diff <= 1e-4 * scale.max(1.0), "{name}: max difference {diff} (scale {scale})");
         }
