@@ -2,12 +2,16 @@
 //! camera sharing against COLMAP 3.8's `colmap feature_extractor` and
 //! pycolmap 4.2.1's `extract_features` on the EXIF photos of
 //! `../shared/images/sceaux_castle`, and our projection against pycolmap's.
-//! Needs the tools of `.ci/install-colmap.sh`; fails without them.
+//! Needs the tools of `.ci/install-colmap.sh`; skipped without them
+//! (failed under `.ci/run`, see `tests/requirements`).
+mod requirements;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use rdd_colmap::colmap::*;
+use requirements::Need;
 use serde_json::Value;
 
 const INSTALL_HINT: &str = "run `bash .ci/install-colmap.sh` (installs Debian's colmap 3.8 and pycolmap 4.2.1 in .venv-colmap)";
@@ -96,6 +100,9 @@ fn cameras_by_image(db: &Database) -> HashMap<String, Camera> {
 
 #[test]
 fn colmap_3_8_feature_extractor_makes_our_cameras() {
+    if !requirements::met(&[Need::Shared, Need::Colmap]) {
+        return;
+    }
     let images = sceaux();
     let dir = tempfile::tempdir().unwrap();
     let db_path = dir.path().join("sift.db");
@@ -161,6 +168,9 @@ fn table_sizes(path: &Path) -> Vec<usize> {
 
 #[test]
 fn pycolmap_4_2_1_extract_features_makes_our_cameras_rigs_and_frames() {
+    if !requirements::met(&[Need::Shared, Need::Pycolmap]) {
+        return;
+    }
     let images = sceaux();
     let dir = tempfile::tempdir().unwrap();
     let theirs_path = dir.path().join("pycolmap.db");
@@ -222,6 +232,9 @@ fn distorted(model: CameraModel) -> Camera {
 
 #[test]
 fn projection_matches_pycolmap_for_every_model() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     let cam_points = [[0.0, 0.0, 1.0], [0.3, -0.2, 1.5], [-0.5, 0.4, 2.0], [1.0, 0.5, 3.0], [0.2, 0.1, -1.0]];
     let img_points = [[320.0, 240.0], [10.5, 20.5], [600.0, 400.0], [100.0, 450.0]];
     let cameras: Vec<Camera> = CameraModel::ALL.into_iter().map(distorted).collect();

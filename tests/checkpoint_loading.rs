@@ -2,12 +2,15 @@
 //! bare state_dict `.pth`, `.safetensors`) from `../shared/parity`, checked
 //! against what the files themselves say (zip entries, safetensors header,
 //! `manifest.json`), plus bad files that must give errors, not panics.
+mod requirements;
+
 use std::collections::{BTreeMap, HashMap};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Tensor};
 use rdd_colmap::model::checkpoint::{save_safetensors, Checkpoint, CheckpointError, CheckpointForm, CONFIG_METADATA_KEY};
+use requirements::Need;
 
 fn parity(name: &str) -> PathBuf {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/parity").join(name);
@@ -90,6 +93,9 @@ fn check_values_against_storages(ckpt: &Checkpoint, first_key: &str) -> BTreeMap
 
 #[test]
 fn lightning_checkpoint_loads_model_weights_and_embedded_config() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let ckpt = load("v2_mini.ckpt.pth");
     assert_eq!(ckpt.form, CheckpointForm::Lightning);
     check_common(&ckpt);
@@ -114,6 +120,9 @@ fn lightning_checkpoint_loads_model_weights_and_embedded_config() {
 
 #[test]
 fn bare_state_dict_loads_resnet_weights_without_config() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let ckpt = load("cvpr_mini.pth");
     assert_eq!(ckpt.form, CheckpointForm::StateDict);
     check_common(&ckpt);
@@ -127,6 +136,9 @@ fn bare_state_dict_loads_resnet_weights_without_config() {
 
 #[test]
 fn safetensors_loads_exactly_what_its_header_says() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let ckpt = load("v2_mini_shared.safetensors");
     assert_eq!(ckpt.form, CheckpointForm::Safetensors);
     check_common(&ckpt);
@@ -152,6 +164,9 @@ fn safetensors_loads_exactly_what_its_header_says() {
 
 #[test]
 fn convnext_fixtures_agree_on_backbone_and_projection_shapes() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     // Same backbone and d_model in both v2 cases, though from two different formats.
     let lightning = load("v2_mini.ckpt.pth");
     let safetensors = load("v2_mini_shared.safetensors");
@@ -169,6 +184,9 @@ fn convnext_fixtures_agree_on_backbone_and_projection_shapes() {
 
 #[test]
 fn save_then_load_is_exact_with_config() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let original = load("v2_mini_shared.safetensors");
     let config = manifest_config("v2_mini_shared");
     let metadata = HashMap::from([(CONFIG_METADATA_KEY.to_owned(), config.to_string())]);
@@ -219,6 +237,9 @@ fn load_error(path: &Path) -> CheckpointError {
 
 #[test]
 fn truncated_copies_are_errors() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     for name in ["v2_mini.ckpt.pth", "cvpr_mini.pth", "v2_mini_shared.safetensors"] {
         let bytes = std::fs::read(parity(name)).unwrap();
@@ -233,6 +254,9 @@ fn truncated_copies_are_errors() {
 
 #[test]
 fn a_storage_cut_short_is_named() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     // Same archive, but the storage of the first tensor loses its last bytes.
     let source = parity("cvpr_mini.pth");
     let mut zip = zip::ZipArchive::new(std::fs::File::open(&source).unwrap()).unwrap();

@@ -1,10 +1,13 @@
 //! The model commands as a user runs them: `features` writes what it
 //! promises, `model-info` tells what was loaded, and bad inputs give one
 //! clear error line and a non-zero exit code, never a panic.
+mod requirements;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use candle_core::Device;
+use requirements::Need;
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rdd-colmap"))
@@ -32,6 +35,9 @@ fn assert_one_error_line(out: &Output, needle: &str) {
 
 #[test]
 fn features_writes_keypoints_scores_descriptors_and_size() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("f.safetensors");
     let status = run(bin()
@@ -58,6 +64,9 @@ fn features_writes_keypoints_scores_descriptors_and_size() {
 
 #[test]
 fn model_info_reports_what_the_shapes_and_config_say() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let out = run(bin().arg("model-info").arg("--weights").arg(parity("v2_mini.ckpt.pth")));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
@@ -77,6 +86,9 @@ fn model_info_reports_what_the_shapes_and_config_say() {
 
 #[test]
 fn a_truncated_checkpoint_is_one_clear_error() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let bytes = std::fs::read(parity("cvpr_mini.pth")).unwrap();
     let cut = dir.path().join("cut.pth");
@@ -99,6 +111,9 @@ fn a_missing_checkpoint_names_the_file_and_the_reason_once() {
 
 #[test]
 fn a_yaml_that_contradicts_the_tensors_is_one_clear_error() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     // v2_mini_shared.yaml says shared_descriptor and d_model 64; cvpr_mini is a legacy ResNet.
     let out =
         run(bin().arg("model-info").arg("--weights").arg(parity("cvpr_mini.pth")).arg("--model-config").arg(parity("v2_mini_shared.yaml")));
@@ -107,6 +122,9 @@ fn a_yaml_that_contradicts_the_tensors_is_one_clear_error() {
 
 #[test]
 fn an_undecodable_image_is_one_clear_error() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("broken.jpg");
     std::fs::write(&bad, b"\xff\xd8\xff\xe0 this is not really a jpeg").unwrap();
@@ -124,6 +142,9 @@ fn an_undecodable_image_is_one_clear_error() {
 
 #[test]
 fn without_weights_the_built_in_model_is_used() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let out = run(bin().arg("model-info"));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);

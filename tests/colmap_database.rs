@@ -1,6 +1,8 @@
 //! The COLMAP database layer against the real COLMAP: COLMAP 3.8 (Debian's
 //! `colmap`) and pycolmap 4.2.1 (in `.venv-colmap`), both installed by
 //! `.ci/install-colmap.sh`. Without them these tests fail, saying so.
+mod requirements;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -8,6 +10,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{Matrix3, Translation3, UnitQuaternion};
 use rdd_colmap::colmap::*;
 use rdd_colmap::geometry::{Rigid3, TwoViewConfig, TwoViewGeometry};
+use requirements::Need;
 use serde_json::Value;
 
 // ---------------------------------------------------------------- tools
@@ -64,6 +67,9 @@ fn copy_for_colmap(db: &Path, dir: &Path, name: &str) -> PathBuf {
 
 #[test]
 fn new_legacy_database_has_colmap_3_8_ddl() {
+    if !requirements::met(&[Need::Colmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let reference = dir.path().join("colmap.db");
     let status = colmap().arg("database_creator").arg("--database_path").arg(&reference).output().unwrap();
@@ -76,6 +82,9 @@ fn new_legacy_database_has_colmap_3_8_ddl() {
 
 #[test]
 fn new_modern_database_has_pycolmap_4_2_1_ddl() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let reference = dir.path().join("pycolmap.db");
     let script =
@@ -381,16 +390,25 @@ fn assert_round_trip(file_name: &str, written: SchemaGeneration, other: SchemaGe
 
 #[test]
 fn pycolmap_reads_back_a_legacy_database() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     assert_round_trip("legacy.db", SchemaGeneration::Legacy, SchemaGeneration::Modern);
 }
 
 #[test]
 fn pycolmap_reads_back_a_modern_database() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     assert_round_trip("modern.db", SchemaGeneration::Modern, SchemaGeneration::Legacy);
 }
 
 #[test]
 fn colmap_3_8_mapper_loads_our_legacy_database() {
+    if !requirements::met(&[Need::Colmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("legacy.db");
     let fixture = write_fixture(&path, SchemaGeneration::Legacy);
@@ -506,6 +524,9 @@ fn overwrite_removes_features_and_the_pairs_that_used_them() {
 
 #[test]
 fn pycolmap_sift_descriptors_are_recognised() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("sift.db");
     let script = r#"
@@ -529,6 +550,9 @@ print(json.dumps(image_id))
 
 #[test]
 fn our_features_are_still_ours_after_pycolmap_migrates_a_legacy_database() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("legacy.db");
     let fixture = write_fixture(&path, SchemaGeneration::Legacy);

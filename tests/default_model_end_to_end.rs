@@ -3,10 +3,13 @@
 //! reduced resolution (to keep CI short), then COLMAP 3.8's `colmap mapper`
 //! must register at least 90% of the images in one model. The set is one of
 //! the evaluation sets: the model was never trained on it.
+mod requirements;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use rdd_colmap::demo::mapper::models;
+use requirements::Need;
 
 fn run(cmd: &mut Command, what: &str) {
     let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
@@ -21,6 +24,9 @@ fn images() -> PathBuf {
 
 #[test]
 fn colmap_mapper_registers_the_set_from_the_built_in_models_features() {
+    if !requirements::met(&[Need::Shared, Need::Colmap]) {
+        return;
+    }
     let images = images();
     let count = std::fs::read_dir(&images).unwrap().count();
     let dir = tempfile::tempdir().unwrap();

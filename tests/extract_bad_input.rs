@@ -3,6 +3,7 @@
 //! batch goes on and the summary counts it; bad databases and folders give
 //! one clear error, never a panic.
 mod extract_support;
+mod requirements;
 
 use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
@@ -11,6 +12,7 @@ use std::time::{Duration, Instant};
 
 use extract_support::*;
 use image::{GrayImage, ImageBuffer, Luma, Rgb, RgbaImage};
+use requirements::Need;
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/extract").join(name)
@@ -70,6 +72,9 @@ fn bad_folder(dir: &Path) -> PathBuf {
 
 #[test]
 fn each_bad_file_gets_one_line_and_the_batch_goes_on() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let images = bad_folder(dir.path());
     let db_path = dir.path().join("db.db");

@@ -2,14 +2,17 @@
 //! read back by the real COLMAP: COLMAP 3.8's `colmap mapper` loads the
 //! legacy database, pycolmap 4.2.1 reads every camera, image, keypoint,
 //! descriptor, rig and frame of the modern one. Needs the tools of
-//! `.ci/install-colmap.sh`; fails without them.
+//! `.ci/install-colmap.sh`; skipped without them (failed under `.ci/run`,
+//! see `tests/requirements`).
 mod extract_support;
+mod requirements;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use extract_support::*;
 use rdd_colmap::colmap::{Database, SchemaGeneration};
+use requirements::Need;
 use serde_json::Value;
 
 /// Small enough to keep CI short, large enough for real keypoints.
@@ -51,6 +54,9 @@ fn assert_sacre_coeur_database(db: &Database) {
 
 #[test]
 fn colmap_3_8_mapper_loads_the_legacy_database_with_our_counts() {
+    if !requirements::met(&[Need::Shared, Need::Colmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let db_path = dir.path().join("legacy.db");
     extract_ok(&db_path, &sacre_coeur(), &FAST);
@@ -138,6 +144,9 @@ fn hex_f64s(v: &Value) -> Vec<f64> {
 
 #[test]
 fn pycolmap_4_2_1_reads_back_the_modern_database_as_written() {
+    if !requirements::met(&[Need::Shared, Need::Pycolmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let db_path = dir.path().join("modern.db");
     extract_ok(&db_path, &sacre_coeur(), &[&FAST[..], &["--schema", "modern"]].concat());
@@ -195,6 +204,9 @@ fn pycolmap_4_2_1_reads_back_the_modern_database_as_written() {
 /// `rdd-colmap features` on one photo (same sizes, same weights).
 #[test]
 fn database_keypoints_are_the_networks_plus_half_a_pixel() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let photos = sacre_coeur();
     let name = jpg_names(&photos)[0].clone();

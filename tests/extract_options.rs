@@ -1,11 +1,13 @@
 //! The `extract` command line: COLMAP's option spellings, the image walk,
 //! camera options, `--quiet`, `--help`.
 mod extract_support;
+mod requirements;
 
 use std::path::Path;
 
 use extract_support::*;
 use rdd_colmap::colmap::{CameraModel, Database};
+use requirements::Need;
 
 #[test]
 fn colmap_spellings_are_accepted() {
@@ -129,6 +131,9 @@ fn camera_model_and_params_are_used_for_new_cameras() {
 /// `f35 / 43.27 * diagonal`. Sceaux photos: 1416x1064, 35 mm equivalent 35.
 #[test]
 fn exif_focal_length_follows_the_schemas_colmap() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let list = dir.path().join("list.txt");
     std::fs::write(&list, "100_7100.jpg\n100_7101.jpg\n").unwrap();

@@ -1,6 +1,7 @@
 //! Resume, idempotence, `--overwrite`, SIFT databases and `kill -9` in the
 //! middle of a batch.
 mod extract_support;
+mod requirements;
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -8,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use extract_support::*;
 use rdd_colmap::colmap::{Camera, CameraModel, DescriptorFormat, SchemaGeneration};
+use requirements::Need;
 
 #[test]
 fn rerun_skips_complete_images_and_never_duplicates_rows() {
@@ -37,6 +39,9 @@ fn rerun_skips_complete_images_and_never_duplicates_rows() {
 /// features; their rows and cameras are kept.
 #[test]
 fn imported_image_rows_without_features_get_them() {
+    if !requirements::met(&[Need::Colmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let images = noise_folder(dir.path(), 3, 160, 120);
     let db_path = dir.path().join("colmap.db");
@@ -97,6 +102,9 @@ fn overwrite_re_extracts_in_place_and_drops_stale_matches() {
 /// COLMAP 3.8's own SIFT features are never mixed with RDD's.
 #[test]
 fn sift_database_is_refused_unless_overwrite() {
+    if !requirements::met(&[Need::Shared, Need::Colmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let images = dir.path().join("images");
     std::fs::create_dir(&images).unwrap();
@@ -168,6 +176,9 @@ fn assert_sound(db_path: &Path) {
 
 #[test]
 fn kill_9_mid_batch_leaves_a_sound_database_and_the_rerun_completes() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     // Sceaux: 11 photos of one camera (EXIF), so the reruns must also keep
     // sharing that one camera.
     let photos = shared("images/sceaux_castle");

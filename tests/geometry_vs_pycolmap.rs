@@ -4,8 +4,8 @@
 //!
 //! Needs the virtual environment `.venv-colmap` (created by `.ci/install-colmap.sh`,
 //! or `python3 -m venv .venv-colmap && .venv-colmap/bin/pip install pycolmap==4.2.1 numpy`).
-
 mod common;
+mod requirements;
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -13,6 +13,7 @@ use std::process::Command;
 use common::median;
 use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec, TwoViewScene};
 use rdd_colmap::geometry::{estimate_two_view_geometry, TwoViewConfig, TwoViewGeometryOptions};
+use requirements::Need;
 use serde_json::{json, Value};
 
 const PYTHON: &str = ".venv-colmap/bin/python";
@@ -113,6 +114,9 @@ fn run_pycolmap(scenes: &[TwoViewScene]) -> Vec<(i32, usize)> {
 
 #[test]
 fn agrees_with_pycolmap_on_configurations_and_inliers() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     let scenes = scenes();
     let reference = run_pycolmap(&scenes);
     let options = TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() };

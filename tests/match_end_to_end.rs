@@ -5,6 +5,7 @@
 //! modern one must each register every camera in one model, with relative
 //! rotations within 0.1 degree of the truth.
 mod match_common;
+mod requirements;
 
 use std::path::Path;
 
@@ -13,6 +14,7 @@ use nalgebra::{Quaternion, UnitQuaternion};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use rdd_colmap::geometry::TwoViewConfig;
 use rdd_colmap::match_pipeline::synthetic::{SceneSpec, SyntheticScene};
+use requirements::Need;
 
 const MAX_ROTATION_ERROR_DEG: f64 = 0.1;
 
@@ -52,6 +54,9 @@ fn read_colmap_text_rotations(model: &Path) -> Vec<(String, UnitQuaternion<f64>)
 
 #[test]
 fn colmap_3_8_mapper_registers_every_camera_from_a_legacy_database() {
+    if !requirements::met(&[Need::Colmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let (db, scene) = synthetic_database(dir.path(), "legacy.db", SchemaGeneration::Legacy, &spec(1));
     let summary = run_match_ok(&db, &["--pairs", "exhaustive"]);
@@ -115,6 +120,9 @@ print(json.dumps(result))
 
 #[test]
 fn pycolmap_4_2_1_incremental_mapping_registers_every_camera_from_a_modern_database() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let (db, scene) = synthetic_database(dir.path(), "modern.db", SchemaGeneration::Modern, &spec(2));
     let summary = run_match_ok(&db, &["--pairs", "exhaustive"]);

@@ -7,6 +7,7 @@
 //! some with wrong matches from repeated texture and 2 px noise.
 mod common;
 mod match_common;
+mod requirements;
 
 use std::collections::BTreeMap;
 
@@ -14,6 +15,7 @@ use common::median;
 use match_common::*;
 use rdd_colmap::colmap::SchemaGeneration;
 use rdd_colmap::match_pipeline::synthetic::SceneSpec;
+use requirements::Need;
 
 /// For every verified pair: our config and inliers (as pycolmap reads them
 /// from the database) and pycolmap's own estimate on the same matches.
@@ -41,6 +43,9 @@ print(json.dumps(rows))
 
 #[test]
 fn geometries_of_the_pipeline_agree_with_pycolmap() {
+    if !requirements::met(&[Need::Pycolmap]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let scenes = [
         ("calibrated", SceneSpec { num_cameras: 8, seed: 11, ..Default::default() }),

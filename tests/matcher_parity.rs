@@ -1,10 +1,12 @@
 //! The matcher against the reference `DualSoftmaxMatcher`'s own outputs
 //! (`../shared/parity/<case>.expected.safetensors`): identical index sets,
 //! confidences within 1e-5, on the single-GEMM path and on the blocked one.
+mod requirements;
 
 use std::path::PathBuf;
 
 use rdd_colmap::matching::{DualSoftmaxMatcher, Match};
+use requirements::Need;
 use safetensors::{Dtype, SafeTensors};
 
 const CASES: [&str; 3] = ["v2_mini", "cvpr_mini", "v2_mini_shared"];
@@ -74,6 +76,9 @@ fn check(case: &str, what: &str, desc0: &str, desc1: &str, prefix: &str) -> usiz
 
 #[test]
 fn synthetic_cases_match_the_reference() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     for case in CASES {
         let n = check(case, "synthetic", "match.synthetic.desc0", "match.synthetic.desc1", "match.synthetic");
         assert!(n >= 30, "{case}: the synthetic case has {n} matches");
@@ -82,6 +87,9 @@ fn synthetic_cases_match_the_reference() {
 
 #[test]
 fn image_pairs_match_the_reference() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     for case in CASES {
         check(case, "a_b", "a.descriptors", "b.descriptors", "match.a_b");
     }

@@ -16,7 +16,9 @@ use rdd_colmap::model::weights::RandomWeights;
 use rdd_colmap::model::{ExtractOptions, Rdd};
 
 mod common;
+mod requirements;
 use common::{assert_map_close, assert_points_close, Reference};
+use requirements::Need;
 
 /// The candle-ops switch is process-wide: one comparison at a time.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -82,10 +84,16 @@ fn check_full_size(backbone: &str, seed: u64) {
 
 #[test]
 fn convnext_tiny_v2_full_size() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     check_full_size("convnext_tiny", 7);
 }
 
 #[test]
 fn resnet50_cvpr_full_size() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     check_full_size("resnet50", 11);
 }

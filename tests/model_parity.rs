@@ -11,7 +11,9 @@ use rdd_colmap::model::extract::resize_to_multiple_of_32;
 use rdd_colmap::model::{ExtractOptions, PointFeatures, Rdd};
 
 mod common;
+mod requirements;
 use common::{assert_map_close, assert_points_close, pairs, values, Reference};
+use requirements::Need;
 
 fn parity_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/parity")
@@ -74,20 +76,32 @@ fn check_points(name: &str, ours: &PointFeatures, keypoints: &Tensor, descriptor
 
 #[test]
 fn v2_mini_lightning_checkpoint_with_embedded_config() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     check_case("v2_mini", "v2_mini.ckpt.pth", None, 512);
 }
 
 #[test]
 fn cvpr_mini_resnet_bare_state_dict_with_yaml() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     check_case("cvpr_mini", "cvpr_mini.pth", Some("cvpr_mini.yaml"), 512);
 }
 
 #[test]
 fn cvpr_mini_without_yaml_gives_the_same_result() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     check_case("cvpr_mini", "cvpr_mini.pth", None, 4096);
 }
 
 #[test]
 fn v2_mini_shared_safetensors_with_yaml() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     check_case("v2_mini_shared", "v2_mini_shared.safetensors", Some("v2_mini_shared.yaml"), 512);
 }

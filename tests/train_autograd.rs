@@ -3,6 +3,7 @@
 //! the same values, and every trainable tensor of the descriptor branch
 //! receives a gradient from the stage-1 loss (a silently cut graph, as the
 //! fused layer norm and softmax cause, would leave some at none or zero).
+mod requirements;
 mod train_common;
 
 use candle_core::{Device, Module, Tensor};
@@ -11,6 +12,7 @@ use rdd_colmap::model::layers::{resize_bilinear, LayerNorm};
 use rdd_colmap::model::weights::seeded_normal;
 use rdd_colmap::model::weights::RandomWeights;
 use rdd_colmap::train::trainer::Trainer;
+use requirements::Need;
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
@@ -42,6 +44,9 @@ fn composed_layer_norm_equals_the_fused_one() {
 
 #[test]
 fn every_trainable_tensor_gets_a_gradient() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let trainer = Trainer::new(train_common::tiny_run(dir.path())).unwrap();
     use_candle_ops_on_cpu(true);

@@ -2,12 +2,15 @@
 //! real photos (`../shared/images/sacre_coeur`) with the small default model
 //! bring the loss down clearly, and the checkpoint written loads with
 //! `Rdd::load` with its config embedded.
+mod requirements;
+
 use std::path::PathBuf;
 
 use candle_core::Device;
 use rdd_colmap::model::checkpoint::{Checkpoint, CONFIG_METADATA_KEY};
 use rdd_colmap::model::Rdd;
 use rdd_colmap::train::trainer::{sibling, StepDecay, TrainOptions, Trainer};
+use requirements::Need;
 
 const STEPS: usize = 30;
 
@@ -19,6 +22,9 @@ fn photos() -> PathBuf {
 
 #[test]
 fn loss_goes_down_on_a_fixed_batch_and_the_checkpoint_loads() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let output = dir.path().join("model.safetensors");
     let options = TrainOptions {

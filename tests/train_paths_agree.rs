@@ -1,6 +1,8 @@
 //! A trained checkpoint gives the same dense outputs through the fast CPU
 //! kernels (inference) as through the candle-op path it was trained on.
 //! One test in this binary: the path switch is process-wide.
+mod requirements;
+
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
@@ -8,6 +10,7 @@ use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
 use rdd_colmap::model::Rdd;
 use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
 use rdd_colmap::train::warp::PlanarImage;
+use requirements::Need;
 
 fn relative_diff(a: &Tensor, b: &Tensor) -> f32 {
     let scalar = |t: Tensor| t.flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
@@ -16,6 +19,9 @@ fn relative_diff(a: &Tensor, b: &Tensor) -> f32 {
 
 #[test]
 fn cpu_kernels_and_candle_ops_agree_on_a_trained_checkpoint() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let photos = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images/sacre_coeur");
     assert!(photos.is_dir(), "{} is missing", photos.display());
     let dir = tempfile::tempdir().unwrap();

@@ -1,9 +1,12 @@
 //! A run stopped after a checkpoint and resumed with `--resume` ends with
 //! exactly the weights of an uninterrupted run (weights, AdamW moments, step
 //! and data order are all restored), and its loss log has one row per step.
+mod requirements;
+
 use std::path::{Path, PathBuf};
 
 use rdd_colmap::train::trainer::{sibling, StepDecay, TrainOptions, Trainer};
+use requirements::Need;
 
 fn options(output: &Path, steps: usize, resume: bool) -> TrainOptions {
     let photos = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images/sacre_coeur");
@@ -25,6 +28,9 @@ fn options(output: &Path, steps: usize, resume: bool) -> TrainOptions {
 
 #[test]
 fn resumed_run_equals_an_uninterrupted_one() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let straight = dir.path().join("straight.safetensors");
     Trainer::new(options(&straight, 4, false)).unwrap().run(|_| {}).unwrap();

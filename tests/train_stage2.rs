@@ -5,11 +5,14 @@
 //!   keypoint branch (`detector.*`) and lowers `L_K`, leaves the descriptor
 //!   branch bit for bit as it was, records its stage so that `--resume`
 //!   continues it, and refuses to start without a model.
+mod requirements;
+
 use std::path::{Path, PathBuf};
 
 use rdd_colmap::train::stage::{Stage, KEYPOINT_PREFIX};
 use rdd_colmap::train::trainer::{LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
 use rdd_colmap::train::TrainError;
+use requirements::Need;
 
 const STEPS: usize = 12;
 
@@ -55,6 +58,9 @@ fn overfit(trainer: &mut Trainer) -> (Vec<LossRecord>, f64, f64) {
 
 #[test]
 fn both_stages_at_once_lower_the_keypoint_loss() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let stages = StageOptions { stage: Some(Stage::Both), init: None };
     let mut trainer = Trainer::with_stage(options(&dir.path().join("both.safetensors"), false), stages).unwrap();
@@ -67,6 +73,9 @@ fn both_stages_at_once_lower_the_keypoint_loss() {
 
 #[test]
 fn stage2_trains_the_keypoint_branch_of_a_stage1_model_and_resumes_as_stage2() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let stage1_path = dir.path().join("stage1.safetensors");
     let stage1 = Trainer::new(TrainOptions { resolution: 64, ..options(&stage1_path, false) }).unwrap();

@@ -22,7 +22,8 @@ fn manifest() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// A folder of `../shared`; fails (not skips) when it is missing.
+/// A folder of `../shared`; fails when it is missing (tests check
+/// `requirements::Need::Shared` first).
 pub fn shared(relative: &str) -> PathBuf {
     let path = manifest().join("../shared").join(relative);
     assert!(path.exists(), "{} is missing: these tests need the shared data beside the repository", path.display());

@@ -1,7 +1,7 @@
 //! Shared by the `match_*` tests: a synthetic database, the binary, and the
 //! real COLMAP clients (COLMAP 3.8's `colmap`, pycolmap 4.2.1 in
-//! `.venv-colmap`), which must be installed (`.ci/install-colmap.sh`): the
-//! tests fail, not skip, without them.
+//! `.venv-colmap`, from `.ci/install-colmap.sh`); the tests that use them
+//! check `tests/requirements` first.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
