@@ -31,8 +31,12 @@ impl Need {
         match self {
             Need::Shared => {
                 let shared = repo.join("../shared");
-                (!shared.join("parity").is_dir())
-                    .then(|| format!("{} (the parity fixtures and image sets) is not beside the repository", shared.display()))
+                (!shared.join("parity").is_dir()).then(|| {
+                    format!(
+                        "{} (the project's parity fixtures and image sets) is not beside the repository; place it there",
+                        shared.display()
+                    )
+                })
             }
             Need::Colmap => {
                 let found = Command::new("colmap").arg("help").output().is_ok_and(|o| o.status.success());
