@@ -22,14 +22,8 @@ fn sceaux() -> PathBuf {
     dir
 }
 
-fn pycolmap_python() -> PathBuf {
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-colmap/bin/python");
-    assert!(python.exists(), "{} is missing: {INSTALL_HINT}", python.display());
-    python
-}
-
 fn run_python(script: &str, args: &[&str]) -> Vec<u8> {
-    let out = Command::new(pycolmap_python()).arg("-c").arg(script).args(args).output().expect("run pycolmap");
+    let out = Command::new(requirements::pycolmap_python()).arg("-c").arg(script).args(args).output().expect("run pycolmap");
     assert!(out.status.success(), "pycolmap script failed: {}", String::from_utf8_lossy(&out.stderr));
     out.stdout
 }

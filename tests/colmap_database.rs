@@ -23,15 +23,9 @@ fn colmap() -> Command {
     Command::new("colmap")
 }
 
-fn pycolmap_python() -> PathBuf {
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-colmap/bin/python");
-    assert!(python.exists(), "{} is missing: {INSTALL_HINT}", python.display());
-    python
-}
-
 /// Run a python snippet with pycolmap; returns its stdout parsed as JSON.
 fn pycolmap_json(script: &str, args: &[&str]) -> Value {
-    let out = Command::new(pycolmap_python()).arg("-c").arg(script).args(args).output().expect("run pycolmap python");
+    let out = Command::new(requirements::pycolmap_python()).arg("-c").arg(script).args(args).output().expect("run pycolmap python");
     assert!(out.status.success(), "pycolmap script failed: {}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).expect("pycolmap script prints JSON")
 }

@@ -122,9 +122,7 @@ print(json.dumps(out))
 "#;
 
 fn pycolmap_dump(db: &Path) -> Value {
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-colmap/bin/python");
-    assert!(python.exists(), "{} is missing: {INSTALL_HINT}", python.display());
-    let out = Command::new(python).arg("-c").arg(PYCOLMAP_DUMP).arg(db).output().expect("run pycolmap");
+    let out = Command::new(requirements::pycolmap_python()).arg("-c").arg(PYCOLMAP_DUMP).arg(db).output().expect("run pycolmap");
     assert!(out.status.success(), "pycolmap could not read {}: {}", db.display(), String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).expect("pycolmap dump is JSON")
 }

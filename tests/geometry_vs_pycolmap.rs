@@ -7,7 +7,6 @@
 mod common;
 mod requirements;
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use common::median;
@@ -15,8 +14,6 @@ use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec, TwoViewSce
 use rdd_colmap::geometry::{estimate_two_view_geometry, TwoViewConfig, TwoViewGeometryOptions};
 use requirements::Need;
 use serde_json::{json, Value};
-
-const PYTHON: &str = ".venv-colmap/bin/python";
 
 /// Calls pycolmap on every scene; returns (config code, inlier count) per scene.
 const SCRIPT: &str = r#"
@@ -93,14 +90,7 @@ fn to_json(scene: &TwoViewScene) -> Value {
 }
 
 fn run_pycolmap(scenes: &[TwoViewScene]) -> Vec<(i32, usize)> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let python = root.join(PYTHON);
-    assert!(
-        python.exists(),
-        "{} is missing: create the pycolmap environment with `.ci/install-colmap.sh` or \
-         `python3 -m venv .venv-colmap && .venv-colmap/bin/pip install pycolmap==4.2.1 numpy`",
-        python.display()
-    );
+    let python = requirements::pycolmap_python();
     let dir = tempfile::tempdir().expect("temporary directory");
     let (input, output, script) = (dir.path().join("scenes.json"), dir.path().join("results.json"), dir.path().join("verify.py"));
     std::fs::write(&input, serde_json::to_string(&scenes.iter().map(to_json).collect::<Vec<_>>()).unwrap()).unwrap();

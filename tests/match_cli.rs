@@ -2,6 +2,7 @@
 //! files, the errors a user meets (missing database, SIFT database, no
 //! features, bad pairs file, bad options) and their exit codes.
 mod match_common;
+mod requirements;
 
 use std::path::Path;
 

@@ -3,6 +3,7 @@
 //! the next run completes the rest; `--overwrite` redoes pairs;
 //! `--no-verify` writes matches only.
 mod match_common;
+mod requirements;
 
 use std::path::Path;
 use std::time::{Duration, Instant};

@@ -57,17 +57,10 @@ pub fn colmap() -> Command {
     Command::new("colmap")
 }
 
-/// The venv python with pycolmap 4.2.1, which must exist.
-pub fn pycolmap_python() -> PathBuf {
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv-colmap/bin/python");
-    assert!(python.exists(), "{} is missing: {INSTALL_HINT}", python.display());
-    python
-}
-
 /// Runs a python script with pycolmap and the given arguments; returns its
 /// stdout parsed as JSON.
 pub fn pycolmap_json(script: &str, args: &[&Path]) -> serde_json::Value {
-    let out = Command::new(pycolmap_python()).arg("-c").arg(script).args(args).output().expect("run pycolmap python");
+    let out = Command::new(crate::requirements::pycolmap_python()).arg("-c").arg(script).args(args).output().expect("run pycolmap python");
     assert!(out.status.success(), "pycolmap script failed:\n{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).expect("the pycolmap script prints JSON")
 }
