@@ -40,6 +40,45 @@ pub fn sgemm_fp32(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transpos
     gemm_crate(parallelism, m, n, k, a, b, b_transposed, c, alpha, beta)
 }
 
+/// `c = a^T . b + beta * c`, row-major: `a` is stored `k x m`, `b` `k x n`,
+/// `c` `m x n`. The backward passes' weight gradients (`dY^T . X`) and
+/// input patches (`W^T . dY`) are products of this form; on the `gemm`
+/// crate, which reads any strides.
+pub fn sgemm_a_transposed(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c: &mut [f32], beta: f32) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "sgemm_a_transposed: operand sizes");
+    if m == 0 || n == 0 {
+        return;
+    }
+    let threads = rayon::current_num_threads();
+    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    // SAFETY: the asserted lengths cover c (m x n, row-major), a^T (element
+    // (i, l) at a[l * m + i]) and b (k x n, row-major) under these strides;
+    // gemm reads c only when beta != 0.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            beta != 0.0,
+            a.as_ptr(),
+            m as isize,
+            1,
+            b.as_ptr(),
+            1,
+            n as isize,
+            beta,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
 /// Bound on the error of a dot product of `depth` terms as [`sgemm`] and
 /// the layers here compute it, relative to `sum |a_i b_i|`. Where products
 /// run on AMX, bf16x3 drops `lo_a lo_b` and what each operand's two bf16
@@ -365,5 +404,20 @@ mod tests {
             sgemm(m, n, k, &a, &b, bt, &mut acc, 1.0, 1.0);
             assert!(want.iter().zip(&acc).all(|(x, y)| (x + 1.0 - y).abs() < 1e-4));
         }
+    }
+
+    #[test]
+    fn sgemm_a_transposed_agrees_with_the_definition() {
+        let (m, n, k) = (37, 29, 53);
+        let a_t: Vec<f32> = (0..k * m).map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5).collect();
+        let a: Vec<f32> = (0..m * k).map(|i| a_t[(i % k) * m + i / k]).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5).collect();
+        let want = naive(m, n, k, &a, &b, false);
+        // 53 products of values under 0.5 in magnitude: rounding error under 54 * 2^-24 * 13.25 = 4.3e-5.
+        let mut got = vec![1f32; m * n];
+        sgemm_a_transposed(m, n, k, &a_t, &b, &mut got, 0.0);
+        assert!(want.iter().zip(&got).all(|(x, y)| (x - y).abs() < 1e-4));
+        sgemm_a_transposed(m, n, k, &a_t, &b, &mut got, 1.0);
+        assert!(want.iter().zip(&got).all(|(x, y)| (2.0 * x - y).abs() < 2e-4));
     }
 }
