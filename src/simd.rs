@@ -77,6 +77,23 @@ pub fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     lanes.iter().sum::<f32>() + tail
 }
 
+/// `sum(a_i b_i)` over 8 lanes, then across them in pairs: short vectors
+/// (a deformable-attention head's 8 channels) in one vector multiply,
+/// where a single running sum is a serial chain of additions.
+#[inline(always)]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0f32; 8];
+    let (chunks_a, chunks_b) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail = chunks_a.remainder().iter().zip(chunks_b.remainder()).fold(0f32, |t, (x, y)| x.mul_add(*y, t));
+    for (x, y) in chunks_a.zip(chunks_b) {
+        for ((lane, x), y) in lanes.iter_mut().zip(x).zip(y) {
+            *lane = x.mul_add(*y, *lane);
+        }
+    }
+    let [a0, a1, a2, a3, a4, a5, a6, a7] = lanes;
+    ((a0 + a4) + (a1 + a5)) + ((a2 + a6) + (a3 + a7)) + tail
+}
+
 /// The larger of `a` and `b`, `a` unless `b > a` (one `vmaxps`, unlike
 /// `f32::max`, whose NaN rule does not vectorise).
 #[inline(always)]

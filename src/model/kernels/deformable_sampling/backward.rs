@@ -7,7 +7,7 @@
 use rayon::prelude::*;
 
 use super::forward::{bilinear_corners, head_major, pixel, softmax_into, HeadSampler, Inputs};
-use crate::simd::multiversion;
+use crate::simd::{self, multiversion};
 
 /// Gradients of the three inputs, in their layouts.
 pub(super) struct Gradients {
@@ -63,7 +63,7 @@ multiversion! {
                     let (mut dot, mut dx, mut dy) = (0f32, 0f32, 0f32);
                     for c in bilinear_corners(shape, x, y).into_iter().flatten() {
                         let v = &level[c.token * hd..(c.token + 1) * hd];
-                        let gv: f32 = g.iter().zip(v).map(|(a, b)| a * b).sum();
+                        let gv = simd::dot(g, v);
                         dot += c.weight * gv;
                         dx += c.d_dx * gv;
                         dy += c.d_dy * gv;
