@@ -7,7 +7,7 @@ use super::kernels::convolution::conv2d_nchw;
 use super::kernels::group_norm::group_norm_cpu;
 use super::kernels::layer_norm::{layer_norm_cpu, NormWeights};
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
-use super::kernels::{cpu_f32, use_cpu_kernels, with_cpu_slice};
+use super::kernels::{autograd, cpu_f32, cpu_kernels_on, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::{self, LinearWeights};
 
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
@@ -51,13 +51,19 @@ impl Conv2d {
         }
     }
 
-    /// The CPU kernel's output (with `relu`, through the ReLU), `None`
-    /// where it does not apply (no bias, another device, a gradient).
+    /// The CPU kernel's output (with `relu`, through the ReLU), its
+    /// differentiable twin's where an input needs a gradient; `None` where
+    /// neither applies (no bias, another device).
     fn cpu_kernel(&self, x: &Tensor, relu: bool) -> Result<Option<Tensor>> {
-        match &self.bias {
-            Some(bias) => conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, relu),
-            None => Ok(None),
+        let Some(bias) = &self.bias else { return Ok(None) };
+        if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, relu)? {
+            return Ok(Some(y));
         }
+        if !cpu_kernels_on(x.device()) || self.weight.dim(2)? != self.weight.dim(3)? {
+            return Ok(None);
+        }
+        let y = autograd::convolution::conv2d(x, &self.weight, bias, self.stride, self.padding)?;
+        Ok(Some(if relu { y.relu()? } else { y }))
     }
 }
 
@@ -198,6 +204,8 @@ impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if use_cpu_kernels(&[x, &self.weight, &self.bias]) {
             layer_norm_cpu(x, None, &self.weight, &self.bias, self.eps)
+        } else if cpu_kernels_on(x.device()) {
+            autograd::layer_norm::layer_norm(x, &self.weight, &self.bias, self.eps)
         } else {
             // The fused op has no backward pass in candle 0.11 (it silently
             // cuts the gradient); the composed one is differentiable (training).
@@ -252,6 +260,7 @@ impl Epilogue {
         match self {
             Epilogue::None => Ok(y),
             Epilogue::Relu => y.relu(),
+            Epilogue::Gelu if cpu_kernels_on(y.device()) => autograd::gelu::gelu_erf(&y),
             Epilogue::Gelu => y.gelu_erf(),
         }
     }
@@ -323,7 +332,12 @@ impl Linear {
         let mut out_dims = dims;
         *out_dims.last_mut().expect("non-empty") = c_out;
         if !use_cpu_kernels(&[x, &self.weight, &self.bias]) {
-            let y = x.reshape((rows, c_in))?.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?;
+            let x = x.reshape((rows, c_in))?;
+            let y = if cpu_kernels_on(x.device()) {
+                autograd::linear::linear(&x, &self.weight, &self.bias)?
+            } else {
+                x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?
+            };
             return epilogue.on_tensor(y)?.reshape(out_dims);
         }
         let out = with_cpu_slice(x, |xs| self.with_weights(|layer| gemm::linear(xs, layer, &|block| epilogue.apply(block))))??;

@@ -9,7 +9,7 @@ use crate::simd::multiversion;
 /// and no exponential: Abramowitz & Stegun 7.1.26 needed both, and took
 /// 5.5% of an extraction's CPU time inside GELU.
 #[inline(always)]
-fn erf(x: f32) -> f32 {
+pub(crate) fn erf(x: f32) -> f32 {
     const ALPHA: [f32; 7] =
         [-2.726_142_3e-10, 2.770_681_4e-8, -2.101_024e-6, -5.692_506_4e-5, -7.349_906_3e-4, -2.954_599_8e-3, -1.609_603_3e-2];
     const BETA: [f32; 5] = [-1.456_607_2e-5, -2.133_740_6e-4, -1.682_827e-3, -7.373_329_2e-3, -1.426_473_9e-2];

@@ -5,7 +5,7 @@
 //! over contiguous channel vectors.
 use candle_core::{Result, Tensor};
 
-use super::{par_overwrite, use_cpu_kernels, with_cpu_slice};
+use super::{autograd, cpu_kernels_on, par_overwrite, use_cpu_kernels, with_cpu_slice};
 use crate::gemm::{linear, LinearWeights};
 use crate::simd::multiversion;
 
@@ -14,9 +14,26 @@ use crate::simd::multiversion;
 pub fn patch_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
     if use_cpu_kernels(&[x, weight, bias]) {
         patch_conv_nhwc_cpu(x, weight, bias, k)
+    } else if cpu_kernels_on(x.device()) {
+        patch_conv_nhwc_trainable(x, weight, bias, k)
     } else {
         patch_conv_nhwc_ops(x, weight, bias, k)
     }
+}
+
+/// The same as a patch gather (candle's copy, whose backward is the
+/// scatter) and the differentiable [`linear`](autograd::linear::linear).
+fn patch_conv_nhwc_trainable(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+    let (n, h, w, c) = x.dims4()?;
+    let (o, (oh, ow)) = (weight.dim(0)?, (h / k, w / k));
+    // Patch order (c, ky, kx), as the weight's [O, C, k, k] layout.
+    let patches = x
+        .narrow(1, 0, oh * k)?
+        .narrow(2, 0, ow * k)?
+        .reshape((n * oh, k, ow, k, c))?
+        .permute((0, 2, 4, 1, 3))?
+        .reshape((n * oh * ow, c * k * k))?;
+    autograd::linear::linear(&patches, &weight.reshape((o, c * k * k))?, bias)?.reshape((n, oh, ow, o))
 }
 
 /// The same from candle ops (any device, differentiable).
@@ -62,6 +79,8 @@ fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec
 pub fn depthwise_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
     if use_cpu_kernels(&[x, weight, bias]) {
         depthwise_conv_nhwc_cpu(x, weight, bias, pad)
+    } else if cpu_kernels_on(x.device()) {
+        autograd::depthwise::depthwise_conv(x, weight, bias, pad)
     } else {
         depthwise_conv_nhwc_ops(x, weight, bias, pad)
     }
@@ -77,24 +96,41 @@ pub fn depthwise_conv_nhwc_ops(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: 
 /// Candle lowers a grouped convolution to one small GEMM per group (well
 /// under 1 GFLOP/s); here each output pixel sums 49 scaled channel vectors.
 fn depthwise_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
-    let (_, h, w, c) = x.dims4()?;
+    let (n, h, w, c) = x.dims4()?;
     let k = weight.dim(3)?;
-    // Taps as [ky][kx][c], so that each tap is a contiguous channel vector.
-    let taps = with_cpu_slice(weight, |wt| {
-        let mut t = vec![0f32; k * k * c];
-        for ch in 0..c {
-            for i in 0..k * k {
-                t[i * c + ch] = wt[ch * k * k + i];
-            }
+    let taps = with_cpu_slice(weight, |wt| depthwise_taps(wt, c, k))?;
+    let out = with_cpu_slice(x, |xs| with_cpu_slice(bias, |b| depthwise_convolve(xs, (h, w, c), &taps, k, pad, b)))??;
+    Tensor::from_vec(out, (n, h, w, c), x.device())
+}
+
+/// A depthwise weight `[C, 1, K, K]` as taps `[K][K][C]`, so that each tap
+/// is a contiguous channel vector.
+pub(crate) fn depthwise_taps(weight: &[f32], c: usize, k: usize) -> Vec<f32> {
+    let mut taps = vec![0f32; k * k * c];
+    for ch in 0..c {
+        for i in 0..k * k {
+            taps[i * c + ch] = weight[ch * k * k + i];
         }
-        t
-    })?;
-    let biases = with_cpu_slice(bias, |b| b.to_vec())?;
-    let out = with_cpu_slice(x, |xs| {
-        // SAFETY: `depthwise_row` starts every pixel from the bias.
-        unsafe { par_overwrite(h * w * c, w * c, |y, row| depthwise_row(xs, (h, w, c), &taps, k, pad, &biases, y, row)) }
-    })?;
-    Tensor::from_vec(out, (1, h, w, c), x.device())
+    }
+    taps
+}
+
+/// The depthwise convolution (stride 1, zero padding `pad`, output the
+/// input's size) of the images `xs` (`[N, H, W, C]`) with `taps`
+/// ([`depthwise_taps`]) plus `biases`.
+pub(crate) fn depthwise_convolve(
+    xs: &[f32],
+    (h, w, c): (usize, usize, usize),
+    taps: &[f32],
+    k: usize,
+    pad: usize,
+    biases: &[f32],
+) -> Vec<f32> {
+    let image = h * w * c;
+    // SAFETY: `depthwise_row` starts every pixel from the bias.
+    unsafe {
+        par_overwrite(xs.len(), w * c, |r, row| depthwise_row(&xs[r / h * image..][..image], (h, w, c), taps, k, pad, biases, r % h, row))
+    }
 }
 
 multiversion! {

@@ -16,15 +16,41 @@ use crate::simd::multiversion;
 
 /// Geometry of one convolution.
 #[derive(Debug, Clone, Copy)]
-struct Shape {
-    c_in: usize,
-    h: usize,
-    w: usize,
-    k: usize,
-    stride: usize,
-    padding: usize,
-    h_out: usize,
-    w_out: usize,
+pub(crate) struct Geometry {
+    pub c_in: usize,
+    pub h: usize,
+    pub w: usize,
+    pub k: usize,
+    pub stride: usize,
+    pub padding: usize,
+    pub h_out: usize,
+    pub w_out: usize,
+}
+
+impl Geometry {
+    /// The geometry of `x` `[n, c_in, h, w]` under `weight` `[c_out, c_in,
+    /// k, k]` (square, one group) with `stride` and zero `padding`.
+    pub(crate) fn of(x: &candle_core::Shape, weight: &candle_core::Shape, stride: usize, padding: usize) -> Result<Self> {
+        let (n, c_in, h, w) = x.dims4()?;
+        let (c_out, c_in_w, k, k2) = weight.dims4()?;
+        if c_in != c_in_w || k != k2 || stride == 0 || h + 2 * padding < k || w + 2 * padding < k {
+            candle_core::bail!(
+                "conv2d: input [{n}, {c_in}, {h}, {w}] does not fit weight [{c_out}, {c_in_w}, {k}, {k2}] with stride {stride}, padding {padding}"
+            );
+        }
+        let (h_out, w_out) = ((h + 2 * padding - k) / stride + 1, (w + 2 * padding - k) / stride + 1);
+        Ok(Self { c_in, h, w, k, stride, padding, h_out, w_out })
+    }
+
+    /// Values of a patch: one per input channel and tap.
+    pub(crate) fn taps(&self) -> usize {
+        self.c_in * self.k * self.k
+    }
+
+    /// Output rows of a tile whose patches fill about [`TILE_FLOATS`].
+    pub(crate) fn rows_per_tile(&self) -> usize {
+        (TILE_FLOATS / (self.taps() * self.w_out).max(1)).clamp(1, self.h_out)
+    }
 }
 
 /// Floats of one tile's patches (4 MiB): large enough for an efficient
@@ -37,23 +63,18 @@ const TILE_FLOATS: usize = 1 << 20;
 /// map, on one thread, in candle). `None` when the CPU kernel does not
 /// apply (another device, or an input that needs a gradient).
 pub fn conv2d_nchw(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize, relu: bool) -> Result<Option<Tensor>> {
-    let (c_out, c_in_w, k, k2) = weight.dims4()?;
-    if !use_cpu_kernels(&[x, weight, bias]) || k != k2 {
+    if !use_cpu_kernels(&[x, weight, bias]) || weight.dim(2)? != weight.dim(3)? {
         return Ok(None);
     }
-    let (n, c_in, h, w) = x.dims4()?;
-    if c_in != c_in_w || h + 2 * padding < k || w + 2 * padding < k {
-        candle_core::bail!(
-            "conv2d: input [{n}, {c_in}, {h}, {w}] does not fit weight [{c_out}, {c_in_w}, {k}, {k}] with padding {padding}"
-        );
-    }
-    let s = Shape { c_in, h, w, k, stride, padding, h_out: (h + 2 * padding - k) / stride + 1, w_out: (w + 2 * padding - k) / stride + 1 };
+    let s = Geometry::of(x.shape(), weight.shape(), stride, padding)?;
+    let (n, c_out) = (x.dim(0)?, weight.dim(0)?);
     let out = with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(bias, |bs| convolve(xs, ws, bs, n, c_out, &s, relu))))???;
     Ok(Some(Tensor::from_vec(out, (n, c_out, s.h_out, s.w_out), &Device::Cpu)?))
 }
 
-fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape, relu: bool) -> Vec<f32> {
-    let taps = s.c_in * s.k * s.k;
+/// The convolution of the `n` images `x` onto `bias`, through a ReLU with `relu`.
+pub(crate) fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Geometry, relu: bool) -> Vec<f32> {
+    let taps = s.taps();
     let plane = s.h_out * s.w_out;
     if s.k == 1 && s.stride == 1 && s.padding == 0 {
         return pointwise(x, weight, bias, n, c_out, s.c_in, plane, relu);
@@ -61,7 +82,7 @@ fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: 
     if s.stride == 1 && c_out <= DIRECT_MAX_OUTPUTS {
         return direct(x, weight, bias, n, c_out, s, relu);
     }
-    let rows_per_tile = (TILE_FLOATS / (taps * s.w_out).max(1)).clamp(1, s.h_out);
+    let rows_per_tile = s.rows_per_tile();
     let mut out = par_zeros(n * c_out * plane);
     let mut patches = vec![0f32; taps * rows_per_tile * s.w_out];
     let mut tile = vec![0f32; c_out * rows_per_tile * s.w_out];
@@ -111,7 +132,7 @@ const DIRECT_MAX_OUTPUTS: usize = 32;
 /// 3x3 blocks at full and half resolution: 3-16 channels in, 8-16 out),
 /// computed as shifted row updates. im2col would copy every input pixel
 /// `k * k` times for a product of only 8-16 rows, and took 0.2 s there.
-fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Shape, relu: bool) -> Vec<f32> {
+fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Geometry, relu: bool) -> Vec<f32> {
     let plane = s.h_out * s.w_out;
     let image_len = s.c_in * s.h * s.w;
     let taps = s.c_in * s.k * s.k;
@@ -132,7 +153,7 @@ multiversion! {
     /// Output row `y` of one output channel: for every input channel and
     /// tap, the input row shifted by the tap, times its weight, added to
     /// `out` (which holds the bias); columns off the input read zero.
-    fn direct_row(image: &[f32], weight: &[f32], s: &Shape, y: usize, out: &mut [f32]) {
+    fn direct_row(image: &[f32], weight: &[f32], s: &Geometry, y: usize, out: &mut [f32]) {
         let (k, pad) = (s.k, s.padding);
         for ci in 0..s.c_in {
             for ky in 0..k {
@@ -226,7 +247,7 @@ multiversion! {
 
 /// The patches of output rows `y0..y0 + rows`: row `(c, ky, kx)` holds the
 /// input pixels that tap `(ky, kx)` of channel `c` reads, zero outside.
-fn im2col(image: &[f32], s: &Shape, y0: usize, rows: usize, patches: &mut [f32]) {
+pub(crate) fn im2col(image: &[f32], s: &Geometry, y0: usize, rows: usize, patches: &mut [f32]) {
     let cols = rows * s.w_out;
     patches.par_chunks_mut(cols).enumerate().for_each(|(tap, dst)| {
         let (c, ky, kx) = (tap / (s.k * s.k), tap / s.k % s.k, tap % s.k);

@@ -2,7 +2,7 @@
 //! of a sum `x + residual` (the encoder's post-norm residual connections),
 //! so that the sum is never a tensor of its own. candle's fused op runs on
 //! the calling thread only.
-use candle_core::{Result, Tensor, D};
+use candle_core::{Result, Tensor};
 
 use super::{cpu_f32, par_overwrite, with_cpu_slice};
 use crate::simd::{lane_sum, multiversion};
@@ -10,24 +10,13 @@ use crate::simd::{lane_sum, multiversion};
 /// `LayerNorm(x [+ residual])` with PyTorch's conventions: biased variance,
 /// `eps` inside the square root.
 pub fn layer_norm_cpu(x: &Tensor, residual: Option<&Tensor>, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
-    let d = x.dim(D::Minus1)?;
     if residual.is_some_and(|r| r.shape() != x.shape()) {
         candle_core::bail!("layer norm: residual {:?} does not match input {:?}", residual.map(Tensor::shape), x.shape());
     }
     let norm = NormWeights { weight: &cpu_f32(weight)?, bias: &cpu_f32(bias)?, eps };
-    let run = |xs: &[f32], rs: Option<&[f32]>| {
-        // SAFETY: `normalise_rows` writes each row (input plus residual) before reading it.
-        unsafe {
-            par_overwrite(xs.len(), d * ROWS, |i, block| {
-                let at = i * d * ROWS;
-                let rs = rs.map(|r| &r[at..at + block.len()]);
-                norm.rows(&xs[at..at + block.len()], rs, block);
-            })
-        }
-    };
     let out = with_cpu_slice(x, |xs| match residual {
-        Some(r) => with_cpu_slice(r, |rs| run(xs, Some(rs))),
-        None => Ok(run(xs, None)),
+        Some(r) => with_cpu_slice(r, |rs| norm.par_rows(xs, Some(rs))),
+        None => Ok(norm.par_rows(xs, None)),
     })??;
     Tensor::from_vec(out, x.shape(), x.device())
 }
@@ -47,6 +36,19 @@ impl NormWeights<'_> {
     /// values, on this thread.
     pub fn rows(&self, x: &[f32], residual: Option<&[f32]>, out: &mut [f32]) {
         normalise_rows(x, residual, self, out);
+    }
+
+    /// `LayerNorm(x [+ residual])`, blocks of rows in parallel.
+    pub fn par_rows(&self, xs: &[f32], residual: Option<&[f32]>) -> Vec<f32> {
+        let d = self.weight.len();
+        // SAFETY: `normalise_rows` writes each row (input plus residual) before reading it.
+        unsafe {
+            par_overwrite(xs.len(), d * ROWS, |i, block| {
+                let at = i * d * ROWS;
+                let rs = residual.map(|r| &r[at..at + block.len()]);
+                self.rows(&xs[at..at + block.len()], rs, block);
+            })
+        }
     }
 }
 

@@ -2,6 +2,7 @@
 //! bottleneck. Each has a twin made of candle tensor ops (used on CUDA/Metal
 //! and for training), and a test that the two agree.
 pub mod activation;
+pub mod autograd;
 pub mod channels_last;
 pub mod convolution;
 pub mod deformable_sampling;
@@ -19,7 +20,7 @@ use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::LocalKey;
 
-use candle_core::{Device, Result, Storage, Tensor};
+use candle_core::{CpuStorage, Device, Layout, Result, Storage, Tensor};
 
 static CANDLE_OPS_ONLY: AtomicBool = AtomicBool::new(false);
 
@@ -73,6 +74,14 @@ pub(crate) fn with_scratch<T: Copy + Default, R>(scratch: &'static LocalKey<Cell
     let out = f(&mut buffer[start..start + len]);
     scratch.set(buffer);
     out
+}
+
+/// The contiguous f32 values a custom op's storage and layout describe.
+pub(crate) fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&storage.as_slice::<f32>()?[start..end]),
+        None => candle_core::bail!("a CPU kernel expects contiguous inputs"),
+    }
 }
 
 /// The contiguous f32 values of a CPU tensor, copied out.

@@ -11,7 +11,7 @@
 //! `loc * (W_l, H_l) - 0.5` with zero outside the map.
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::{cpu_kernels_on, with_cpu_slice};
+use super::{contiguous_f32, cpu_kernels_on, with_cpu_slice};
 
 mod backward;
 mod forward;
@@ -89,14 +89,6 @@ impl FusedSampling {
             candle_core::bail!("deformable sampling: value, offsets or logits do not fit {} tokens and {samples} samples", tokens);
         }
         Ok(())
-    }
-}
-
-/// The contiguous f32 values a storage and layout describe.
-fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&storage.as_slice::<f32>()?[start..end]),
-        None => candle_core::bail!("deformable sampling expects contiguous inputs"),
     }
 }
 

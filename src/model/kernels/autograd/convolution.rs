@@ -1,0 +1,155 @@
+//! A dense 2-D convolution (NCHW, square kernel, one group) with its
+//! backward pass on the forward's tiles of im2col patches: per tile,
+//! `dW += dY_tile . patches^T` and `dpatches = W^T . dY_tile`, which
+//! col2im adds back onto the input pixels each patch value came from.
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+use super::sum_in_order;
+use crate::gemm::{sgemm, sgemm_a_transposed};
+use crate::model::kernels::convolution::{convolve, im2col, Geometry};
+use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
+
+/// `x` `[n, c_in, h, w]`, `weight` `[c_out, c_in, k, k]`, `bias` `[c_out]`;
+/// returns `[n, c_out, h_out, w_out]`, differentiable in all three.
+pub fn conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Convolution { stride, padding })
+}
+
+struct Convolution {
+    stride: usize,
+    padding: usize,
+}
+
+impl CustomOp3 for Convolution {
+    fn name(&self) -> &'static str {
+        "conv2d"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let s = Geometry::of(l1.shape(), l2.shape(), self.stride, self.padding)?;
+        let (n, c_out) = (l1.shape().dims()[0], l2.shape().dims()[0]);
+        if l3.shape().dims1()? != c_out {
+            candle_core::bail!("conv2d: bias {:?} does not fit weight {:?}", l3.shape(), l2.shape());
+        }
+        let out = convolve(contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?, n, c_out, &s, false);
+        Ok((CpuStorage::F32(out), Shape::from((n, c_out, s.h_out, s.w_out))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: &Tensor,
+        _out: &Tensor,
+        grad_out: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let s = Geometry::of(x.shape(), weight.shape(), self.stride, self.padding)?;
+        let c_out = weight.dim(0)?;
+        let grads = with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(grad_out, |g| backward(xs, ws, g, c_out, &s))))???;
+        Ok((
+            Some(Tensor::from_vec(grads.x, x.shape(), x.device())?),
+            Some(Tensor::from_vec(grads.weight, weight.shape(), weight.device())?),
+            Some(Tensor::from_vec(grads.bias, bias.shape(), bias.device())?),
+        ))
+    }
+}
+
+/// The gradients of a convolution's three inputs, in their layouts.
+struct Gradients {
+    x: Vec<f32>,
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+fn backward(xs: &[f32], weight: &[f32], g: &[f32], c_out: usize, s: &Geometry) -> Gradients {
+    let (taps, plane, image_len) = (s.taps(), s.h_out * s.w_out, s.c_in * s.h * s.w);
+    let rows_per_tile = s.rows_per_tile();
+    let mut grad_x = par_zeros(xs.len());
+    let mut grad_weight = vec![0f32; c_out * taps];
+    let mut patches = vec![0f32; taps * rows_per_tile * s.w_out];
+    let mut grad_tile = vec![0f32; c_out * rows_per_tile * s.w_out];
+    for ((image, grad_image), g_image) in
+        xs.chunks_exact(image_len).zip(grad_x.chunks_exact_mut(image_len)).zip(g.chunks_exact(c_out * plane))
+    {
+        for y0 in (0..s.h_out).step_by(rows_per_tile) {
+            let cols = rows_per_tile.min(s.h_out - y0) * s.w_out;
+            let (patches, grad_tile) = (&mut patches[..taps * cols], &mut grad_tile[..c_out * cols]);
+            for (c, row) in grad_tile.chunks_exact_mut(cols).enumerate() {
+                row.copy_from_slice(&g_image[c * plane + y0 * s.w_out..][..cols]);
+            }
+            im2col(image, s, y0, cols / s.w_out, patches);
+            sgemm(c_out, taps, cols, grad_tile, patches, true, &mut grad_weight, 1.0, 1.0);
+            sgemm_a_transposed(taps, cols, c_out, weight, grad_tile, patches, 0.0);
+            col2im(patches, s, y0, cols / s.w_out, grad_image);
+        }
+    }
+    Gradients { x: grad_x, weight: grad_weight, bias: bias_gradient(g, c_out, plane) }
+}
+
+/// `dL/db`: each channel's sum over the pixels of every image, the images
+/// added in order.
+fn bias_gradient(g: &[f32], c_out: usize, plane: usize) -> Vec<f32> {
+    let per_image = g.par_chunks(c_out * plane).map(|image| image.chunks_exact(plane).map(|p| p.iter().sum()).collect()).collect();
+    sum_in_order(per_image, c_out)
+}
+
+/// Adds the gradients of tile `y0..y0 + rows`'s patches (as [`im2col`]
+/// lays them out) onto the input pixels they were read from; the taps
+/// that read padding add nothing. Channels in parallel: a channel's taps
+/// write only to its own plane.
+fn col2im(patches: &[f32], s: &Geometry, y0: usize, rows: usize, grad_image: &mut [f32]) {
+    let (kk, cols) = (s.k * s.k, rows * s.w_out);
+    grad_image.par_chunks_mut(s.h * s.w).zip(patches.par_chunks(kk * cols)).for_each(|(channel, taps)| {
+        for (tap, values) in taps.chunks_exact(cols).enumerate() {
+            let (ky, kx) = (tap / s.k, tap % s.k);
+            for (r, row) in values.chunks_exact(s.w_out).enumerate() {
+                let Some(iy) = ((y0 + r) * s.stride + ky).checked_sub(s.padding).filter(|&iy| iy < s.h) else { continue };
+                let dst = &mut channel[iy * s.w..(iy + 1) * s.w];
+                for (ox, v) in row.iter().enumerate() {
+                    if let Some(ix) = (ox * s.stride + kx).checked_sub(s.padding).filter(|&ix| ix < s.w) {
+                        dst[ix] += v;
+                    }
+                }
+            }
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::Var;
+
+    use super::*;
+    use crate::model::kernels::autograd::gradient_check::{assert_same_gradients, weighted_sum};
+    use crate::model::weights::seeded_normal;
+
+    #[test]
+    fn conv2d_backward_matches_autograd_of_tensor_ops() -> Result<()> {
+        // (c_in, c_out, h, w, k, stride, padding): the keypoint branch's 3x3,
+        // the descriptor branch's strided 3x3, a 1x1 and a 5x5 with less
+        // padding than k / 2, odd sizes. Strided sizes leave no remainder:
+        // candle's backward (conv_transpose2d without output padding)
+        // returns a narrower input gradient otherwise.
+        for (c_in, c_out, h, w, k, stride, padding) in
+            [(3, 8, 17, 23, 3, 1, 1), (5, 12, 11, 13, 3, 2, 1), (7, 5, 9, 11, 1, 1, 0), (4, 6, 8, 9, 5, 1, 1)]
+        {
+            let x = Var::from_tensor(&seeded_normal(0.0, 1.0, (2, c_in, h, w), 21)?)?;
+            let weight = Var::from_tensor(&seeded_normal(0.0, 0.3, (c_out, c_in, k, k), 22)?)?;
+            let bias = Var::from_tensor(&seeded_normal(0.0, 1.0, c_out, 23)?)?;
+            let fast = conv2d(&x, &weight, &bias, stride, padding)?;
+            let reference = x.conv2d(&weight, padding, stride, 1, 1)?.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
+            assert_eq!(fast.dims(), reference.dims());
+            assert_same_gradients(&weighted_sum(&fast, 24)?, &weighted_sum(&reference, 24)?, &[&x, &weight, &bias], 1e-4)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,95 @@
+//! A linear layer, `y = x . W^T + b` over rows, with its backward pass as
+//! three products of the inference GEMM: `dX = dY . W`, `dW = dY^T . X`,
+//! `db` the column sums of `dY`.
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+
+use super::column_sums;
+use crate::gemm::{self, sgemm, sgemm_a_transposed, LinearWeights};
+use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
+
+/// `x` `[rows, c_in]`, `weight` `[c_out, c_in]`, `bias` `[c_out]`; returns
+/// `[rows, c_out]`, differentiable in all three.
+pub fn linear(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Linear)
+}
+
+struct Linear;
+
+impl CustomOp3 for Linear {
+    fn name(&self) -> &'static str {
+        "linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (rows, c_in) = l1.shape().dims2()?;
+        let (c_out, c_in_w) = l2.shape().dims2()?;
+        if c_in != c_in_w || l3.shape().dims1()? != c_out {
+            candle_core::bail!("linear: input {:?} does not fit weight {:?} and bias {:?}", l1.shape(), l2.shape(), l3.shape());
+        }
+        let layer = LinearWeights { weight: contiguous_f32(s2, l2)?, bias: contiguous_f32(s3, l3)? };
+        let out = gemm::linear(contiguous_f32(s1, l1)?, layer, &|_| {});
+        Ok((CpuStorage::F32(out), Shape::from((rows, c_out))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: &Tensor,
+        _out: &Tensor,
+        grad_out: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (rows, c_in) = x.dims2()?;
+        let c_out = weight.dim(0)?;
+        let (grad_x, grad_weight, grad_bias) = with_cpu_slice(grad_out, |g| {
+            let grad_x = with_cpu_slice(weight, |w| {
+                let mut grad_x = par_zeros(rows * c_in);
+                sgemm(rows, c_in, c_out, g, w, false, &mut grad_x, 1.0, 0.0);
+                grad_x
+            })?;
+            let grad_weight = with_cpu_slice(x, |xs| {
+                let mut grad_weight = vec![0f32; c_out * c_in];
+                sgemm_a_transposed(c_out, c_in, rows, g, xs, &mut grad_weight, 0.0);
+                grad_weight
+            })?;
+            Ok::<_, candle_core::Error>((grad_x, grad_weight, column_sums(g, c_out)))
+        })??;
+        Ok((
+            Some(Tensor::from_vec(grad_x, x.shape(), x.device())?),
+            Some(Tensor::from_vec(grad_weight, weight.shape(), weight.device())?),
+            Some(Tensor::from_vec(grad_bias, bias.shape(), bias.device())?),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::Var;
+
+    use super::*;
+    use crate::model::kernels::autograd::gradient_check::{assert_same_gradients, weighted_sum};
+    use crate::model::weights::seeded_normal;
+
+    #[test]
+    fn linear_backward_matches_autograd_of_tensor_ops() -> Result<()> {
+        // 700 rows: several reduction chunks and a partial one.
+        let x = Var::from_tensor(&seeded_normal(0.0, 1.0, (700, 24), 1)?)?;
+        let w = Var::from_tensor(&seeded_normal(0.0, 0.2, (40, 24), 2)?)?;
+        let b = Var::from_tensor(&seeded_normal(0.0, 1.0, 40, 3)?)?;
+        let fast = linear(&x, &w, &b)?;
+        let reference = x.matmul(&w.t()?)?.broadcast_add(&b)?;
+        // The forward product may run on AMX (bf16x3): its error bound.
+        let magnitude = x.abs()?.matmul(&w.abs()?.t()?)?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        let diff = (&fast - &reference)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        assert!(diff <= 2.0 * gemm::dot_error_bound(24) * magnitude, "forward differs by {diff}");
+        assert_same_gradients(&weighted_sum(&fast, 4)?, &weighted_sum(&reference, 4)?, &[&x, &w, &b], 1e-4)
+    }
+}
