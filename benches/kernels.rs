@@ -21,6 +21,7 @@ fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn main() -> candle_core::Result<()> {
+    rdd_colmap::process::configure();
     let dev = Device::Cpu;
     println!("threads: {}", rayon::current_num_threads());
     // Five levels of a 1024x672 image: strides 4..64.

@@ -1,7 +1,12 @@
-//! Seconds per training step of the default small RDD on the shared
-//! training photos, with the CPU kernels (differentiable deformable
-//! sampling) and with the candle-ops twin (one step: it is slow).
+//! Seconds per training step (forward of both views, losses, backward,
+//! AdamW) of the default small RDD on the shared training photos: on the
+//! CPU kernels with their own backward passes, and on candle's op-by-op
+//! autograd of the tensor-ops twins, side by side in one run.
 //! `RAYON_NUM_THREADS=2 cargo bench --bench train_step [-- RESOLUTION BATCH]`
+//!
+//! The last line is `train_step resolution=R batch=B seconds_per_step=S`,
+//! the kernels' median over 5 steps after 2 warm-up steps; candle's path
+//! is timed over 3 steps after 1 (a step costs it several times more).
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -14,9 +19,26 @@ fn seconds(f: impl FnOnce()) -> f64 {
     t.elapsed().as_secs_f64()
 }
 
+/// The median seconds of `timed` steps after `warm_up` steps, each on the
+/// batch of its own index.
+fn median_step(trainer: &mut Trainer, warm_up: usize, timed: usize) -> anyhow::Result<f64> {
+    for i in 0..warm_up {
+        trainer.update_on(i)?;
+    }
+    let mut times = Vec::with_capacity(timed);
+    for i in warm_up..warm_up + timed {
+        let t = Instant::now();
+        trainer.update_on(i)?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times[timed / 2])
+}
+
 fn main() -> anyhow::Result<()> {
+    rdd_colmap::process::configure();
     let args: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
-    let (resolution, batch) = (args.first().copied().unwrap_or(256), args.get(1).copied().unwrap_or(2));
+    let (resolution, batch) = (args.first().copied().unwrap_or(256), args.get(1).copied().unwrap_or(4));
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images");
     let dir = tempfile::tempdir()?;
     let options = TrainOptions {
@@ -33,12 +55,17 @@ fn main() -> anyhow::Result<()> {
         weight_decay: 0.01,
     };
     println!("threads: {}, resolution {resolution}, batch {batch}", rayon::current_num_threads());
-    for (name, candle_ops, steps) in [("CPU kernels", false, 3), ("candle ops", true, 1)] {
-        let mut trainer = Trainer::new(options.clone())?;
+    let mut per_step = Vec::new();
+    for (name, candle_ops, warm_up, timed) in [("CPU kernels", false, 2, 5), ("candle autograd", true, 1, 3)] {
         use_candle_ops_on_cpu(candle_ops);
+        let mut trainer = Trainer::new(options.clone())?;
         let forward = seconds(|| drop(trainer.batch_loss(0)));
-        let step = (0..steps).map(|i| seconds(|| drop(trainer.update_on(i)))).fold(f64::INFINITY, f64::min);
-        println!("{name}: forward {forward:.2} s, step (forward + backward + AdamW) {step:.2} s");
+        let step = median_step(&mut trainer, warm_up, timed)?;
+        let rss = rdd_colmap::process::peak_rss_bytes().map_or("unknown".into(), |b| format!("{:.2} GB", b as f64 / 1e9));
+        println!("{name}: forward {forward:.2} s, median step {step:.2} s (peak RSS so far {rss})");
+        per_step.push(step);
     }
+    println!("candle autograd / CPU kernels: {:.1}x", per_step[1] / per_step[0]);
+    println!("train_step resolution={resolution} batch={batch} seconds_per_step={:.3}", per_step[0]);
     Ok(())
 }

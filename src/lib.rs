@@ -16,6 +16,7 @@ pub mod match_pipeline;
 pub mod matching;
 pub mod model;
 pub mod pairs;
+pub mod process;
 pub mod profile;
 pub mod simd;
 pub mod train;

@@ -6,31 +6,8 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
-/// glibc serves every allocation above 128 KiB-32 MiB with a fresh `mmap`
-/// and returns it on free, so each of the network's large intermediate
-/// tensors is page-faulted in anew: 3.5 s of system time in a 10.4 s
-/// full-size extraction. Serving them from the heap, which keeps freed
-/// memory for reuse, cut the system time to 0.6 s and the run to 8.8 s,
-/// with peak RSS unchanged (950 MB).
-fn keep_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only sets allocator parameters; called before any thread starts.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_MAX, 0);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
-        libc::mallopt(libc::M_TOP_PAD, 256 << 20);
-    }
-}
-
 fn main() -> ExitCode {
-    // candle's elementwise ops fan out to a thread pool whose workers
-    // spin-wait; our own kernels (rayon) do the heavy work, and on a busy
-    // machine the spinning halved the training step rate. One thread unless
-    // the user says otherwise (set before candle creates its pool).
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        std::env::set_var("CANDLE_NUM_THREADS", "1");
-    }
-    keep_freed_memory();
+    rdd_colmap::process::configure();
     let args = cli::Cli::parse();
     match cli::run(args) {
         Ok(code) => code,
