@@ -5,7 +5,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::sum_in_order;
+use super::{like_inputs, sum_in_order, ThreeGradients};
 use crate::gemm::{sgemm, sgemm_a_transposed};
 use crate::model::kernels::convolution::{convolve, im2col, Geometry};
 use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
@@ -44,22 +44,11 @@ impl CustomOp3 for Convolution {
         Ok((CpuStorage::F32(out), Shape::from((n, c_out, s.h_out, s.w_out))))
     }
 
-    fn bwd(
-        &self,
-        x: &Tensor,
-        weight: &Tensor,
-        bias: &Tensor,
-        _out: &Tensor,
-        grad_out: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
         let s = Geometry::of(x.shape(), weight.shape(), self.stride, self.padding)?;
         let c_out = weight.dim(0)?;
         let grads = with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(grad_out, |g| backward(xs, ws, g, c_out, &s))))???;
-        Ok((
-            Some(Tensor::from_vec(grads.x, x.shape(), x.device())?),
-            Some(Tensor::from_vec(grads.weight, weight.shape(), weight.device())?),
-            Some(Tensor::from_vec(grads.bias, bias.shape(), bias.device())?),
-        ))
+        like_inputs([(grads.x, x), (grads.weight, weight), (grads.bias, bias)])
     }
 }
 

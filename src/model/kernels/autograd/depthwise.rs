@@ -5,7 +5,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{column_sums, sum_in_order};
+use super::{column_sums, like_inputs, sum_in_order, ThreeGradients};
 use crate::model::kernels::channels_last::{depthwise_convolve, depthwise_taps};
 use crate::model::kernels::{contiguous_f32, with_cpu_slice};
 use crate::simd::multiversion;
@@ -60,14 +60,7 @@ impl CustomOp3 for Depthwise {
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
-    fn bwd(
-        &self,
-        x: &Tensor,
-        weight: &Tensor,
-        bias: &Tensor,
-        _out: &Tensor,
-        grad_out: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
         let d = self.dims(x.shape(), weight.shape(), bias.shape())?;
         let (grad_x, grad_weight, grad_bias) = with_cpu_slice(grad_out, |g| {
             let turned = with_cpu_slice(weight, |w| turned_taps(w, d))?;
@@ -75,11 +68,7 @@ impl CustomOp3 for Depthwise {
             let grad_weight = with_cpu_slice(x, |xs| weight_gradient(xs, g, d, self.pad))?;
             Ok::<_, candle_core::Error>((grad_x, grad_weight, column_sums(g, d.c)))
         })??;
-        Ok((
-            Some(Tensor::from_vec(grad_x, x.shape(), x.device())?),
-            Some(Tensor::from_vec(grad_weight, weight.shape(), weight.device())?),
-            Some(Tensor::from_vec(grad_bias, bias.shape(), bias.device())?),
-        ))
+        like_inputs([(grad_x, x), (grad_weight, weight), (grad_bias, bias)])
     }
 }
 

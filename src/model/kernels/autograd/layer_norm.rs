@@ -5,7 +5,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, D};
 use rayon::prelude::*;
 
-use super::{sum_in_order, REDUCTION_ROWS};
+use super::{like_inputs, sum_in_order, ThreeGradients, REDUCTION_ROWS};
 use crate::model::kernels::layer_norm::NormWeights;
 use crate::model::kernels::{contiguous_f32, with_cpu_slice};
 use crate::simd::{lane_sum, multiversion};
@@ -41,14 +41,7 @@ impl CustomOp3 for LayerNorm {
         Ok((CpuStorage::F32(norm.par_rows(contiguous_f32(s1, l1)?, None)), l1.shape().clone()))
     }
 
-    fn bwd(
-        &self,
-        x: &Tensor,
-        weight: &Tensor,
-        bias: &Tensor,
-        _out: &Tensor,
-        grad_out: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
         let d = weight.dim(0)?;
         let (grad_x, partials) = with_cpu_slice(x, |xs| {
             with_cpu_slice(weight, |w| {
@@ -69,11 +62,7 @@ impl CustomOp3 for LayerNorm {
             })
         })???;
         let sums = sum_in_order(partials, 2 * d);
-        Ok((
-            Some(Tensor::from_vec(grad_x, x.shape(), x.device())?),
-            Some(Tensor::from_vec(sums[..d].to_vec(), weight.shape(), weight.device())?),
-            Some(Tensor::from_vec(sums[d..].to_vec(), bias.shape(), bias.device())?),
-        ))
+        like_inputs([(grad_x, x), (sums[..d].to_vec(), weight), (sums[d..].to_vec(), bias)])
     }
 }
 

@@ -3,7 +3,7 @@
 //! `db` the column sums of `dY`.
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::column_sums;
+use super::{column_sums, like_inputs, ThreeGradients};
 use crate::gemm::{self, sgemm, sgemm_a_transposed, LinearWeights};
 use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
 
@@ -39,14 +39,7 @@ impl CustomOp3 for Linear {
         Ok((CpuStorage::F32(out), Shape::from((rows, c_out))))
     }
 
-    fn bwd(
-        &self,
-        x: &Tensor,
-        weight: &Tensor,
-        bias: &Tensor,
-        _out: &Tensor,
-        grad_out: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
         let (rows, c_in) = x.dims2()?;
         let c_out = weight.dim(0)?;
         let (grad_x, grad_weight, grad_bias) = with_cpu_slice(grad_out, |g| {
@@ -62,11 +55,7 @@ impl CustomOp3 for Linear {
             })?;
             Ok::<_, candle_core::Error>((grad_x, grad_weight, column_sums(g, c_out)))
         })??;
-        Ok((
-            Some(Tensor::from_vec(grad_x, x.shape(), x.device())?),
-            Some(Tensor::from_vec(grad_weight, weight.shape(), weight.device())?),
-            Some(Tensor::from_vec(grad_bias, bias.shape(), bias.device())?),
-        ))
+        like_inputs([(grad_x, x), (grad_weight, weight), (grad_bias, bias)])
     }
 }
 

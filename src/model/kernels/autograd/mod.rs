@@ -11,7 +11,18 @@ pub mod gelu;
 pub mod layer_norm;
 pub mod linear;
 
+use candle_core::{Result, Tensor};
 use rayon::prelude::*;
+
+/// What a three-input op's backward pass returns: each gradient as a
+/// tensor shaped like its input.
+pub(crate) type ThreeGradients = (Option<Tensor>, Option<Tensor>, Option<Tensor>);
+
+/// `(gradient, input)` three times, as the op's [`ThreeGradients`].
+pub(crate) fn like_inputs([a, b, c]: [(Vec<f32>, &Tensor); 3]) -> Result<ThreeGradients> {
+    let like = |(data, input): (Vec<f32>, &Tensor)| Tensor::from_vec(data, input.shape(), input.device()).map(Some);
+    Ok((like(a)?, like(b)?, like(c)?))
+}
 
 /// Rows of a reduction's partial sums: fixed, so that the order of the
 /// additions, and with it every bit of a gradient, does not depend on how
