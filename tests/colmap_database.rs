@@ -315,8 +315,9 @@ fn assert_pycolmap_reads_fixture(db_path: &Path, fixture: &Fixture, schema: Sche
                 for k in 0..4 {
                     assert!((q[k] - want_q[k]).abs() < 1e-12, "{what} rotation {q:?} vs {want_q:?}");
                 }
-                for k in 0..3 {
-                    assert!((t[k] - pose.translation.vector[k]).abs() < 1e-12, "{what} translation");
+                assert_eq!(t.len(), 3, "{what} translation {t:?}");
+                for (got, want) in t.iter().zip(pose.translation.vector.iter()) {
+                    assert!((got - want).abs() < 1e-12, "{what} translation {t:?} vs {:?}", pose.translation.vector);
                 }
             }
         }

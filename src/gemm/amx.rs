@@ -109,7 +109,9 @@ thread_local! {
 
 impl BlockProduct {
     /// Configures this thread's tiles: use it on the thread that made it
-    /// (inside one rayon task).
+    /// (inside one rayon task). No `Default`: making one has that side
+    /// effect, which a default value should not hide.
+    #[allow(clippy::new_without_default)]
     pub fn new() -> Self {
         Self { _tiles: Tiles::configure() }
     }
@@ -387,7 +389,7 @@ mod tests {
 
     #[test]
     fn split_parts_keep_sixteen_bits() {
-        for x in [1.0f32, -3.141_592_7, 1e-3, 12345.678, -0.1] {
+        for x in [1.0f32, -3.3, 1e-3, 12345.678, -0.1] {
             let (hi, lo) = (f32::from_bits((part(x, Part::Hi) as u32) << 16), f32::from_bits((part(x, Part::Lo) as u32) << 16));
             assert!(((hi + lo) - x).abs() <= x.abs() * 2f32.powi(-16), "{x}: {hi} + {lo}");
         }

@@ -91,6 +91,8 @@ fn poly_add(a: &Poly, b: &Poly, scale: f64) -> Poly {
 
 /// The ten cubic constraints on `E = x E0 + y E1 + z E2 + E3`:
 /// `det E = 0` and `2 E E^T E - trace(E E^T) E = 0`.
+// Indices as in the matrix algebra (e_rk e_ck, eet_rk e_kc): iterators would hide it.
+#[allow(clippy::needless_range_loop)]
 fn essential_constraints(basis: &[Vector9; 4]) -> SMatrix<f64, 10, 20> {
     let (ix, iy, iz, i1) = (monomial_index([1, 0, 0]), monomial_index([0, 1, 0]), monomial_index([0, 0, 1]), 19);
     let e: [[Poly; 3]; 3] = std::array::from_fn(|r| {

@@ -29,7 +29,8 @@ pub fn homography_dlt(points1: &[Vector2<f64>], points2: &[Vector2<f64>]) -> Opt
     // Judged in the normalised frame, where the determinant does not depend on the
     // image size; `h` has unit norm there.
     let h_normed = to_matrix3(&h);
-    if !(h_normed.determinant().abs() >= MIN_ABS_DETERMINANT) {
+    let determinant = h_normed.determinant();
+    if determinant.is_nan() || determinant.abs() < MIN_ABS_DETERMINANT {
         return None;
     }
     let h = t2.try_inverse()? * h_normed * t1;

@@ -128,7 +128,7 @@ impl TwoViewGeometryOptions {
         }
         let positive = [("ransac.max_error", self.ransac.max_error), ("watermark_detection_max_error", self.watermark_detection_max_error)];
         for (name, value) in positive {
-            if !(value > 0.0) {
+            if value.is_nan() || value <= 0.0 {
                 return Err(GeometryError::InvalidOption { name, value, reason: "must be positive" });
             }
         }

@@ -14,7 +14,7 @@
 //! - [`summary`]: the report of a run;
 //! - [`synthetic`]: a synthetic multi-view scene written into a database,
 //!   for tests and benchmarks that need no images;
-//! - [`error`]: [`MatchPipelineError`].
+//! - [`error`]: the errors, [`MatchPipelineError`].
 pub mod cache;
 pub mod collection;
 pub mod error;

@@ -196,8 +196,11 @@ fn view(
 fn camera(spec: &SceneSpec, k: usize) -> Camera {
     let (w, h, f) = (spec.width, spec.height, spec.focal_length);
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
-    let (model, params) =
-        if k % 2 == 0 { (CameraModel::SimpleRadial, vec![f, cx, cy, -0.02]) } else { (CameraModel::Pinhole, vec![f, f * 1.002, cx, cy]) };
+    let (model, params) = if k.is_multiple_of(2) {
+        (CameraModel::SimpleRadial, vec![f, cx, cy, -0.02])
+    } else {
+        (CameraModel::Pinhole, vec![f, f * 1.002, cx, cy])
+    };
     let mut camera = Camera::with_params(model, w, h, params).expect("the layouts of SIMPLE_RADIAL and PINHOLE");
     camera.has_prior_focal_length = spec.prior_focal_length;
     camera

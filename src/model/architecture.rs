@@ -114,7 +114,7 @@ impl Architecture {
                 KeypointArch::SharedDescriptor { input_dim: d.d_model, upsample_dims: cfg.detector.upsample_dims.clone() }
             }
         };
-        let encoder = d.use_deformable_transformer.then(|| EncoderArch {
+        let encoder = d.use_deformable_transformer.then_some(EncoderArch {
             layers: d.num_encoder_layers,
             heads: d.nheads,
             points: d.enc_n_points,
@@ -250,7 +250,7 @@ fn check_heads_and_points(shapes: &Shapes, arch: &Architecture) -> Result<()> {
     let (heads, points, levels) = (enc.heads, enc.points, arch.num_levels);
     let offsets = "descriptor.transformer.encoder.layers.0.self_attn.sampling_offsets.weight";
     let rows = shapes.dim(offsets, 0)?;
-    if rows != heads * levels * points * 2 || arch.d_model % heads != 0 {
+    if rows != heads * levels * points * 2 || !arch.d_model.is_multiple_of(heads) {
         return Err(Error::Config(format!(
             "tensor `{offsets}` has {rows} rows, which {heads} heads x {levels} levels x {points} points x 2 \
              (from the config) do not give: pass the checkpoint's --model-config"

@@ -130,7 +130,7 @@ impl SharedDescriptorKeypointBranch {
 
 /// Either keypoint branch.
 pub enum KeypointBranch {
-    Legacy(LegacyKeypointBranch),
+    Legacy(Box<LegacyKeypointBranch>),
     SharedDescriptor(SharedDescriptorKeypointBranch),
 }
 
@@ -138,7 +138,7 @@ impl KeypointBranch {
     /// `vb` at `detector`.
     pub fn new(vb: VarBuilder, arch: &KeypointArch) -> Result<Self> {
         Ok(match arch {
-            KeypointArch::Legacy { block_dims } => KeypointBranch::Legacy(LegacyKeypointBranch::new(vb, block_dims)?),
+            KeypointArch::Legacy { block_dims } => KeypointBranch::Legacy(Box::new(LegacyKeypointBranch::new(vb, block_dims)?)),
             KeypointArch::SharedDescriptor { input_dim, upsample_dims } => {
                 KeypointBranch::SharedDescriptor(SharedDescriptorKeypointBranch::new(vb, *input_dim, upsample_dims)?)
             }

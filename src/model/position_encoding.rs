@@ -20,7 +20,7 @@ pub fn sine_position_encoding(d: usize, h: usize, w: usize, device: &Device) -> 
     // cumsum of an all-valid mask is the 1-based index; then (i - 0.5) / (n + eps).
     let embed = |i: usize, n: usize| ((i + 1) as f32 - 0.5) / (n as f32 + EPS) * scale;
     let freq: Vec<f32> = (0..half).map(|k| TEMPERATURE.powf((2 * (k / 2)) as f32 / half as f32)).collect();
-    let feature = |k: usize, v: f32| if k % 2 == 0 { (v / freq[k]).sin() } else { (v / freq[k]).cos() };
+    let feature = |k: usize, v: f32| if k.is_multiple_of(2) { (v / freq[k]).sin() } else { (v / freq[k]).cos() };
     let out = par_init(d * h * w, h * w, |c, plane| {
         let k = c % half;
         let xs: Vec<f32> = if c < half { Vec::new() } else { (0..w).map(|j| feature(k, embed(j, w))).collect() };

@@ -254,6 +254,8 @@ impl Taps {
     /// channels, one more than AVX2 has beside the weight) two sums lived on
     /// the stack, and the loop waited on store-to-load forwarding.
     #[inline(always)]
+    // k indexes four corner arrays at once; i the lanes of four rows.
+    #[allow(clippy::needless_range_loop)]
     fn gather<const B: usize>(&self, plane: &[f32], from: usize) -> [f32; B] {
         let (n, head_dim) = (self.width.len(), self.head_dim as usize);
         assert!(from + B <= head_dim && plane.len() >= self.tokens * head_dim);

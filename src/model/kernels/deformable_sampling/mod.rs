@@ -82,7 +82,7 @@ impl FusedSampling {
     fn check(&self, value: &[f32], offsets: &[f32], logits: &[f32]) -> Result<()> {
         let (tokens, samples) = (self.0.tokens(), self.0.heads * self.0.levels() * self.0.points);
         if tokens == 0
-            || value.len() % (tokens * self.0.heads) != 0
+            || !value.len().is_multiple_of(tokens * self.0.heads)
             || offsets.len() != tokens * samples * 2
             || logits.len() != tokens * samples
         {
