@@ -8,7 +8,7 @@ cv2.warpPerspective at the reference's own size. Two methods match every pair:
 
 - RDD: `rdd-colmap features` on both images (the binary, `--weights` passed
   through), then RDD's dual-softmax mutual nearest neighbours in numpy
-  (inverse temperature 20, threshold 0.01, as `rdd-colmap match`);
+  (inverse temperature 20, threshold `--min-confidence`, 0.01 unless given);
 - SIFT: OpenCV SIFT (default parameters, at most 4096 keypoints), Lowe's ratio
   test 0.8 in both directions and the mutual check (hloc's "NN-ratio mutual").
 
@@ -55,7 +55,6 @@ MAX_SHIFT = 0.1
 
 # Dual-softmax matcher, the defaults of `rdd-colmap match` (and of RDD).
 INV_TEMPERATURE = 20.0
-MIN_CONFIDENCE = 0.01
 
 SIFT_MAX_KEYPOINTS = 4096
 LOWE_RATIO = 0.8
@@ -79,6 +78,8 @@ def parse_args():
                    help="reference images per set, evenly spaced (0 = all)")
     p.add_argument("--quick", action="store_true", help="2 reference images per set (20 pairs)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--min-confidence", type=float, default=0.01,
+                   help="dual-softmax threshold [0.01, the reference's; `match` gives the built-in model 0.001]")
     p.add_argument("--work-dir", help="keep the warped images and features here (default: a temporary folder)")
     p.add_argument("--json", help="also write the per-pair results to this file")
     args = p.parse_args()
@@ -180,10 +181,10 @@ def rdd_features(binary, weights, image_path, out_path):
     return t["keypoints"].astype(np.float64), t["descriptors"].astype(np.float32)
 
 
-def dual_softmax_matches(d0, d1):
+def dual_softmax_matches(d0, d1, min_confidence):
     """RDD's matcher: P = softmax(S, rows) * softmax(S, columns) with
     S = INV_TEMPERATURE * d0 . d1^T; pairs that are the maximum of their row
-    and of their column of P, with P >= MIN_CONFIDENCE."""
+    and of their column of P, with P >= min_confidence."""
     if len(d0) == 0 or len(d1) == 0:
         return np.empty((0, 2), dtype=np.int64)
     S = INV_TEMPERATURE * (d0 @ d1.T)
@@ -191,7 +192,7 @@ def dual_softmax_matches(d0, d1):
     best_j = log_p.argmax(axis=1)
     best_i = log_p.argmax(axis=0)
     i = np.arange(len(d0))
-    keep = (best_i[best_j] == i) & (log_p[i, best_j] >= np.log(MIN_CONFIDENCE))
+    keep = (best_i[best_j] == i) & (log_p[i, best_j] >= np.log(min_confidence))
     return np.stack([i[keep], best_j[keep]], axis=1)
 
 
@@ -302,7 +303,7 @@ def benchmark_reference(args, work, set_index, set_name, image_index, path, time
         timers["SIFT"] += time.perf_counter() - start
 
     results = []
-    for method, features, matcher in (("RDD", rdd, dual_softmax_matches), ("SIFT", sift, ratio_mutual_matches)):
+    for method, features, matcher in (("RDD", rdd, lambda d0, d1: dual_softmax_matches(d0, d1, args.min_confidence)), ("SIFT", sift, ratio_mutual_matches)):
         (p0, d0) = features[0]
         for k, H_true in enumerate(homographies):
             (p1, d1) = features[k + 1]
@@ -386,7 +387,7 @@ def main():
     print(f"Images: {size[0]}x{size[1]} for both methods ("
           + (f"--max-image-size {args.max_image_size}, area downscale" if args.max_image_size else "native size") + ")")
     print(f"RDD weights: {describe_weights(args.weights)}; dual-softmax MNN (inv. temperature {INV_TEMPERATURE:g}, "
-          f"threshold {MIN_CONFIDENCE:g})")
+          f"threshold {args.min_confidence:g})")
     print(f"SIFT: OpenCV {cv2.__version__}, <= {SIFT_MAX_KEYPOINTS} keypoints, ratio {LOWE_RATIO} + mutual check")
     print(f"Both: cv2.findHomography RANSAC {RANSAC_THRESHOLD_PX:g} px, {RANSAC_MAX_ITERS} iterations, "
           f"confidence {RANSAC_CONFIDENCE}; accuracy = pairs with mean corner error <= t (a failed estimate is a miss)")
