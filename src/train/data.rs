@@ -134,13 +134,21 @@ impl PairGenerator {
 }
 
 #[cfg(test)]
+impl PairGenerator {
+    /// Pairs of one 100x120 synthetic photo, for tests.
+    pub(crate) fn of_a_synthetic_photo(resolution: usize) -> Self {
+        let mut photo = PlanarImage::new(100, 120);
+        photo.data.iter_mut().enumerate().for_each(|(i, v)| *v = ((i * 31) % 97) as f32 / 97.0);
+        PairGenerator { photos: vec![photo], resolution, homographies: HomographySampler::default(), photometric: Photometric::default() }
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
 
     fn generator(resolution: usize) -> PairGenerator {
-        let mut photo = PlanarImage::new(100, 120);
-        photo.data.iter_mut().enumerate().for_each(|(i, v)| *v = ((i * 31) % 97) as f32 / 97.0);
-        PairGenerator { photos: vec![photo], resolution, homographies: HomographySampler::default(), photometric: Photometric::default() }
+        PairGenerator::of_a_synthetic_photo(resolution)
     }
 
     #[test]

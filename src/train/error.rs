@@ -21,6 +21,8 @@ pub enum TrainError {
     KeypointStageWithoutModel,
     #[error("model config: {0}")]
     Config(String),
+    #[error("the thread preparing the next batch panicked")]
+    DataThread,
     #[error("tensor computation: {0}")]
     Tensor(#[from] candle_core::Error),
 }

@@ -6,6 +6,7 @@
 //! - [`photometric`]: brightness, contrast, blur and noise;
 //! - [`correspondences`]: ground truth at the descriptor map's 1/4 resolution;
 //! - [`data`]: training pairs and batches from image folders;
+//! - [`prefetch`]: the next step's batch, prepared while this one runs;
 //! - [`losses`]: stage 1 (descriptor branch): dual-softmax focal loss and
 //!   the matchability loss;
 //! - stage 2 (keypoint branch): [`soft_detection`] (DKD with its graph),
@@ -23,6 +24,7 @@ pub mod homography;
 pub mod keypoint_losses;
 pub mod losses;
 pub mod photometric;
+pub mod prefetch;
 pub mod reliability;
 pub mod score_sampling;
 pub mod soft_detection;

@@ -18,6 +18,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
@@ -25,10 +26,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::adamw::{AdamW, ParamsAdamW};
-use super::data::{collect_images, PairGenerator};
+use super::data::{collect_images, PairGenerator, TrainingPair};
 use super::error::TrainError;
 use super::keypoint_losses::{keypoint_loss, KeypointLoss};
 use super::losses::{stage1_loss, Stage1Loss};
+use super::prefetch::Prefetcher;
 use super::stage::Stage;
 use crate::model::architecture::{Architecture, BackboneArch};
 use crate::model::checkpoint::{save_safetensors, Checkpoint, CONFIG_METADATA_KEY};
@@ -211,7 +213,8 @@ pub struct Trainer {
     pub config: RddConfig,
     pub params: Parameters,
     optimizer: AdamW,
-    generator: PairGenerator,
+    generator: Arc<PairGenerator>,
+    prefetcher: Prefetcher,
     device: Device,
 }
 
@@ -227,7 +230,8 @@ impl Trainer {
     pub fn with_stage(options: TrainOptions, stages: StageOptions) -> Result<Self, TrainError> {
         let device = Device::Cpu;
         let files = collect_images(&options.images)?;
-        let generator = PairGenerator::from_files(&files, options.resolution)?;
+        let generator = Arc::new(PairGenerator::from_files(&files, options.resolution)?);
+        let prefetcher = Prefetcher::new(Arc::clone(&generator), options.seed, options.batch);
         let adamw = ParamsAdamW { lr: options.schedule.base, weight_decay: options.weight_decay, ..Default::default() };
         let mut optimizer = AdamW::new(adamw);
         let (stage, arch, config, tensors) = if options.resume && options.output.exists() {
@@ -248,7 +252,7 @@ impl Trainer {
             (stage, arch, config, tensors)
         };
         let params = Parameters::from_tensors(tensors, stage)?;
-        Ok(Self { options, stage, arch, config, params, optimizer, generator, device })
+        Ok(Self { options, stage, arch, config, params, optimizer, generator, prefetcher, device })
     }
 
     /// Updates done so far.
@@ -262,12 +266,16 @@ impl Trainer {
 
     /// The stage's losses of the batch of step `index` on the current weights (with their graphs).
     pub fn batch_loss(&self, index: usize) -> Result<StepLoss, TrainError> {
-        let pairs = self.generator.batch(self.options.seed, index as u64, self.options.batch)?;
+        self.loss_on(&self.generator.batch(self.options.seed, index as u64, self.options.batch)?, index)
+    }
+
+    /// The stage's losses of `pairs`, the batch of step `index`.
+    fn loss_on(&self, pairs: &[TrainingPair], index: usize) -> Result<StepLoss, TrainError> {
         let network = self.params.network(&self.arch, &self.device)?;
         let mut rng = ChaCha8Rng::seed_from_u64(self.options.seed.wrapping_add(RANDOM_POINTS_SEED_OFFSET));
         rng.set_stream(index as u64);
         let (mut descriptor, mut keypoint) = (Vec::new(), Vec::new());
-        for pair in &pairs {
+        for pair in pairs {
             let image_a = pair.image_a.to_tensor(&self.device)?;
             let image_b = pair.image_b.to_tensor(&self.device)?;
             if self.stage.has_keypoint_loss() {
@@ -299,7 +307,8 @@ impl Trainer {
         let start = Instant::now();
         let learning_rate = self.options.schedule.rate(self.optimizer.steps());
         self.optimizer.params.lr = learning_rate;
-        let loss = self.batch_loss(index)?;
+        let pairs = self.prefetcher.take(index)?;
+        let loss = self.loss_on(&pairs, index)?;
         let total = loss.total()?;
         let grads = total.backward()?;
         self.optimizer.step(&self.params.trainable, &grads)?;
