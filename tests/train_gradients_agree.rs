@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use candle_core::Tensor;
 use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
 use rdd_colmap::train::stage::Stage;
-use rdd_colmap::train::trainer::{StageOptions, Trainer};
+use rdd_colmap::train::trainer::{StageOptions, TrainOptions, Trainer};
 use requirements::Need;
 
 fn max_abs(t: &Tensor) -> f32 {
@@ -25,7 +25,13 @@ fn cpu_kernel_gradients_match_candle_autograd_on_the_built_in_model() {
     let dir = tempfile::tempdir().unwrap();
     let init = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/rdd-small.safetensors");
     let stages = StageOptions { stage: Some(Stage::Both), init: Some(init) };
-    let trainer = Trainer::with_stage(train_common::tiny_run(dir.path()), stages).unwrap();
+    // 128 px: at 64 the fifth level is one pixel, whose GroupNorm (two
+    // values a group) turns last-bit differences into 1e-3 of a gradient;
+    // at 256 the keypoint branch's max-pools meet near-ties in flat regions
+    // of the photo, and the paths route some pixels' gradients differently
+    // (up to 19% of blocks 1-2's gradients, measured).
+    let options = TrainOptions { resolution: 128, ..train_common::tiny_run(dir.path()) };
+    let trainer = Trainer::with_stage(options, stages).unwrap();
     let mut losses_and_grads = Vec::new();
     for candle_ops in [false, true] {
         use_candle_ops_on_cpu(candle_ops);
@@ -35,23 +41,16 @@ fn cpu_kernel_gradients_match_candle_autograd_on_the_built_in_model() {
     }
     let ((fast_loss, fast), (reference_loss, reference)) = (&losses_and_grads[0], &losses_and_grads[1]);
     assert!((fast_loss - reference_loss).abs() <= 1e-4 * reference_loss.abs(), "losses {fast_loss} and {reference_loss}");
-    // The keypoint branch's first block runs at full resolution into a
-    // ReLU and a 2x2 max-pool: a last-bit difference between the paths
-    // flips a ReLU at zero or a near-tie of the pool at some pixels, and
-    // each flip moves a whole pixel's gradient. Its weights get their own bound.
-    let full_resolution = |name: &str| name.starts_with("detector.block1.");
-    let mut worst = [(0f32, String::new()), (0f32, String::new())];
+    let mut worst = (0f32, String::new());
     for (name, var) in &trainer.params.trainable {
         let (a, b) = (fast.get(var.as_tensor()).expect(name), reference.get(var.as_tensor()).expect(name));
         let relative = max_abs(&(a - b).unwrap()) / max_abs(b).max(f32::MIN_POSITIVE);
-        let worst = &mut worst[usize::from(full_resolution(name))];
         if relative > worst.0 {
-            *worst = (relative, name.clone());
+            worst = (relative, name.clone());
         }
     }
-    eprintln!("largest relative gradient differences: {:?}", worst);
-    // Sums of fp32 products in other orders: under 1e-4 of each tensor's
-    // gradient scale here; a bound ten times that.
-    assert!(worst[0].0 <= 1e-3, "gradient of {} differs by {} of its scale", worst[0].1, worst[0].0);
-    assert!(worst[1].0 <= 2e-2, "gradient of {} differs by {} of its scale", worst[1].1, worst[1].0);
+    eprintln!("largest relative gradient difference: {} in {}", worst.0, worst.1);
+    // Sums of fp32 products in other orders: 1.3e-5 of a tensor's gradient
+    // scale at most, measured; the bound for a kernel's gradient.
+    assert!(worst.0 <= 1e-4, "gradient of {} differs by {} of its scale", worst.1, worst.0);
 }
