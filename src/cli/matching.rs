@@ -47,8 +47,8 @@ pub struct Args {
     /// Match the pairs of this file instead (one `name1 name2` a line, hloc's format).
     #[arg(long, value_name = "FILE")]
     pairs_file: Option<PathBuf>,
-    /// Smallest dual-softmax probability of a match [default: the features' model's own:
-    /// 0.001 for the built-in model, the reference's 0.01 for checkpoints].
+    /// Smallest dual-softmax probability of a match [default: the features' model's own,
+    /// measured on the Strecha sets for the built-in model; the reference's 0.01 for checkpoints].
     #[arg(long)]
     min_confidence: Option<f32>,
     /// Factor on the descriptor similarities before the softmaxes [default: 20].

@@ -1,8 +1,8 @@
 //! The name a database records for the network that made its features
 //! (`rdd_feature_models`), and the dual-softmax settings measured best for
-//! it: descriptors of the built-in model are far softer than the authors'
-//! (`models/MODEL_CARD.md`), so the reference's threshold of 0.01 keeps too
-//! few of their matches.
+//! it (`models/MODEL_CARD.md`): a built-in model's descriptors can be far
+//! softer than the authors' (the one before the campaign's needed 0.001),
+//! so its threshold is its own.
 use std::path::Path;
 use std::sync::OnceLock;
 
@@ -12,8 +12,9 @@ use super::load::BUILTIN_MODEL;
 pub const REFERENCE_MATCHING: MatchingDefaults = MatchingDefaults { inv_temperature: 20.0, threshold: 0.01 };
 
 /// The built-in model's threshold, chosen on the measuring sets
-/// (`models/MODEL_CARD.md`); the inverse temperature is the reference's.
-pub const BUILTIN_MATCHING: MatchingDefaults = MatchingDefaults { inv_temperature: REFERENCE_MATCHING.inv_temperature, threshold: 0.001 };
+/// (`models/MODEL_CARD.md`: for the campaign's model the reference's 0.01
+/// scores best); the inverse temperature is the reference's.
+pub const BUILTIN_MATCHING: MatchingDefaults = MatchingDefaults { inv_temperature: REFERENCE_MATCHING.inv_temperature, threshold: 0.01 };
 
 const BUILTIN_PREFIX: &str = "builtin:";
 
