@@ -76,10 +76,12 @@ fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec
 
 /// Depthwise `K x K` convolution, stride 1, zero padding `pad`, on `[1, H,
 /// W, C]`; `weight` `[C, 1, K, K]`, `bias` `[C]`.
+///
+/// Candle lowers a grouped convolution to one small GEMM per group (well
+/// under 1 GFLOP/s); on CPU each output pixel sums 49 scaled channel
+/// vectors instead, in one op that training differentiates too.
 pub fn depthwise_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
-    if use_cpu_kernels(&[x, weight, bias]) {
-        depthwise_conv_nhwc_cpu(x, weight, bias, pad)
-    } else if cpu_kernels_on(x.device()) {
+    if cpu_kernels_on(x.device()) {
         autograd::depthwise::depthwise_conv(x, weight, bias, pad)
     } else {
         depthwise_conv_nhwc_ops(x, weight, bias, pad)
@@ -91,16 +93,6 @@ pub fn depthwise_conv_nhwc_ops(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: 
     let c = x.dim(3)?;
     let y = x.permute((0, 3, 1, 2))?.conv2d(weight, pad, 1, 1, c)?;
     y.broadcast_add(&bias.reshape((1, c, 1, 1))?)?.permute((0, 2, 3, 1))?.contiguous()
-}
-
-/// Candle lowers a grouped convolution to one small GEMM per group (well
-/// under 1 GFLOP/s); here each output pixel sums 49 scaled channel vectors.
-fn depthwise_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
-    let (n, h, w, c) = x.dims4()?;
-    let k = weight.dim(3)?;
-    let taps = with_cpu_slice(weight, |wt| depthwise_taps(wt, c, k))?;
-    let out = with_cpu_slice(x, |xs| with_cpu_slice(bias, |b| depthwise_convolve(xs, (h, w, c), &taps, k, pad, b)))??;
-    Tensor::from_vec(out, (n, h, w, c), x.device())
 }
 
 /// A depthwise weight `[C, 1, K, K]` as taps `[K][K][C]`, so that each tap
@@ -172,7 +164,7 @@ mod tests {
         let b = seeded_normal(0.0, 1.0, 7, 103)?;
         let dw = seeded_normal(0.0, 1.0, (5, 1, 7, 7), 104)?;
         let db = seeded_normal(0.0, 1.0, 5, 105)?;
-        let fast = (patch_conv_nhwc_cpu(&x, &w, &b, 2)?, depthwise_conv_nhwc_cpu(&x, &dw, &db, 3)?);
+        let fast = (patch_conv_nhwc_cpu(&x, &w, &b, 2)?, autograd::depthwise::depthwise_conv(&x, &dw, &db, 3)?);
         let slow = (patch_conv_nhwc_ops(&x, &w, &b, 2)?, depthwise_conv_nhwc_ops(&x, &dw, &db, 3)?);
         assert!(max_diff(&fast.0, &slow.0) < 1e-4);
         assert!(max_diff(&fast.1, &slow.1) < 1e-4);
