@@ -18,5 +18,6 @@ pub mod model;
 pub mod pairs;
 pub mod process;
 pub mod profile;
+pub mod sharding;
 pub mod simd;
 pub mod train;

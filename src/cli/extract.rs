@@ -8,6 +8,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use rdd_colmap::colmap::{CameraModel, CameraSharing, SchemaGeneration};
 use rdd_colmap::extract::{self as batch, BatchOptions, Outcome, Progress, Summary};
+use rdd_colmap::sharding::ShardSpec;
 
 use super::weights::WeightsArgs;
 
@@ -21,7 +22,7 @@ Exit codes:
   1  error: missing image folder, database unwritable, locked, not COLMAP's or holding
      SIFT features, no or bad weights
   2  bad command line
-  3  no image could be extracted (none found, or every file failed)";
+  3  no image could be extracted (none found, or every file failed; a shard without images is 0)";
 
 #[derive(clap::Args)]
 #[command(after_help = EXIT_CODES)]
@@ -69,6 +70,11 @@ pub struct Args {
     /// modern (COLMAP >= 3.12: rigs and frames). An existing database keeps its own.
     #[arg(long, value_parser = parse_schema)]
     schema: Option<SchemaGeneration>,
+    /// Extract only shard K of N (K from 0) of the sorted images into this database, for
+    /// `rdd-colmap merge`; `auto` takes K and N from a Slurm job array, `auto/N` takes K from a
+    /// Kubernetes indexed Job (JOB_COMPLETION_INDEX) or Slurm.
+    #[arg(long, value_name = "K/N|auto|auto/N")]
+    shard: Option<ShardSpec>,
     /// No progress bar and no summary (unreadable files are still listed).
     #[arg(long, short)]
     quiet: bool,
@@ -92,8 +98,9 @@ impl Args {
         }
     }
 
-    fn batch_options(&self) -> BatchOptions {
-        BatchOptions {
+    fn batch_options(&self) -> anyhow::Result<BatchOptions> {
+        let shard = self.shard.map(|spec| spec.resolve(|name| std::env::var(name).ok())).transpose()?;
+        Ok(BatchOptions {
             image_list: self.image_list.clone(),
             camera_model: self.camera_model,
             camera_params: self.camera_params.clone(),
@@ -102,24 +109,29 @@ impl Args {
             max_image_size: self.max_image_size,
             overwrite: self.overwrite,
             feature_model: self.weights.feature_model(),
+            shard,
             ..BatchOptions::new(&self.image_path)
-        }
+        })
     }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     batch::check_folder(&args.image_path)?;
+    let options = args.batch_options()?;
     let (model, _) = args.weights.load()?;
     let mut db = batch::open_database(&args.database, args.schema)
         .with_context(|| format!("opening the COLMAP database {}", args.database.display()))?;
     let mut report = Report::new(args.quiet);
-    let summary = batch::extract_batch(&mut db, &model, &args.batch_options(), &mut report)
+    let summary = batch::extract_batch(&mut db, &model, &options, &mut report)
         .with_context(|| format!("extracting {} into {}", args.image_path.display(), args.database.display()))?;
     report.bar.finish_and_clear();
     if !args.quiet {
         print_summary(&summary, &args);
     }
-    Ok(if summary.extracted + summary.already_done > 0 { ExitCode::SUCCESS } else { ExitCode::from(NO_IMAGE_EXTRACTED) })
+    // A shard may have no image at all (more shards than images): that is
+    // its whole share done, not a failure.
+    let empty_shard = args.shard.is_some() && summary.failed == 0;
+    Ok(if summary.extracted + summary.already_done > 0 || empty_shard { ExitCode::SUCCESS } else { ExitCode::from(NO_IMAGE_EXTRACTED) })
 }
 
 fn print_summary(s: &Summary, args: &Args) {

@@ -8,6 +8,7 @@ use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rdd_colmap::match_pipeline::{match_database, MatchOptions, MatcherSettings, Progress, DEFAULT_CACHE_BUDGET_BYTES};
 use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
+use rdd_colmap::sharding::ShardSpec;
 
 /// Exit code of a database that cannot be matched (see the help text).
 const EXIT_UNSUITABLE_DATABASE: u8 = 3;
@@ -63,6 +64,14 @@ pub struct Args {
     /// No progress bar and no summary; errors only.
     #[arg(long)]
     quiet: bool,
+    /// Write the matches into this database instead, reading --database only (which many
+    /// processes may then share); `rdd-colmap merge` joins the two.
+    #[arg(long, value_name = "PATH")]
+    output: Option<PathBuf>,
+    /// Match only shard K of N (K from 0) of the selected pairs, into --output; `auto` takes K
+    /// and N from a Slurm job array, `auto/N` takes K from a Kubernetes indexed Job or Slurm.
+    #[arg(long, value_name = "K/N|auto|auto/N", requires = "output")]
+    shard: Option<ShardSpec>,
     /// Memory for cached image features, in MiB.
     #[arg(long, value_name = "MIB", default_value_t = DEFAULT_CACHE_BUDGET_BYTES >> 20)]
     cache_mb: usize,
@@ -83,6 +92,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         verification: if args.no_verify { None } else { MatchOptions::default().verification },
         overwrite: args.overwrite,
         cache_budget_bytes: args.cache_mb.max(1) << 20,
+        output: args.output.clone(),
+        shard: args.shard.map(|spec| spec.resolve(|name| std::env::var(name).ok())).transpose()?,
     };
     let bar = ProgressReport::new(args.quiet);
     match match_database(&args.database, &options, &bar) {

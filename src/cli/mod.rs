@@ -4,6 +4,7 @@ mod extract;
 mod features;
 mod init_weights;
 mod matching;
+mod merge;
 mod model_info;
 mod train;
 mod weights;
@@ -36,6 +37,8 @@ enum Command {
     /// Match the RDD features of a COLMAP database and verify the pairs geometrically, as COLMAP's matchers do.
     #[command(name = "match")]
     Match(matching::Args),
+    /// Merge databases (shards of `extract --shard` and `match --shard`) into one, as one run would have written it.
+    Merge(merge::Args),
     /// The whole pipeline on rendered views of a synthetic scene: extract, match and, with COLMAP on PATH, reconstruct.
     Demo(demo::Args),
     /// Train RDD (stage 1: descriptor branch; 2: keypoint branch; or both) on random-homography pairs of photos.
@@ -52,6 +55,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::ModelInfo(a) => model_info::run(a),
         Command::InitWeights(a) => init_weights::run(a),
         Command::Match(a) => matching::run(a),
+        Command::Merge(a) => merge::run(a),
         Command::Train(a) => train::run(a),
         Command::Demo(a) => demo::run(a),
     }

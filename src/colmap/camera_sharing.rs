@@ -27,6 +27,25 @@ pub enum CameraSharing {
     PerImage,
 }
 
+impl CameraSharing {
+    const NAMES: [(CameraSharing, &'static str); 4] = [
+        (CameraSharing::ByExif, "by-exif"),
+        (CameraSharing::Single, "single"),
+        (CameraSharing::PerFolder, "per-folder"),
+        (CameraSharing::PerImage, "per-image"),
+    ];
+
+    /// The mode's name as the database records it.
+    pub fn name(self) -> &'static str {
+        Self::NAMES.iter().find(|(mode, _)| *mode == self).map_or("by-exif", |(_, name)| name)
+    }
+
+    /// The mode of a recorded name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::NAMES.iter().find(|(_, n)| *n == name).map(|(mode, _)| *mode)
+    }
+}
+
 /// How new cameras are made.
 #[derive(Clone, Debug)]
 pub struct CameraOptions {
@@ -53,6 +72,13 @@ pub struct CameraDecision {
     folder: String,
 }
 
+impl CameraDecision {
+    /// The image's EXIF camera key, which the decision was made on.
+    pub fn exif_key(&self) -> Option<&str> {
+        self.key.as_deref()
+    }
+}
+
 /// Assigns cameras to the images of one extraction run, in name order.
 #[derive(Debug)]
 pub struct CameraAssigner {
@@ -71,20 +97,45 @@ impl CameraAssigner {
         if let Some(params) = &options.params {
             Camera::with_params(options.model, 1, 1, params.clone())?;
         }
-        Ok(CameraAssigner {
+        Ok(Self::with_options(options))
+    }
+
+    fn with_options(options: CameraOptions) -> Self {
+        CameraAssigner {
             options,
             cameras: HashMap::new(),
             previous: None,
             previous_folder: None,
             by_key: HashMap::new(),
             folders: HashSet::new(),
-        })
+        }
+    }
+
+    /// An assigner that only replays recorded decisions
+    /// ([`CameraAssigner::assign_keyed`]): it never makes a camera of its own.
+    pub fn replaying(sharing: CameraSharing) -> Self {
+        let options = CameraOptions { model: CameraModel::SimpleRadial, params: None, sharing, focal_rule: FocalLengthRule::Colmap3 };
+        Self::with_options(options)
     }
 
     /// Decide the camera of image `name` (COLMAP name, `/` separators), of
     /// size `width` x `height` with EXIF `exif`. Fails where COLMAP fails:
     /// images of one shared camera must have one size.
     pub fn assign(&self, name: &str, width: u32, height: u32, exif: &ExifCamera) -> Result<CameraDecision> {
+        self.assign_keyed(name, width, height, exif.camera_key(width, height), || self.new_camera(width, height, exif))
+    }
+
+    /// [`CameraAssigner::assign`] from the image's EXIF camera key: `merge`
+    /// replays a run's decisions from the recorded keys, taking for a new
+    /// camera (`new_camera`) the one that the image's own run made.
+    pub fn assign_keyed(
+        &self,
+        name: &str,
+        width: u32,
+        height: u32,
+        key: Option<String>,
+        new_camera: impl FnOnce() -> Camera,
+    ) -> Result<CameraDecision> {
         let folder = folder_of(name);
         let sharing = self.options.sharing;
         let same_folder = self.previous_folder.as_deref() == Some(folder.as_str());
@@ -95,7 +146,6 @@ impl CameraAssigner {
                 return Err(size_error(name, width, height, prev));
             }
         }
-        let key = exif.camera_key(width, height);
         let known_key = key.as_ref().and_then(|k| self.by_key.get(k));
         if let Some(id) = known_key {
             // The key holds the size, so a camera found by key fits.
@@ -107,9 +157,14 @@ impl CameraAssigner {
             || (sharing == CameraSharing::PerFolder && !self.folders.contains(&folder));
         let choice = match previous {
             Some(prev) if !needs_new => CameraChoice::Existing(prev.camera_id),
-            _ => CameraChoice::New(self.new_camera(width, height, exif)),
+            _ => CameraChoice::New(new_camera()),
         };
         Ok(CameraDecision { choice, key, folder })
+    }
+
+    /// The sharing mode this assigner follows.
+    pub fn sharing(&self) -> CameraSharing {
+        self.options.sharing
     }
 
     fn new_camera(&self, width: u32, height: u32, exif: &ExifCamera) -> Camera {

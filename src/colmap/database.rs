@@ -86,6 +86,27 @@ impl Database {
         Ok(db)
     }
 
+    /// Open an existing COLMAP database for reading only: nothing is created,
+    /// no journal mode is set and no lock is taken on a database that no
+    /// writer has open (no `-wal` file beside it), so that many processes on
+    /// a shared file system can read one file at once.
+    pub fn open_read_only(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref().to_path_buf();
+        if !path.is_file() {
+            let source = std::io::Error::new(std::io::ErrorKind::NotFound, "no such database file");
+            return Err(ColmapError::Io { path, source });
+        }
+        let conn = open_reader(&path)?;
+        let tables = schema::table_names(&conn).map_err(|e| classify(&path, "read sqlite_master", e))?;
+        check_colmap_tables(&path, &tables)?;
+        let schema = SchemaGeneration::detect(&tables)
+            .ok_or_else(|| ColmapError::NotColmap { path: path.clone(), reason: "it holds no tables".into() })?;
+        let mut db =
+            Database { conn, path, schema, descriptors_have_type: false, geometries_have_pose: false, transaction_depth: Cell::new(0) };
+        db.read_column_flags()?;
+        Ok(db)
+    }
+
     /// Create the tables in an empty database, or find the generation of an
     /// existing one. Done under the write lock, so two processes opening a
     /// new file at once do not both create tables.
@@ -138,6 +159,18 @@ impl Database {
         Ok(DatabaseTransaction { db: self, depth, finished: false })
     }
 
+    /// Close the database leaving one self-contained file: its log folded
+    /// in and the journal mode back to SQLite's default, so that the file can
+    /// be moved or copied alone (a database that is renamed into place).
+    pub fn close_self_contained(self) -> Result<()> {
+        let mode: String =
+            self.conn.query_row("PRAGMA journal_mode = DELETE", [], |r| r.get(0)).map_err(|e| self.error("leave WAL journaling", e))?;
+        if !mode.eq_ignore_ascii_case("delete") {
+            return Err(self.bad_row("journal mode", format!("SQLite kept journal mode {mode}: another connection is open")));
+        }
+        Ok(())
+    }
+
     /// `PRAGMA integrity_check`: `Ok(())` when SQLite finds the file sound.
     pub fn check_integrity(&self) -> Result<()> {
         let report: Vec<String> = self
@@ -162,6 +195,14 @@ impl Database {
         ColmapError::BadRow { path: self.path.clone(), what: what.into(), reason: reason.into() }
     }
 
+    /// Whether the database has a table called `name` (our own tables are
+    /// created on first write).
+    pub(crate) fn has_table(&self, name: &str) -> Result<bool> {
+        self.conn
+            .query_row("SELECT EXISTS(SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?1)", [name], |r| r.get(0))
+            .map_err(|e| self.error(&format!("look up table {name}"), e))
+    }
+
     /// Count the rows of `table` (one of COLMAP's).
     pub(crate) fn count(&self, table: &str) -> Result<usize> {
         let n: i64 = self
@@ -170,6 +211,29 @@ impl Database {
             .map_err(|e| self.error(&format!("count {table}"), e))?;
         Ok(n as usize)
     }
+}
+
+/// A read-only connection: `immutable` (no locks, no `-shm`) when no writer
+/// left a write-ahead log, since SQLite would then ignore the log; else an
+/// ordinary read-only connection that reads through it.
+fn open_reader(path: &Path) -> Result<Connection> {
+    let wal = PathBuf::from(format!("{}-wal", path.display()));
+    let has_log = std::fs::metadata(&wal).is_ok_and(|m| m.len() > 0);
+    let flags = OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX | OpenFlags::SQLITE_OPEN_URI;
+    let conn = if has_log {
+        Connection::open_with_flags(path, flags - OpenFlags::SQLITE_OPEN_URI)
+    } else {
+        let uri = format!("file:{}?immutable=1", uri_path(path));
+        Connection::open_with_flags(uri, flags)
+    };
+    let conn = conn.map_err(|e| classify(path, "open read-only", e))?;
+    conn.busy_timeout(BUSY_TIMEOUT).map_err(|e| classify(path, "set busy timeout", e))?;
+    Ok(conn)
+}
+
+/// `path` as the path part of an SQLite `file:` URI (`%`, `?` and `#` escaped).
+fn uri_path(path: &Path) -> String {
+    path.to_string_lossy().replace('%', "%25").replace('?', "%3f").replace('#', "%23")
 }
 
 /// A database with tables must have all of COLMAP's core tables.

@@ -38,6 +38,17 @@ impl Database {
             .map_err(|e| self.error("read the feature models", e))
     }
 
+    /// The model recorded for image `image_id`, if any.
+    pub fn feature_model_of(&self, image_id: ImageId) -> Result<Option<String>> {
+        if !self.has_feature_model_table()? {
+            return Ok(None);
+        }
+        self.conn
+            .query_row(&format!("SELECT model FROM {TABLE} WHERE image_id = ?1"), [image_id], |r| r.get(0))
+            .optional()
+            .map_err(|e| self.error(&format!("read the feature model of image {image_id}"), e))
+    }
+
     /// Forget the model of image `image_id`, or of every image with `None`
     /// (their features are being removed).
     pub(crate) fn delete_feature_model(&self, image_id: Option<ImageId>) -> Result<()> {
@@ -52,10 +63,6 @@ impl Database {
     }
 
     fn has_feature_model_table(&self) -> Result<bool> {
-        self.conn
-            .query_row("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?1", [TABLE], |_| Ok(()))
-            .optional()
-            .map(|found| found.is_some())
-            .map_err(|e| self.error("look up the feature model table", e))
+        self.has_table(TABLE)
     }
 }

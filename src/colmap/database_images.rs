@@ -61,6 +61,35 @@ impl Database {
         Ok(camera_id)
     }
 
+    /// Copy the cameras and images of `source` into this empty legacy
+    /// database under their own ids, in one transaction: a database that
+    /// receives matches between `source`'s images (a sharded `match`)
+    /// then names them as `source` does. Features are not copied.
+    pub fn copy_images_of(&self, source: &Database) -> Result<()> {
+        if self.schema() != SchemaGeneration::Legacy || self.num_images()? > 0 {
+            return Err(self.bad_row("images", "copying images needs an empty legacy database"));
+        }
+        let tx = self.begin()?;
+        for camera in source.cameras()? {
+            let (model, width, height, params_blob, prior) = camera_columns(&camera);
+            self.conn
+                .execute(
+                    "INSERT INTO cameras(camera_id, model, width, height, params, prior_focal_length) VALUES(?1, ?2, ?3, ?4, ?5, ?6)",
+                    params![camera.camera_id, model, width, height, params_blob, prior],
+                )
+                .map_err(|e| self.error("copy camera", e))?;
+        }
+        for image in source.images()? {
+            self.conn
+                .execute(
+                    "INSERT INTO images(image_id, name, camera_id) VALUES(?1, ?2, ?3)",
+                    params![image.image_id, image.name, image.camera_id],
+                )
+                .map_err(|e| self.error(&format!("copy image {}", image.name), e))?;
+        }
+        tx.commit()
+    }
+
     /// Overwrite model, size, parameters and prior flag of camera
     /// `camera.camera_id`.
     pub fn update_camera(&self, camera: &Camera) -> Result<()> {

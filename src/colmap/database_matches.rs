@@ -18,6 +18,10 @@ use super::error::Result;
 use super::pair_id::{image_ids_from_pair_id, pair_id, should_swap, PairId};
 use crate::geometry::{Rigid3, TwoViewConfig, TwoViewGeometry};
 
+/// How far from 1 the norm of a stored quaternion may be to count as a
+/// unit quaternion: float64 rounding of a normalised one, with margin.
+const UNIT_TOLERANCE: f64 = 1e-12;
+
 impl Database {
     /// Write the matches of images `id1` and `id2` (keypoint index in `id1`,
     /// in `id2`), replacing any the pair had.
@@ -170,7 +174,14 @@ impl Database {
             // COLMAP 3.x wrote a zero quaternion for "no pose".
             return Ok(None);
         }
-        Ok(Some(Rigid3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_quaternion(quaternion))))
+        // A stored unit quaternion is kept bit for bit (so that a copied
+        // geometry is the original); only one that is not is normalised.
+        let rotation = if (quaternion.norm() - 1.0).abs() < UNIT_TOLERANCE {
+            UnitQuaternion::new_unchecked(quaternion)
+        } else {
+            UnitQuaternion::from_quaternion(quaternion)
+        };
+        Ok(Some(Rigid3::from_parts(Translation3::new(t[0], t[1], t[2]), rotation)))
     }
 
     /// `count` float64 values from a blob; `None` for NULL or empty.

@@ -14,16 +14,20 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::thread;
 use std::time::{Duration, Instant};
 
-use super::collection::collect_images;
+use super::collection::{collect_images, Collection, ImageFile};
 use super::decode::{decode_stage, Prepared};
 use super::error::{ExtractError, Result};
 use super::network::colmap_features;
 use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
 use super::plan::{check_descriptors, plan, Job};
 use super::writer::{ToWrite, Writer};
-use crate::colmap::{CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, FocalLengthRule, SchemaGeneration};
+use crate::colmap::{
+    CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, FocalLengthRule, SchemaGeneration, ShardRecord, ShardRole,
+};
 use crate::model::feature_model::builtin_model_id;
 use crate::model::Rdd;
+use crate::sharding::fingerprint::fingerprint;
+use crate::sharding::Shard;
 
 /// Feature sets waiting for the writer (small: a few MB each).
 const WRITE_QUEUE: usize = 4;
@@ -49,6 +53,9 @@ pub struct BatchOptions {
     /// The name recorded with every image's features
     /// ([`crate::model::feature_model`]): `match` chooses its settings by it.
     pub feature_model: String,
+    /// Extract only this shard's share of the sorted images (the database
+    /// records which, for `merge`).
+    pub shard: Option<Shard>,
 }
 
 impl BatchOptions {
@@ -66,6 +73,7 @@ impl BatchOptions {
             overwrite: false,
             decode_window: rayon::current_num_threads().clamp(1, 4),
             feature_model: builtin_model_id().to_string(),
+            shard: None,
         }
     }
 }
@@ -97,19 +105,35 @@ pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, pro
         focal_rule: FocalLengthRule::for_schema(db.schema()),
     })?;
     check_descriptors(db, model.arch.d_model, &options.feature_model, options.overwrite, progress)?;
-    let jobs = plan(db, collection.images, options.overwrite)?;
+    let (images, unusable, shard) = take_share(db, collection, options.shard)?;
+    let jobs = plan(db, images, options.overwrite)?;
 
     let mut summary = Summary::default();
-    progress.start(jobs.len() + collection.unusable.len());
-    for unusable in collection.unusable {
+    progress.start(jobs.len() + unusable.len());
+    for unusable in unusable {
         let outcome = Outcome::Failed(unusable);
         summary.count(&outcome);
         progress.image(&outcome);
     }
     let stages = run_stages(db, model, options, cameras, &jobs, &mut summary, progress)?;
+    if let Some(record) = shard {
+        db.write_shard_record(&ShardRecord { finished: true, ..record })?;
+    }
     summary.stages = stages;
     summary.elapsed = start.elapsed();
     Ok(summary)
+}
+
+/// The images (and unusable files) this run takes: all, or a shard's
+/// share, whose record (unfinished until the run ends) goes into the
+/// database first. Files that are no image are reported by shard 0 alone.
+fn take_share(db: &Database, collection: Collection, shard: Option<Shard>) -> Result<(Vec<ImageFile>, Vec<Unusable>, Option<ShardRecord>)> {
+    let Some(shard) = shard else { return Ok((collection.images, collection.unusable, None)) };
+    let job = fingerprint(collection.images.iter().map(|i| i.name.as_bytes()));
+    let record = ShardRecord { role: ShardRole::Extract, index: shard.index, count: shard.count, job, finished: false };
+    db.write_shard_record(&record)?;
+    let unusable = if shard.index == 0 { collection.unusable } else { Vec::new() };
+    Ok((shard.select(collection.images), unusable, Some(record)))
 }
 
 /// The three stages on their threads; returns their times.

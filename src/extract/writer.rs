@@ -8,7 +8,7 @@
 use super::network::ColmapFeatures;
 use super::outcome::{Outcome, Unusable};
 use super::plan::Job;
-use crate::colmap::{Camera, CameraAssigner, CameraChoice, CameraRef, ColmapError, Database, ExifCamera, ImageRow, Result};
+use crate::colmap::{Camera, CameraAssigner, CameraChoice, CameraKey, CameraRef, ColmapError, Database, ExifCamera, ImageRow, Result};
 
 /// What reaches the writer for one job, in name order.
 pub enum ToWrite {
@@ -82,7 +82,11 @@ impl<'db> Writer<'db> {
             CameraChoice::Existing(id) => CameraRef::Existing(*id),
             CameraChoice::New(camera) => CameraRef::New(camera),
         };
-        let (camera_id, _) = self.db.add_image_with_features(&job.file.name, camera, &f.keypoints, &f.descriptors, self.feature_model)?;
+        let key = CameraKey { sharing: self.cameras.sharing(), exif_key: decision.exif_key().map(str::to_string) };
+        let tx = self.db.begin()?;
+        let (camera_id, image_id) = tx.add_image_with_features(&job.file.name, camera, &f.keypoints, &f.descriptors, self.feature_model)?;
+        tx.write_camera_key(image_id, &key)?;
+        tx.commit()?;
         self.cameras.confirm(decision, camera_id);
         Ok(Ok(()))
     }
@@ -100,6 +104,7 @@ impl<'db> Writer<'db> {
         let tx = self.db.begin()?;
         self.db.delete_features(row.image_id)?;
         self.db.write_features(row.image_id, &f.keypoints, &f.descriptors, self.feature_model)?;
+        self.db.write_camera_key(row.image_id, &CameraKey { sharing: self.cameras.sharing(), exif_key: exif.camera_key(w, h) })?;
         tx.commit()?;
         self.cameras.adopt(&row.name, &camera, exif);
         Ok(Ok(()))

@@ -27,6 +27,9 @@ pub enum MatchPipelineError {
     /// Images were extracted by different models, whose descriptors do not compare.
     #[error("COLMAP database {path} holds features of several models ({}); re-extract all images with one model", models.join(", "))]
     MixedFeatureModels { path: PathBuf, models: Vec<String> },
+    /// `--output` names a database that another job's matches went into.
+    #[error("{output} holds {held}: give a new --output (or remove it) to match this job")]
+    OutputOfAnotherJob { output: PathBuf, held: String },
     /// An image points to a camera row that does not exist.
     #[error("image {image} refers to camera {camera_id}, which the database does not have")]
     MissingCamera { image: String, camera_id: u32 },

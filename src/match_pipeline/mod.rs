@@ -28,10 +28,13 @@ pub use error::MatchPipelineError;
 pub use run::{match_database, Progress};
 pub use summary::{config_name, MatchSummary};
 
+use std::path::PathBuf;
+
 use crate::geometry::TwoViewGeometryOptions;
 use crate::matching::DualSoftmaxMatcher;
 use crate::model::feature_model::MatchingDefaults;
 use crate::pairs::PairStrategy;
+use crate::sharding::Shard;
 
 /// Default memory for cached image features: 2 GiB (about 250 images of
 /// 8192 keypoints with 256-d descriptors).
@@ -51,6 +54,12 @@ pub struct MatchOptions {
     pub overwrite: bool,
     /// Bytes of image features the cache may hold.
     pub cache_budget_bytes: usize,
+    /// Write the matches into this database (created with copies of the
+    /// features database's cameras and images) and only read the features
+    /// database, which many processes may then share.
+    pub output: Option<PathBuf>,
+    /// Match only this shard's share of the strategy's pairs (needs `output`).
+    pub shard: Option<Shard>,
 }
 
 impl Default for MatchOptions {
@@ -63,6 +72,8 @@ impl Default for MatchOptions {
             verification: Some(TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() }),
             overwrite: false,
             cache_budget_bytes: DEFAULT_CACHE_BUDGET_BYTES,
+            output: None,
+            shard: None,
         }
     }
 }
@@ -97,6 +108,12 @@ impl MatchOptions {
         }
         if let Some(t) = self.matcher.inv_temperature.filter(|t| !(t.is_finite() && *t > 0.0)) {
             return Err(MatchPipelineError::InvalidOption { name: "inv-temperature", reason: format!("{t} is not a positive number") });
+        }
+        if self.shard.is_some() && self.output.is_none() {
+            return Err(MatchPipelineError::InvalidOption {
+                name: "shard",
+                reason: "a shard writes its pairs into a database of its own: give --output".into(),
+            });
         }
         if let Some(verification) = &self.verification {
             verification.check().map_err(|e| MatchPipelineError::InvalidOption { name: "verification", reason: e.to_string() })?;

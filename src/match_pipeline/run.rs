@@ -14,14 +14,16 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::colmap::{pair_id, Database, SchemaGeneration};
-use crate::pairs::PairStrategy;
+use crate::colmap::{pair_id, Database, SchemaGeneration, ShardRecord, ShardRole};
+use crate::pairs::{ImagePair, PairStrategy};
+use crate::sharding::fingerprint::fingerprint;
+use crate::sharding::Shard;
 
 use super::cache::FeatureCache;
 use super::collection::Collection;
 use super::error::MatchPipelineError;
 use super::pair::{PairProcessor, PairResult};
-use super::schedule::{tile_size, Schedule};
+use super::schedule::{strategy_pairs, tile_size, Schedule};
 use super::summary::MatchSummary;
 use super::MatchOptions;
 
@@ -46,13 +48,24 @@ pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progre
     if !path.is_file() {
         return Err(MatchPipelineError::DatabaseMissing(path.to_path_buf()));
     }
-    let writer = Database::open(path, SchemaGeneration::Legacy)?;
-    let collection = Collection::read(&writer)?;
+    let reader = match &options.output {
+        None => Database::open(path, SchemaGeneration::Legacy)?,
+        Some(_) => Database::open_read_only(path)?,
+    };
+    let collection = Collection::read(&reader)?;
     let matcher = options.matcher.resolve(collection.matching_defaults());
-    let reader = Database::open(path, SchemaGeneration::Legacy)?;
-    let tile = tile_size(options.cache_budget_bytes, mean_image_bytes(&writer, &collection)?, collection.images.len());
+    let tile = tile_size(options.cache_budget_bytes, mean_image_bytes(&reader, &collection)?, collection.images.len());
     let verify = options.verification.is_some();
-    let schedule = Schedule::new(&reader, &collection, &options.strategy, verify, options.overwrite, tile)?;
+    let all = strategy_pairs(&reader, &collection, &options.strategy)?;
+    let (writer, shard) = match &options.output {
+        None => (Database::open(path, SchemaGeneration::Legacy)?, None),
+        Some(output) => open_output(output, &reader, &collection, &all, options.shard)?,
+    };
+    let all = match options.shard {
+        Some(shard) => shard.select(all),
+        None => all,
+    };
+    let schedule = Schedule::new(all, &writer, &collection, verify, options.overwrite, tile)?;
     let mut summary = MatchSummary {
         images: collection.images.len(),
         images_without_features: collection.without_features,
@@ -71,13 +84,16 @@ pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progre
     let (sender, receiver) = sync_channel::<PairResult>(IN_FLIGHT);
     let counts = &mut summary;
     let (written, processed) = std::thread::scope(|scope| {
-        let writing = scope.spawn(move || write_all(&writer, receiver, progress, counts));
+        let writing = scope.spawn(move || write_all(writer, receiver, progress, counts));
         let processed = process_all(&processor, &schedule, sender);
         (writing.join().expect("the database writer panicked"), processed)
     });
     // The writer's error first: a failed write also stops the workers.
-    written?;
+    let writer = written?;
     processed?;
+    if let Some(record) = shard {
+        writer.write_shard_record(&ShardRecord { finished: true, ..record })?;
+    }
     summary.feature_loads = cache.loads();
     summary.seconds = start.elapsed().as_secs_f64();
     Ok(summary)
@@ -113,17 +129,54 @@ fn process_all(processor: &PairProcessor, schedule: &Schedule, sender: SyncSende
 /// The single writer: commits each pair in its own transaction, then
 /// counts and reports it.
 fn write_all(
-    db: &Database,
+    db: Database,
     results: Receiver<PairResult>,
     progress: &dyn Progress,
     summary: &mut MatchSummary,
-) -> Result<(), MatchPipelineError> {
+) -> Result<Database, MatchPipelineError> {
     for result in results {
-        write_pair(db, &result)?;
+        write_pair(&db, &result)?;
         summary.record(&result);
         progress.advance();
     }
-    Ok(())
+    Ok(db)
+}
+
+/// The database a run with `--output` writes: new, with copies of the
+/// features database's cameras and images (so pair ids mean the same in
+/// both), or one such run left, which must hold the same job. A shard's
+/// record goes in unfinished; the run marks it finished at its end.
+fn open_output(
+    output: &Path,
+    features: &Database,
+    collection: &Collection,
+    pairs: &[ImagePair],
+    shard: Option<Shard>,
+) -> Result<(Database, Option<ShardRecord>), MatchPipelineError> {
+    let db = Database::open(output, SchemaGeneration::Legacy)?;
+    let other_job = |held: String| MatchPipelineError::OutputOfAnotherJob { output: output.to_path_buf(), held };
+    if db.num_images()? == 0 {
+        db.copy_images_of(features)?;
+    } else if db.images()? != features.images()? {
+        return Err(other_job(format!("the images of another database than {}", features.path().display())));
+    }
+    let job = match_job(collection, pairs);
+    let shard = shard.unwrap_or(Shard { index: 0, count: 1 });
+    if let Some(old) = db.shard_record(ShardRole::Match)?.filter(|old| old.job != job || old.count != shard.count) {
+        return Err(other_job(format!("shard {}/{} of match job {}", old.index, old.count, old.job)));
+    }
+    let record = ShardRecord { role: ShardRole::Match, index: shard.index, count: shard.count, job, finished: false };
+    db.write_shard_record(&record)?;
+    Ok((db, Some(record)))
+}
+
+/// The fingerprint of a match job: the features database's matchable
+/// images (id and name) and the whole pair list.
+fn match_job(collection: &Collection, pairs: &[ImagePair]) -> String {
+    let images = collection.images.iter().map(|i| format!("{} {}", i.image_id, i.name));
+    let pair_bytes: Vec<u8> = pairs.iter().flat_map(|&(a, b)| [a as u64, b as u64]).flat_map(u64::to_le_bytes).collect();
+    let parts: Vec<Vec<u8>> = images.map(String::into_bytes).chain([pair_bytes]).collect();
+    fingerprint(parts.iter().map(Vec::as_slice))
 }
 
 /// One pair in one transaction: its matches and its geometry, or with

@@ -23,28 +23,37 @@ pub struct Schedule {
     pub already_done: usize,
 }
 
+/// The pairs of `collection` under `strategy` (features read from `db`),
+/// sorted: every process that selects them from one database gets one list.
+pub fn strategy_pairs(db: &Database, collection: &Collection, strategy: &PairStrategy) -> Result<Vec<ImagePair>, MatchPipelineError> {
+    let mut pairs = select_pairs(strategy, &collection.names(), || {
+        collection_vlad(collection.images.len(), collection.dim, &VladOptions::default(), |k| {
+            let descriptors = db.descriptors(collection.images[k].image_id)?;
+            Ok::<_, MatchPipelineError>(descriptors.map(|d| d.as_slice().to_vec()).unwrap_or_default())
+        })
+    })?;
+    pairs.sort_unstable();
+    pairs.dedup();
+    Ok(pairs)
+}
+
 impl Schedule {
-    /// Selects the pairs of `collection` under `strategy`. A pair counts as
-    /// done when it has a two-view geometry (`verify`) or matches (not).
+    /// The pairs of `all` (by collection index) that `written` lacks. A pair
+    /// counts as done when it has a two-view geometry (`verify`) or matches
+    /// (not).
     pub fn new(
-        db: &Database,
+        all: Vec<ImagePair>,
+        written: &Database,
         collection: &Collection,
-        strategy: &PairStrategy,
         verify: bool,
         overwrite: bool,
         tile: usize,
     ) -> Result<Self, MatchPipelineError> {
-        let all = select_pairs(strategy, &collection.names(), || {
-            collection_vlad(collection.images.len(), collection.dim, &VladOptions::default(), |k| {
-                let descriptors = db.descriptors(collection.images[k].image_id)?;
-                Ok::<_, MatchPipelineError>(descriptors.map(|d| d.as_slice().to_vec()).unwrap_or_default())
-            })
-        })?;
         let selected = all.len();
         let done: HashSet<(ImageId, ImageId)> = match (overwrite, verify) {
             (true, _) => HashSet::new(),
-            (false, true) => db.verified_pairs()?.into_iter().collect(),
-            (false, false) => db.matched_pairs()?.into_iter().collect(),
+            (false, true) => written.verified_pairs()?.into_iter().collect(),
+            (false, false) => written.matched_pairs()?.into_iter().collect(),
         };
         let ids = |&(a, b): &ImagePair| (collection.images[a].image_id, collection.images[b].image_id);
         let mut pairs: Vec<ImagePair> = all.into_iter().filter(|p| !done.contains(&ids(p))).collect();

@@ -1,0 +1,257 @@
+//! Sharded `extract` and `match` merged into one database must be what one
+//! unsharded run writes: the same images, cameras, byte-identical features,
+//! matches and two-view geometries (N = 1, 3 and more shards than images,
+//! three camera sharing modes), and COLMAP 3.8's mapper must register every
+//! photo of a real set from it. A killed shard, a missing one and two
+//! inputs that disagree are clear errors of `merge`.
+mod extract_support;
+mod requirements;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use extract_support::{bin, shared, write_noise_image};
+use rdd_colmap::demo::mapper::models;
+use requirements::Need;
+
+/// `rdd-colmap --threads 2 SUBCOMMAND ARGS` (the built-in model), asserting success.
+fn run_ok(args: &[&str], paths: &[&Path]) -> String {
+    let out = command(args, paths).output().expect("run rdd-colmap");
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "rdd-colmap {args:?} {paths:?} failed ({}):\n{stderr}", out.status);
+    stderr
+}
+
+fn command(args: &[&str], paths: &[&Path]) -> Command {
+    let mut cmd = bin();
+    cmd.args(["--threads", "2"]).args(args).args(paths);
+    cmd
+}
+
+fn extract(db: &Path, images: &Path, extra: &[&str]) {
+    let mut args = vec!["extract", "--quiet", "--database", path_str(db), "--image-path", path_str(images)];
+    args.extend_from_slice(extra);
+    run_ok(&args, &[]);
+}
+
+fn match_pairs(db: &Path, extra: &[&str]) {
+    let mut args = vec!["match", "--quiet", "--pairs", "exhaustive", "--database", path_str(db)];
+    args.extend_from_slice(extra);
+    run_ok(&args, &[]);
+}
+
+fn merge(output: &Path, inputs: &[PathBuf]) -> Output {
+    let mut cmd = command(&["merge", "--quiet", "--output", path_str(output)], &[]);
+    cmd.args(inputs);
+    cmd.output().expect("run rdd-colmap merge")
+}
+
+fn merge_ok(output: &Path, inputs: &[PathBuf]) {
+    let out = merge(output, inputs);
+    assert!(out.status.success(), "merge failed:\n{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn path_str(path: &Path) -> &str {
+    path.to_str().expect("test paths are UTF-8")
+}
+
+/// Every COLMAP table a run writes, row by row, with plain SQLite.
+fn tables(db: &Path) -> Vec<(&'static str, Vec<Vec<rusqlite::types::Value>>)> {
+    let conn = rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY).unwrap();
+    let queries = [
+        ("cameras", "SELECT camera_id, model, width, height, params, prior_focal_length FROM cameras ORDER BY camera_id"),
+        ("images", "SELECT image_id, name, camera_id FROM images ORDER BY image_id"),
+        ("keypoints", "SELECT image_id, rows, cols, data FROM keypoints ORDER BY image_id"),
+        ("descriptors", "SELECT image_id, rows, cols, data FROM descriptors ORDER BY image_id"),
+        ("matches", "SELECT pair_id, rows, cols, data FROM matches ORDER BY pair_id"),
+        ("two_view_geometries", "SELECT pair_id, rows, cols, data, config, F, E, H, qvec, tvec FROM two_view_geometries ORDER BY pair_id"),
+    ];
+    queries
+        .into_iter()
+        .map(|(table, sql)| {
+            let mut stmt = conn.prepare(sql).unwrap();
+            let width = stmt.column_count();
+            let rows = stmt.query_map([], |r| (0..width).map(|i| r.get(i)).collect()).unwrap().collect::<rusqlite::Result<_>>().unwrap();
+            (table, rows)
+        })
+        .collect()
+}
+
+fn assert_same_database(whole: &Path, merged: &Path, what: &str) {
+    for ((table, expected), (_, got)) in tables(whole).into_iter().zip(tables(merged)) {
+        assert_eq!(got.len(), expected.len(), "{what}: {table} row count");
+        for (i, (e, g)) in expected.iter().zip(&got).enumerate() {
+            assert!(e == g, "{what}: {table} row {i} differs from the unsharded run's");
+        }
+    }
+}
+
+/// Extract and match `images` in `n` shards and merge; returns the merged
+/// database (in `dir`).
+fn sharded_run(dir: &Path, images: &Path, n: u32, extract_args: &[&str]) -> PathBuf {
+    let shards: Vec<PathBuf> = (0..n).map(|k| dir.join(format!("extract_{k}.db"))).collect();
+    for (k, db) in shards.iter().enumerate() {
+        let shard = format!("{k}/{n}");
+        extract(db, images, &[extract_args, &["--shard", &shard]].concat());
+    }
+    let features = dir.join("features.db");
+    merge_ok(&features, &shards);
+    let mut inputs = vec![features.clone()];
+    for k in 0..n {
+        let output = dir.join(format!("matches_{k}.db"));
+        match_pairs(&features, &["--shard", &format!("{k}/{n}"), "--output", path_str(&output)]);
+        inputs.push(output);
+    }
+    let merged = dir.join("merged.db");
+    merge_ok(&merged, &inputs);
+    merged
+}
+
+fn unsharded_run(dir: &Path, images: &Path, extract_args: &[&str]) -> PathBuf {
+    let db = dir.join("whole.db");
+    extract(&db, images, extract_args);
+    match_pairs(&db, &[]);
+    db
+}
+
+/// Seven noise photos in two folders and at the top, of two sizes.
+fn noise_collection(dir: &Path) -> PathBuf {
+    let images = dir.join("images");
+    for (i, name) in ["a/1.png", "a/2.png", "a/3.png", "b/4.png", "b/5.png", "c.png", "d.png"].iter().enumerate() {
+        let (w, h) = if name.starts_with('b') { (200, 150) } else { (240, 180) };
+        write_noise_image(&images.join(name), w, h, i as u64 + 40);
+    }
+    images
+}
+
+#[test]
+fn shards_merge_into_what_one_run_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = noise_collection(dir.path());
+    let base = ["--max-keypoints", "300"];
+    for (n, sharing) in [(3, None), (1, None), (12, None), (3, Some("--single-camera-per-folder")), (2, Some("--camera-per-image"))] {
+        let run_dir = dir.path().join(format!("n{n}{}", sharing.unwrap_or("")));
+        std::fs::create_dir(&run_dir).unwrap();
+        let args: Vec<&str> = base.iter().copied().chain(sharing).collect();
+        let whole = unsharded_run(&run_dir, &images, &args);
+        let merged = sharded_run(&run_dir, &images, n, &args);
+        assert_same_database(&whole, &merged, &format!("{n} shards, {sharing:?}"));
+    }
+}
+
+#[test]
+fn one_camera_for_all_shards_as_in_one_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    for i in 0..5 {
+        write_noise_image(&images.join(format!("{i}.png")), 160, 120, i);
+    }
+    let args = ["--single-camera", "--max-keypoints", "200"];
+    let whole = unsharded_run(dir.path(), &images, &args);
+    let merged = sharded_run(dir.path(), &images, 3, &args);
+    assert_same_database(&whole, &merged, "single camera, 3 shards");
+    assert_eq!(extract_support::count(&merged, "cameras"), 1, "every shard's first image made a camera; one run makes one");
+}
+
+#[test]
+fn sharded_real_set_reconstructs_every_image() {
+    if !requirements::met(&[Need::Shared, Need::Colmap]) {
+        return;
+    }
+    // Sceaux: eleven photos of one camera (by EXIF), which the shards must
+    // share again; the mapper registers all of them at default options.
+    let photos = shared("images/sceaux_castle");
+    let count = std::fs::read_dir(&photos).unwrap().count() as u64;
+    let dir = tempfile::tempdir().unwrap();
+    let whole = unsharded_run(dir.path(), &photos, &[]);
+    let merged = sharded_run(dir.path(), &photos, 3, &[]);
+    assert_same_database(&whole, &merged, "sceaux_castle, 3 shards");
+    let sparse = dir.path().join("sparse");
+    std::fs::create_dir(&sparse).unwrap();
+    let out = Command::new("colmap")
+        .arg("mapper")
+        .arg("--database_path")
+        .arg(&merged)
+        .arg("--image_path")
+        .arg(&photos)
+        .arg("--output_path")
+        .arg(&sparse)
+        .output()
+        .expect("run colmap mapper");
+    assert!(out.status.success(), "colmap mapper failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let registered = models(&sparse).unwrap().iter().map(|m| m.registered).max().unwrap_or(0);
+    assert_eq!(registered, count, "colmap mapper registered {registered} of {count} images from the merged database");
+}
+
+/// Whether the extract shard record of `db` is there and unfinished.
+fn shard_running(db: &Path) -> bool {
+    let Ok(conn) = rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY) else { return false };
+    conn.query_row("SELECT finished FROM rdd_shards WHERE role = 'extract'", [], |r| r.get::<_, bool>(0)).is_ok_and(|finished| !finished)
+}
+
+#[test]
+fn killed_or_missing_shard_is_an_error_until_it_is_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    for i in 0..12 {
+        write_noise_image(&images.join(format!("{i:02}.png")), 480, 360, i);
+    }
+    let shards: Vec<PathBuf> = (0..3).map(|k| dir.path().join(format!("extract_{k}.db"))).collect();
+    let args = |k: usize| {
+        ["extract", "--quiet", "--database", path_str(&shards[k]), "--image-path", path_str(&images), "--shard"]
+            .map(String::from)
+            .into_iter()
+            .chain([format!("{k}/3")])
+            .collect::<Vec<_>>()
+    };
+    for k in [0, 2] {
+        run_ok(&args(k).iter().map(String::as_str).collect::<Vec<_>>(), &[]);
+    }
+    let merged = dir.path().join("merged.db");
+    let out = merge(&merged, &shards[..1].iter().chain(&shards[2..]).cloned().collect::<Vec<_>>());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("extract shard(s) 1/3") && stderr.contains("missing"), "{stderr}");
+    assert!(!merged.exists(), "a failed merge leaves no output");
+
+    // Shard 1 killed once its run has started.
+    let mut child =
+        command(&args(1).iter().map(String::as_str).collect::<Vec<_>>(), &[]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !shard_running(&shards[1]) {
+        assert!(child.try_wait().unwrap().is_none(), "the shard finished before it could be killed");
+        assert!(Instant::now() < deadline, "the shard never started");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let out = merge(&merged, &shards);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains(path_str(&shards[1])) && stderr.contains("did not finish"), "{stderr}");
+
+    // Its rerun alone completes it, and the merge is the unsharded run.
+    run_ok(&args(1).iter().map(String::as_str).collect::<Vec<_>>(), &[]);
+    merge_ok(&merged, &shards);
+    let whole = dir.path().join("whole.db");
+    extract(&whole, &images, &[]);
+    assert_same_database(&whole, &merged, "after the rerun of the killed shard");
+}
+
+#[test]
+fn one_name_with_two_sets_of_features_is_a_conflict() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    write_noise_image(&images.join("x.png"), 160, 120, 1);
+    let (small, large) = (dir.path().join("small.db"), dir.path().join("large.db"));
+    extract(&small, &images, &["--max-keypoints", "50"]);
+    extract(&large, &images, &["--max-keypoints", "100"]);
+    let out = merge(&dir.path().join("out.db"), &[small.clone(), large.clone()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    for needle in ["image x.png has different features", path_str(&small), path_str(&large)] {
+        assert!(stderr.contains(needle), "`{needle}` not in: {stderr}");
+    }
+    // The same features twice are one image.
+    merge_ok(&dir.path().join("out.db"), &[small.clone(), small]);
+    assert_eq!(extract_support::count(&dir.path().join("out.db"), "images"), 1);
+}
