@@ -2,11 +2,14 @@
 //! unsharded run writes: the same images, cameras, byte-identical features,
 //! matches and two-view geometries (N = 1, 3 and more shards than images,
 //! three camera sharing modes), and COLMAP 3.8's mapper must register every
-//! photo of a real set from it. A killed shard, a missing one and two
-//! inputs that disagree are clear errors of `merge`.
+//! photo of a real set from it. On a real Slurm cluster,
+//! `examples/slurm/submit.sh` (job arrays and dependencies) writes the same
+//! database. A killed shard, a missing one and two inputs that disagree are
+//! clear errors of `merge`.
 mod extract_support;
 mod requirements;
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -182,6 +185,47 @@ fn sharded_real_set_reconstructs_every_image() {
     assert!(out.status.success(), "colmap mapper failed:\n{}", String::from_utf8_lossy(&out.stderr));
     let registered = models(&sparse).unwrap().iter().map(|m| m.registered).max().unwrap_or(0);
     assert_eq!(registered, count, "colmap mapper registered {registered} of {count} images from the merged database");
+}
+
+#[test]
+fn slurm_job_arrays_write_what_one_run_writes() {
+    if !requirements::met(&[Need::Shared, Need::Slurm]) {
+        return;
+    }
+    let photos = shared("images/sceaux_castle");
+    let dir = tempfile::tempdir().unwrap();
+    let started = Instant::now();
+    let whole = unsharded_run(dir.path(), &photos, &[]);
+    let unsharded_s = started.elapsed().as_secs_f64();
+    let work = dir.path().join("slurm");
+    let started = Instant::now();
+    let out = Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/slurm/submit.sh"))
+        .arg(&photos)
+        .arg(&work)
+        .args(["3", "--wait"])
+        .env("RDD_COLMAP", env!("CARGO_BIN_EXE_rdd-colmap"))
+        .env("CPUS_PER_TASK", "1")
+        .output()
+        .expect("run examples/slurm/submit.sh");
+    let sharded_s = started.elapsed().as_secs_f64();
+    let logs: String = std::fs::read_dir(&work)
+        .map(|entries| entries.flatten().filter(|e| e.path().extension().is_some_and(|x| x == "log")).map(|e| e.path()).collect::<Vec<_>>())
+        .unwrap_or_default()
+        .iter()
+        .map(|p| format!("{}:\n{}\n", p.display(), std::fs::read_to_string(p).unwrap_or_default()))
+        .collect();
+    assert!(
+        out.status.success(),
+        "submit.sh failed:\n{}{}\n{logs}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_same_database(&whole, &work.join("database.db"), "Slurm, 3 shards");
+    // Straight to stderr, past the harness's capture: CI's log shows it.
+    let _ = writeln!(
+        std::io::stderr().lock(),
+        "sceaux_castle: 3 Slurm shards of one CPU each {sharded_s:.1} s wall, one unsharded run on 2 threads {unsharded_s:.1} s"
+    );
 }
 
 /// Whether the extract shard record of `db` is there and unfinished.

@@ -1,8 +1,8 @@
 //! What a test needs beyond the repository, and the skip when it is not
-//! there: a fresh clone has no `../shared`, and may lack COLMAP 3.8 or the
-//! pycolmap 4.2.1 environment. A test missing one writes one line naming
+//! there: a fresh clone has no `../shared`, and may lack COLMAP 3.8, the
+//! pycolmap 4.2.1 environment or a Slurm cluster. A test missing one writes one line naming
 //! what is missing and how to get it, and returns without checking
-//! anything. Under `.ci/run`, which provides all three, [`REQUIRE_ALL`] is
+//! anything. Under `.ci/run`, which provides them all, [`REQUIRE_ALL`] is
 //! set and a missing requirement fails the test instead, so CI never
 //! passes by skipping.
 #![allow(dead_code)]
@@ -21,6 +21,8 @@ pub enum Need {
     Colmap,
     /// pycolmap 4.2.1 in `.venv-colmap`.
     Pycolmap,
+    /// A Slurm cluster that takes jobs (`sinfo` answers, a node is up).
+    Slurm,
 }
 
 impl Need {
@@ -41,6 +43,14 @@ impl Need {
             Need::Colmap => {
                 let found = Command::new("colmap").arg("help").output().is_ok_and(|o| o.status.success());
                 (!found).then(|| format!("COLMAP 3.8 (`colmap`) is not on PATH; {install}"))
+            }
+            Need::Slurm => {
+                let up = Command::new("sinfo").args(["-h", "-o", "%t"]).output().is_ok_and(|o| {
+                    o.status.success() && String::from_utf8_lossy(&o.stdout).lines().any(|s| ["idle", "mix", "alloc"].contains(&s.trim()))
+                });
+                (!up).then(|| {
+                    "no Slurm cluster answers (`sinfo`); `bash .ci/start-slurm.sh` makes this machine a one-node cluster".to_string()
+                })
             }
             Need::Pycolmap => {
                 let python = pycolmap_python();
