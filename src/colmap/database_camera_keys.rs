@@ -24,7 +24,7 @@ pub struct CameraKey {
 
 impl Database {
     /// Record the camera key of image `image_id`.
-    pub(crate) fn write_camera_key(&self, image_id: ImageId, key: &CameraKey) -> Result<()> {
+    pub fn write_camera_key(&self, image_id: ImageId, key: &CameraKey) -> Result<()> {
         self.conn
             .execute_batch(&format!(
                 "CREATE TABLE IF NOT EXISTS {TABLE} (image_id INTEGER PRIMARY KEY NOT NULL, sharing TEXT NOT NULL, exif_key TEXT)"
