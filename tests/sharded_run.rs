@@ -1,7 +1,7 @@
 //! Sharded `extract` and `match` merged into one database must be what one
 //! unsharded run writes: the same images, cameras, byte-identical features,
 //! matches and two-view geometries (N = 1, 3 and more shards than images,
-//! three camera sharing modes), and COLMAP 3.8's mapper must register every
+//! three camera sharing modes, float16 descriptors), and COLMAP 3.8's mapper must register every
 //! photo of a real set from it. On a real Slurm cluster,
 //! `examples/slurm/submit.sh` (job arrays and dependencies) writes the same
 //! database. A killed shard, a missing one and two inputs that disagree are
@@ -15,6 +15,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use extract_support::{bin, shared, write_noise_image};
+use rdd_colmap::colmap::{Camera, CameraModel, CameraRef, Database, DescriptorFormat, DescriptorStorage, Descriptors, SchemaGeneration};
 use rdd_colmap::demo::mapper::models;
 use requirements::Need;
 
@@ -298,4 +299,52 @@ fn one_name_with_two_sets_of_features_is_a_conflict() {
     // The same features twice are one image.
     merge_ok(&dir.path().join("out.db"), &[small.clone(), small]);
     assert_eq!(extract_support::count(&dir.path().join("out.db"), "images"), 1);
+}
+
+/// A database of two images whose 128-d descriptors (stored as `storage`)
+/// match one to one, in reverse order.
+fn mirrored_pair(path: &Path, names: [&str; 2], storage: DescriptorStorage) {
+    let db = Database::open(path, SchemaGeneration::Legacy).unwrap();
+    let (n, dim) = (64, 128);
+    let rows: Vec<Vec<f32>> =
+        (0..n).map(|i| (0..dim).map(|j| if j == i { 0.9 } else { ((i * 7 + j * 3) % 11) as f32 / 100.0 }).collect()).collect();
+    let camera = Camera::with_focal_length(CameraModel::SimpleRadial, 300.0, 320, 240);
+    let points: Vec<[f32; 2]> = (0..n).map(|i| [5.0 + 4.0 * i as f32, 7.0 + 3.0 * i as f32]).collect();
+    for (k, name) in names.iter().enumerate() {
+        let ordered: Vec<f32> = if k == 0 { rows.concat() } else { rows.iter().rev().flatten().copied().collect() };
+        let descriptors = Descriptors::new(dim, ordered).unwrap().stored_as(storage).unwrap();
+        db.add_image_with_features(name, CameraRef::New(&camera), &points, &descriptors, "synthetic").unwrap();
+    }
+}
+
+#[test]
+fn half_precision_merges_as_stored_matches_and_never_mixes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (half_a, half_b, full) = (dir.path().join("half_a.db"), dir.path().join("half_b.db"), dir.path().join("full.db"));
+    mirrored_pair(&half_a, ["a1.png", "a2.png"], DescriptorStorage::Float16);
+    mirrored_pair(&half_b, ["b1.png", "b2.png"], DescriptorStorage::Float16);
+    mirrored_pair(&full, ["c1.png", "c2.png"], DescriptorStorage::Float32);
+    let merged = dir.path().join("merged.db");
+    merge_ok(&merged, &[half_a.clone(), half_b]);
+    let db = Database::open_read_only(&merged).unwrap();
+    assert_eq!(db.descriptor_formats().unwrap(), [DescriptorFormat::Float16 { dim: 128 }]);
+    let (source, merged_rows) = (tables(&half_a), tables(&merged));
+    assert_eq!(source[3].1[..], merged_rows[3].1[..2], "descriptor rows copied as stored");
+    match_pairs(&merged, &["--no-verify"]);
+    let a = db.image_by_name("a1.png").unwrap().unwrap().image_id;
+    let matches = db.matches(a, db.image_by_name("a2.png").unwrap().unwrap().image_id).unwrap().unwrap();
+    assert_eq!(matches, (0..64).map(|i| [i, 63 - i]).collect::<Vec<_>>(), "float16 descriptors match one to one");
+
+    let out = merge(&dir.path().join("mixed.db"), &[half_a, full]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("one database holds one kind"), "{stderr}");
+    // The built-in model's 64-d descriptors cannot be float16: COLMAP would take the rows for SIFT.
+    let images = dir.path().join("images");
+    write_noise_image(&images.join("x.png"), 96, 64, 3);
+    let out =
+        command(&["extract", "--descriptor-dtype", "f16", "--database"], &[&dir.path().join("x.db"), Path::new("--image-path"), &images])
+            .output()
+            .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.code() == Some(1) && stderr.contains("--descriptor-dtype") && stderr.contains("128 bytes a row"), "{stderr}");
 }

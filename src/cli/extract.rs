@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
-use rdd_colmap::colmap::{CameraModel, CameraSharing, SchemaGeneration};
+use rdd_colmap::colmap::{CameraModel, CameraSharing, DescriptorStorage, SchemaGeneration};
 use rdd_colmap::extract::{self as batch, BatchOptions, Outcome, Progress, Summary};
 use rdd_colmap::sharding::ShardSpec;
 
@@ -75,6 +75,11 @@ pub struct Args {
     /// Kubernetes indexed Job (JOB_COMPLETION_INDEX) or Slurm.
     #[arg(long, value_name = "K/N|auto|auto/N")]
     shard: Option<ShardSpec>,
+    /// Precision of the stored descriptors: f32, or f16 for half the size (how matches compare:
+    /// docs/performance.md; not for 64-d models, whose 128-byte rows COLMAP would read as SIFT).
+    /// One database holds one precision.
+    #[arg(long, value_name = "f32|f16", default_value = "f32", value_parser = parse_storage)]
+    descriptor_dtype: DescriptorStorage,
     /// No progress bar and no summary (unreadable files are still listed).
     #[arg(long, short)]
     quiet: bool,
@@ -82,6 +87,10 @@ pub struct Args {
 
 fn parse_camera_model(name: &str) -> Result<CameraModel, String> {
     CameraModel::from_name(name).map_err(|e| e.to_string())
+}
+
+fn parse_storage(name: &str) -> Result<DescriptorStorage, String> {
+    DescriptorStorage::from_name(name).ok_or_else(|| format!("`{name}` is not a descriptor precision: use f32 or f16"))
 }
 
 fn parse_schema(name: &str) -> Result<SchemaGeneration, String> {
@@ -110,6 +119,7 @@ impl Args {
             overwrite: self.overwrite,
             feature_model: self.weights.feature_model(),
             shard,
+            descriptor_storage: self.descriptor_dtype,
             ..BatchOptions::new(&self.image_path)
         })
     }

@@ -43,11 +43,45 @@ const SIFT_DESCRIPTOR_TYPE: i64 = 0;
 /// Columns of a SIFT descriptor row (128 uint8).
 const SIFT_COLS: i64 = 128;
 
-/// One image's float descriptors: `len()` rows of `dim` values, row-major.
+/// How descriptor values are stored: float32, or float16 (half the bytes;
+/// recorded per image in a table of ours, since the column count alone
+/// cannot tell a C-dimensional float16 row from a C/2-dimensional float32 one).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum DescriptorStorage {
+    #[default]
+    Float32,
+    Float16,
+}
+
+impl DescriptorStorage {
+    /// Bytes of one stored value.
+    pub fn bytes(self) -> usize {
+        match self {
+            DescriptorStorage::Float32 => 4,
+            DescriptorStorage::Float16 => 2,
+        }
+    }
+
+    /// `f32` / `f16`, as the database records it and `--descriptor-dtype` takes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            DescriptorStorage::Float32 => "f32",
+            DescriptorStorage::Float16 => "f16",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        [DescriptorStorage::Float32, DescriptorStorage::Float16].into_iter().find(|s| s.name() == name)
+    }
+}
+
+/// One image's float descriptors: `len()` rows of `dim` values, row-major,
+/// and the precision they are (to be) stored in.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Descriptors {
     dim: usize,
     data: Vec<f32>,
+    storage: DescriptorStorage,
 }
 
 impl Descriptors {
@@ -57,10 +91,25 @@ impl Descriptors {
         if dim == 0 || !data.len().is_multiple_of(dim) {
             return Err(invalid(format!("{} values do not make rows of {dim}", data.len())));
         }
-        if dim * 4 == SIFT_COLS as usize {
-            return Err(invalid("32-dimensional float descriptors would be read as SIFT by COLMAP".into()));
+        check_not_sift_sized(dim, DescriptorStorage::Float32)?;
+        Ok(Descriptors { dim, data, storage: DescriptorStorage::Float32 })
+    }
+
+    /// These descriptors as `storage` keeps them: rounded to the nearest
+    /// float16 for [`DescriptorStorage::Float16`], so that they equal what
+    /// the database gives back.
+    pub fn stored_as(mut self, storage: DescriptorStorage) -> Result<Self> {
+        check_not_sift_sized(self.dim, storage)?;
+        if storage == DescriptorStorage::Float16 {
+            self.data.iter_mut().for_each(|v| *v = half::f16::from_f32(*v).to_f32());
         }
-        Ok(Descriptors { dim, data })
+        self.storage = storage;
+        Ok(self)
+    }
+
+    /// The precision these descriptors are stored in.
+    pub fn storage(&self) -> DescriptorStorage {
+        self.storage
     }
 
     /// Descriptor dimension C.
@@ -89,6 +138,17 @@ impl Descriptors {
     }
 }
 
+/// Rows of 128 bytes would be read as SIFT by COLMAP (32-d float32, 64-d float16).
+fn check_not_sift_sized(dim: usize, storage: DescriptorStorage) -> Result<()> {
+    if dim * storage.bytes() == SIFT_COLS as usize {
+        return Err(ColmapError::Invalid {
+            what: "descriptors".into(),
+            reason: format!("{dim}-dimensional {} descriptors are 128 bytes a row, which COLMAP reads as SIFT", storage.name()),
+        });
+    }
+    Ok(())
+}
+
 /// What kind of descriptors a database holds (one entry per distinct kind).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DescriptorFormat {
@@ -96,12 +156,32 @@ pub enum DescriptorFormat {
     Sift,
     /// Float32 descriptors of dimension `dim`, as we write them.
     Float32 { dim: usize },
+    /// Float16 descriptors of dimension `dim` (`extract --descriptor-dtype f16`).
+    Float16 { dim: usize },
     /// Anything else (e.g. COLMAP 4's ALIKED); `type_id` is
     /// `descriptors.type` where the schema has it.
     Other { cols: usize, type_id: Option<i64> },
 }
 
 impl DescriptorFormat {
+    /// The format of float descriptors of `dim` stored as `storage`.
+    pub fn of(dim: usize, storage: DescriptorStorage) -> Self {
+        match storage {
+            DescriptorStorage::Float32 => DescriptorFormat::Float32 { dim },
+            DescriptorStorage::Float16 => DescriptorFormat::Float16 { dim },
+        }
+    }
+
+    /// The format of a row, given the storage our table records for it.
+    fn classify_stored(cols: i64, type_id: Option<i64>, storage: Option<DescriptorStorage>) -> Self {
+        match (storage, Self::classify(cols, type_id)) {
+            (Some(DescriptorStorage::Float16), DescriptorFormat::Float32 { .. } | DescriptorFormat::Sift) => {
+                DescriptorFormat::Float16 { dim: cols as usize / 2 }
+            }
+            (_, format) => format,
+        }
+    }
+
     fn classify(cols: i64, type_id: Option<i64>) -> Self {
         // COLMAP 4 migrates a legacy database by giving every row type 0
         // (SIFT), ours too: there the column count tells them apart, since
@@ -154,8 +234,14 @@ impl Database {
     /// Write the float descriptors of image `image_id` (layout in the module
     /// docs), replacing any it had.
     pub fn write_descriptors(&self, image_id: ImageId, descriptors: &Descriptors) -> Result<()> {
-        let blob: Vec<u8> = descriptors.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
-        let (rows, cols) = (descriptors.len() as i64, (descriptors.dim() * 4) as i64);
+        let storage = descriptors.storage();
+        let blob: Vec<u8> = match storage {
+            DescriptorStorage::Float32 => descriptors.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect(),
+            DescriptorStorage::Float16 => descriptors.as_slice().iter().flat_map(|v| half::f16::from_f32(*v).to_le_bytes()).collect(),
+        };
+        let (rows, cols) = (descriptors.len() as i64, (descriptors.dim() * storage.bytes()) as i64);
+        let tx = self.begin()?;
+        self.write_descriptor_storage(image_id, storage)?;
         let written = if self.descriptors_have_type {
             self.conn.execute(
                 "INSERT OR REPLACE INTO descriptors(image_id, rows, cols, data, type) VALUES(?1, ?2, ?3, ?4, ?5)",
@@ -168,7 +254,7 @@ impl Database {
             )
         };
         written.map_err(|e| self.error(&format!("write descriptors of image {image_id}"), e))?;
-        Ok(())
+        tx.commit()
     }
 
     /// The float descriptors of image `image_id`, or `None` if it has none.
@@ -177,15 +263,23 @@ impl Database {
         let Some((rows, cols, data)) = self.matrix_row("descriptors", image_id)? else { return Ok(None) };
         let what = || format!("descriptors of image {image_id}");
         let type_id = self.descriptor_type(image_id)?;
-        let DescriptorFormat::Float32 { dim } = DescriptorFormat::classify(cols as i64, type_id) else {
-            return Err(self
-                .bad_row(what(), format!("{cols} columns (type {type_id:?}) are not float32 descriptors written by rdd-colmap (SIFT?)")));
+        let storage = self.descriptor_storage(image_id)?;
+        let (dim, storage) = match DescriptorFormat::classify_stored(cols as i64, type_id, storage) {
+            DescriptorFormat::Float32 { dim } => (dim, DescriptorStorage::Float32),
+            DescriptorFormat::Float16 { dim } => (dim, DescriptorStorage::Float16),
+            _ => {
+                let reason = format!("{cols} columns (type {type_id:?}) are not float descriptors written by rdd-colmap (SIFT?)");
+                return Err(self.bad_row(what(), reason));
+            }
         };
         if data.len() != rows * cols {
             return Err(self.bad_row(what(), format!("{} bytes for {rows} x {cols}", data.len())));
         }
-        let values = data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-        Ok(Some(Descriptors { dim, data: values }))
+        let values = match storage {
+            DescriptorStorage::Float32 => data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            DescriptorStorage::Float16 => data.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+        };
+        Ok(Some(Descriptors { dim, data: values, storage }))
     }
 
     fn descriptor_type(&self, image_id: ImageId) -> Result<Option<i64>> {
@@ -199,19 +293,29 @@ impl Database {
 
     /// The distinct kinds of descriptors in the database.
     pub fn descriptor_formats(&self) -> Result<Vec<DescriptorFormat>> {
-        let sql = if self.descriptors_have_type {
-            "SELECT DISTINCT cols, type FROM descriptors"
-        } else {
-            "SELECT DISTINCT cols, NULL FROM descriptors"
+        let type_column = if self.descriptors_have_type { "d.type" } else { "NULL" };
+        let sql = match self.descriptor_storage_table()? {
+            Some(table) => {
+                format!("SELECT DISTINCT d.cols, {type_column}, s.storage FROM descriptors d LEFT JOIN {table} s USING (image_id)")
+            }
+            None => format!("SELECT DISTINCT d.cols, {type_column}, NULL FROM descriptors d"),
         };
-        let kinds: Vec<(i64, Option<i64>)> = self
+        let kinds: Vec<(i64, Option<i64>, Option<String>)> = self
             .conn
-            .prepare(sql)
-            .and_then(|mut s| s.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?.collect())
+            .prepare(&sql)
+            .and_then(|mut s| s.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?.collect())
             .map_err(|e| self.error("read descriptor formats", e))?;
-        let mut formats: Vec<DescriptorFormat> = kinds.into_iter().map(|(c, t)| DescriptorFormat::classify(c, t)).collect();
-        formats.dedup();
-        Ok(formats)
+        let mut formats: Vec<DescriptorFormat> = kinds
+            .into_iter()
+            .map(|(c, t, s)| DescriptorFormat::classify_stored(c, t, s.as_deref().and_then(DescriptorStorage::from_name)))
+            .collect();
+        let mut distinct = Vec::new();
+        for format in formats.drain(..) {
+            if !distinct.contains(&format) {
+                distinct.push(format);
+            }
+        }
+        Ok(distinct)
     }
 
     /// Whether the database holds COLMAP SIFT descriptors (which RDD features
@@ -270,6 +374,7 @@ impl Database {
                 .map_err(|e| self.error(&format!("delete {table} of image {image_id}"), e))?;
         }
         self.delete_feature_model(Some(image_id))?;
+        self.delete_descriptor_storage(Some(image_id))?;
         tx.commit()
     }
 
@@ -281,6 +386,7 @@ impl Database {
             self.conn.execute(&format!("DELETE FROM {table}"), []).map_err(|e| self.error(&format!("clear {table}"), e))?;
         }
         self.delete_feature_model(None)?;
+        self.delete_descriptor_storage(None)?;
         tx.commit()
     }
 

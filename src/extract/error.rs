@@ -21,8 +21,8 @@ pub enum ExtractError {
     /// The database holds descriptors that RDD's must not be mixed with
     /// (COLMAP's SIFT, another extractor's, RDD's of another dimension or
     /// of another model).
-    #[error("{path} already holds {found}; RDD features ({dim}-dimensional) must not be mixed with them: pass --overwrite to replace all features of the database, or use a new database")]
-    ForeignFeatures { path: PathBuf, found: String, dim: usize },
+    #[error("{path} already holds {found}; RDD features ({ours}) must not be mixed with them: pass --overwrite to replace all features of the database, or use a new database")]
+    ForeignFeatures { path: PathBuf, found: String, ours: String },
     /// `--schema` asks for another generation than the existing database has.
     #[error("{path} is an existing {} COLMAP database; --schema {} applies to new databases only", schema_name(*have), schema_name(*asked))]
     SchemaMismatch { path: PathBuf, have: SchemaGeneration, asked: SchemaGeneration },

@@ -22,7 +22,8 @@ use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
 use super::plan::{check_descriptors, plan, Job};
 use super::writer::{ToWrite, Writer};
 use crate::colmap::{
-    CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, FocalLengthRule, SchemaGeneration, ShardRecord, ShardRole,
+    CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, DescriptorStorage, Descriptors, FocalLengthRule, SchemaGeneration,
+    ShardRecord, ShardRole,
 };
 use crate::model::feature_model::builtin_model_id;
 use crate::model::Rdd;
@@ -56,6 +57,8 @@ pub struct BatchOptions {
     /// Extract only this shard's share of the sorted images (the database
     /// records which, for `merge`).
     pub shard: Option<Shard>,
+    /// Precision of the stored descriptors.
+    pub descriptor_storage: DescriptorStorage,
 }
 
 impl BatchOptions {
@@ -74,6 +77,7 @@ impl BatchOptions {
             decode_window: rayon::current_num_threads().clamp(1, 4),
             feature_model: builtin_model_id().to_string(),
             shard: None,
+            descriptor_storage: DescriptorStorage::Float32,
         }
     }
 }
@@ -97,6 +101,9 @@ pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, pro
     if options.max_keypoints == 0 {
         return Err(ExtractError::InvalidOption { option: "--max-keypoints", reason: "must be at least 1".into() });
     }
+    Descriptors::new(model.arch.d_model, Vec::new())
+        .and_then(|d| d.stored_as(options.descriptor_storage))
+        .map_err(|e| ExtractError::InvalidOption { option: "--descriptor-dtype", reason: e.to_string() })?;
     let collection = collect_images(&options.image_path, options.image_list.as_deref())?;
     let cameras = CameraAssigner::new(CameraOptions {
         model: options.camera_model,
@@ -104,7 +111,7 @@ pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, pro
         sharing: options.camera_sharing,
         focal_rule: FocalLengthRule::for_schema(db.schema()),
     })?;
-    check_descriptors(db, model.arch.d_model, &options.feature_model, options.overwrite, progress)?;
+    check_descriptors(db, (model.arch.d_model, options.descriptor_storage), &options.feature_model, options.overwrite, progress)?;
     let (images, unusable, shard) = take_share(db, collection, options.shard)?;
     let jobs = plan(db, images, options.overwrite)?;
 
@@ -151,7 +158,7 @@ fn run_stages(
     thread::scope(|scope| {
         let decoder = scope.spawn(move || decode_stage(jobs, options.max_image_size, options.decode_window, &decoded_tx));
         let writer = scope.spawn(move || write_stage(Writer::new(&*db, cameras, &options.feature_model), write_rx, summary, progress));
-        let mut times = network_stage(model, options.max_keypoints, decoded_rx, write_tx);
+        let mut times = network_stage(model, (options.max_keypoints, options.descriptor_storage), decoded_rx, write_tx);
         let written = writer.join().map_err(|_| ExtractError::Internal { stage: "writer" })?;
         decoder.join().map_err(|_| ExtractError::Internal { stage: "decoder" })?;
         times.write = written?;
@@ -161,7 +168,12 @@ fn run_stages(
 
 /// Run the network on each decoded image, in order, and pass everything on
 /// to the writer. Ends when the decoder is done or the writer stopped.
-fn network_stage(model: &Rdd, max_keypoints: usize, input: Receiver<Prepared>, output: SyncSender<ToWrite>) -> StageTimes {
+fn network_stage(
+    model: &Rdd,
+    (max_keypoints, storage): (usize, DescriptorStorage),
+    input: Receiver<Prepared>,
+    output: SyncSender<ToWrite>,
+) -> StageTimes {
     let mut times = StageTimes::default();
     loop {
         let waiting = Instant::now();
@@ -173,7 +185,7 @@ fn network_stage(model: &Rdd, max_keypoints: usize, input: Receiver<Prepared>, o
             Prepared::Decoded { job, image, exif, elapsed } => {
                 times.decode += elapsed;
                 let started = Instant::now();
-                let features = colmap_features(model, &image, max_keypoints);
+                let features = colmap_features(model, &image, max_keypoints, storage);
                 times.network += started.elapsed();
                 let (w, h) = image.original_size;
                 match features {

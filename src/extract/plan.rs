@@ -14,7 +14,7 @@
 use super::collection::ImageFile;
 use super::error::{ExtractError, Result};
 use super::outcome::Progress;
-use crate::colmap::{Database, DescriptorFormat, ImageRow};
+use crate::colmap::{Database, DescriptorFormat, DescriptorStorage, ImageRow};
 
 /// One image of the batch and what to do with it.
 #[derive(Clone, Debug)]
@@ -42,10 +42,17 @@ pub fn plan(db: &Database, images: Vec<ImageFile>, overwrite: bool) -> Result<Ve
 }
 
 /// Refuse a database holding descriptors that are not RDD's of dimension
-/// `dim`, or that another model than `model` made; with `overwrite`,
-/// remove all its features instead.
-pub fn check_descriptors(db: &Database, dim: usize, model: &str, overwrite: bool, progress: &mut dyn Progress) -> Result<()> {
-    let formats = db.descriptor_formats()?.into_iter().filter(|f| *f != DescriptorFormat::Float32 { dim }).map(describe);
+/// `dim` stored as `storage`, or that another model than `model` made; with
+/// `overwrite`, remove all its features instead.
+pub fn check_descriptors(
+    db: &Database,
+    (dim, storage): (usize, DescriptorStorage),
+    model: &str,
+    overwrite: bool,
+    progress: &mut dyn Progress,
+) -> Result<()> {
+    let ours = DescriptorFormat::of(dim, storage);
+    let formats = db.descriptor_formats()?.into_iter().filter(|f| *f != ours).map(describe);
     let models = db.feature_models()?.into_iter().filter(|m| m != model).map(|m| format!("features of the model {m}"));
     let foreign: Vec<String> = formats.chain(models).collect();
     if foreign.is_empty() {
@@ -53,7 +60,7 @@ pub fn check_descriptors(db: &Database, dim: usize, model: &str, overwrite: bool
     }
     let found = foreign.join(" and ");
     if !overwrite {
-        return Err(ExtractError::ForeignFeatures { path: db.path().to_path_buf(), found, dim });
+        return Err(ExtractError::ForeignFeatures { path: db.path().to_path_buf(), found, ours: describe(ours) });
     }
     db.clear_features()?;
     progress.notice(&format!("--overwrite: removed all keypoints, descriptors and matches of {} (it held {found})", db.path().display()));
@@ -63,7 +70,8 @@ pub fn check_descriptors(db: &Database, dim: usize, model: &str, overwrite: bool
 fn describe(format: DescriptorFormat) -> String {
     match format {
         DescriptorFormat::Sift => "COLMAP SIFT descriptors (128 uint8 columns)".to_string(),
-        DescriptorFormat::Float32 { dim } => format!("{dim}-dimensional float descriptors (another RDD model?)"),
+        DescriptorFormat::Float32 { dim } => format!("{dim}-dimensional float32 descriptors"),
+        DescriptorFormat::Float16 { dim } => format!("{dim}-dimensional float16 descriptors"),
         DescriptorFormat::Other { cols, type_id } => match type_id {
             Some(t) => format!("descriptors of {cols} columns and type {t} (another extractor's)"),
             None => format!("descriptors of {cols} columns (another extractor's)"),

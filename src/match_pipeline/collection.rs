@@ -78,7 +78,8 @@ fn descriptor_dimension(db: &Database) -> Result<usize, MatchPipelineError> {
     let mut dims = Vec::new();
     for format in db.descriptor_formats()? {
         match format {
-            DescriptorFormat::Float32 { dim } => dims.push(dim),
+            // Float16 rows are read back as float32 values: they match alike.
+            DescriptorFormat::Float32 { dim } | DescriptorFormat::Float16 { dim } => dims.push(dim),
             DescriptorFormat::Sift => {
                 return Err(MatchPipelineError::ForeignDescriptors { path: path(), found: "COLMAP SIFT (128 uint8 columns)".into() })
             }
@@ -100,7 +101,7 @@ fn descriptor_dimension(db: &Database) -> Result<usize, MatchPipelineError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::colmap::SchemaGeneration;
+    use crate::colmap::{DescriptorStorage, SchemaGeneration};
     use crate::extract::plan::check_descriptors;
     use crate::extract::ExtractError;
     use crate::match_pipeline::synthetic::{SceneSpec, SyntheticScene, SYNTHETIC_FEATURE_MODEL};
@@ -139,10 +140,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (db, _) = scene_database(dir.path());
         let dim = SceneSpec::default().dim;
-        check_descriptors(&db, dim, SYNTHETIC_FEATURE_MODEL, false, &mut ()).unwrap();
-        let refused = check_descriptors(&db, dim, builtin_model_id(), false, &mut ());
+        check_descriptors(&db, (dim, DescriptorStorage::Float32), SYNTHETIC_FEATURE_MODEL, false, &mut ()).unwrap();
+        let refused = check_descriptors(&db, (dim, DescriptorStorage::Float32), builtin_model_id(), false, &mut ());
         assert!(matches!(refused, Err(ExtractError::ForeignFeatures { found, .. }) if found.contains(SYNTHETIC_FEATURE_MODEL)));
-        check_descriptors(&db, dim, builtin_model_id(), true, &mut ()).unwrap();
+        check_descriptors(&db, (dim, DescriptorStorage::Float32), builtin_model_id(), true, &mut ()).unwrap();
         assert!(db.feature_models().unwrap().is_empty());
         // Removing one image's features forgets its model.
         let again = tempfile::tempdir().unwrap();

@@ -16,7 +16,7 @@ use std::time::Instant;
 use super::completeness::check_complete;
 use super::error::ShardError;
 use super::merge_cameras::CameraMapper;
-use crate::colmap::{pair_id, Camera, CameraId, CameraKey, Database, ImageId, ImageRow, PairId, SchemaGeneration};
+use crate::colmap::{pair_id, Camera, CameraId, CameraKey, Database, DescriptorFormat, ImageId, ImageRow, PairId, SchemaGeneration};
 
 /// Hears of the merge's progress (the CLI draws a bar).
 pub trait MergeProgress {
@@ -56,6 +56,7 @@ pub fn merge_databases(
     }
     let sources: Vec<Source> = inputs.iter().map(|path| Source::open(path)).collect::<Result<_, _>>()?;
     check_complete(sources.iter().map(|s| (s.path.as_path(), &s.db)))?;
+    check_one_format(&sources)?;
     let images = choose_images(&sources)?;
     let scratch = Scratch::new(output)?;
     let out = Database::open(&scratch.path, schema.unwrap_or(sources[0].db.schema()))?;
@@ -86,6 +87,28 @@ impl Source {
         let keys = db.camera_keys()?;
         Ok(Source { path: path.to_path_buf(), db, cameras, keys })
     }
+}
+
+/// All inputs hold descriptors of one format (dimension and precision):
+/// a database never mixes two.
+fn check_one_format(sources: &[Source]) -> Result<(), ShardError> {
+    let mut first: Option<(DescriptorFormat, &Path)> = None;
+    for source in sources {
+        for format in source.db.descriptor_formats()? {
+            match first {
+                None => first = Some((format, &source.path)),
+                Some((seen, path)) if seen != format => {
+                    return Err(ShardError::Mismatch(format!(
+                        "{} holds descriptors of {format:?}, {} of {seen:?}: one database holds one kind",
+                        source.path.display(),
+                        path.display()
+                    )))
+                }
+                Some(_) => {}
+            }
+        }
+    }
+    Ok(())
 }
 
 /// An image row of one input.
