@@ -54,3 +54,40 @@ fn check_job(role: ShardRole, job: &str, count: u32, shards: &[(&Path, ShardReco
     let have: Vec<String> = by_index.iter().map(|(k, p)| format!("{} ({k}/{count})", p.display())).collect();
     Err(ShardError::Incomplete(format!("{} shard(s) {} of job {job} missing; given: {}", role.name(), missing.join(", "), have.join(", "))))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::colmap::SchemaGeneration;
+
+    fn shard_db(dir: &Path, name: &str, role: ShardRole, index: u32, finished: bool) -> (std::path::PathBuf, Database) {
+        let path = dir.join(name);
+        let db = Database::open(&path, SchemaGeneration::Legacy).unwrap();
+        db.write_shard_record(&ShardRecord { role, index, count: 3, job: "job".into(), finished }).unwrap();
+        (path, db)
+    }
+
+    fn check(dbs: &[(std::path::PathBuf, Database)]) -> Result<(), ShardError> {
+        check_complete(dbs.iter().map(|(p, d)| (p.as_path(), d)))
+    }
+
+    #[test]
+    fn every_shard_once_and_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        for role in [ShardRole::Extract, ShardRole::Match] {
+            let mut dbs: Vec<_> = (0..3).map(|k| shard_db(dir.path(), &format!("{}_{k}.db", role.name()), role, k, true)).collect();
+            check(&dbs).unwrap();
+            let plain = dir.path().join(format!("plain_{}.db", role.name()));
+            dbs.push((plain.clone(), Database::open(&plain, SchemaGeneration::Legacy).unwrap()));
+            check(&dbs).unwrap();
+            let err = check(&dbs[1..]).unwrap_err().to_string();
+            assert!(err.contains(&format!("{} shard(s) 0/3", role.name())) && err.contains("missing"), "{err}");
+            let again = shard_db(dir.path(), &format!("again_{}.db", role.name()), role, 0, true);
+            let err = check(&[dbs.remove(0), again]).unwrap_err().to_string();
+            assert!(err.contains("both hold"), "{err}");
+            let killed = shard_db(dir.path(), &format!("killed_{}.db", role.name()), role, 1, false);
+            let err = check(&[killed]).unwrap_err().to_string();
+            assert!(err.contains("killed_") && err.contains("did not finish"), "{err}");
+        }
+    }
+}
