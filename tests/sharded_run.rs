@@ -60,7 +60,8 @@ fn path_str(path: &Path) -> &str {
     path.to_str().expect("test paths are UTF-8")
 }
 
-/// Every COLMAP table a run writes, row by row, with plain SQLite.
+/// Every COLMAP table a run writes (a modern database's rigs and frames
+/// too), row by row, with plain SQLite.
 fn tables(db: &Path) -> Vec<(&'static str, Vec<Vec<rusqlite::types::Value>>)> {
     let conn = rusqlite::Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY).unwrap();
     let queries = [
@@ -71,8 +72,15 @@ fn tables(db: &Path) -> Vec<(&'static str, Vec<Vec<rusqlite::types::Value>>)> {
         ("matches", "SELECT pair_id, rows, cols, data FROM matches ORDER BY pair_id"),
         ("two_view_geometries", "SELECT pair_id, rows, cols, data, config, F, E, H, qvec, tvec FROM two_view_geometries ORDER BY pair_id"),
     ];
+    let has_rigs = conn.query_row("SELECT COUNT(*) FROM sqlite_master WHERE name = 'frames'", [], |r| r.get::<_, i64>(0)).unwrap() > 0;
+    let modern = [
+        ("rigs", "SELECT rig_id, ref_sensor_id, ref_sensor_type FROM rigs ORDER BY rig_id"),
+        ("frames", "SELECT frame_id, rig_id FROM frames ORDER BY frame_id"),
+        ("frame_data", "SELECT frame_id, data_id, sensor_id, sensor_type FROM frame_data ORDER BY frame_id, data_id"),
+    ];
     queries
         .into_iter()
+        .chain(modern.into_iter().filter(|_| has_rigs))
         .map(|(table, sql)| {
             let mut stmt = conn.prepare(sql).unwrap();
             let width = stmt.column_count();
@@ -83,7 +91,9 @@ fn tables(db: &Path) -> Vec<(&'static str, Vec<Vec<rusqlite::types::Value>>)> {
 }
 
 fn assert_same_database(whole: &Path, merged: &Path, what: &str) {
-    for ((table, expected), (_, got)) in tables(whole).into_iter().zip(tables(merged)) {
+    let (expected, got) = (tables(whole), tables(merged));
+    assert_eq!(expected.len(), got.len(), "{what}: both schemas alike");
+    for ((table, expected), (_, got)) in expected.into_iter().zip(got) {
         assert_eq!(got.len(), expected.len(), "{what}: {table} row count");
         for (i, (e, g)) in expected.iter().zip(&got).enumerate() {
             assert!(e == g, "{what}: {table} row {i} differs from the unsharded run's");
@@ -134,13 +144,15 @@ fn shards_merge_into_what_one_run_writes() {
     let dir = tempfile::tempdir().unwrap();
     let images = noise_collection(dir.path());
     let base = ["--max-keypoints", "300"];
-    for (n, sharing) in [(3, None), (1, None), (12, None), (3, Some("--single-camera-per-folder")), (2, Some("--camera-per-image"))] {
-        let run_dir = dir.path().join(format!("n{n}{}", sharing.unwrap_or("")));
+    let runs: [(u32, &[&str]); 6] =
+        [(3, &[]), (1, &[]), (12, &[]), (3, &["--single-camera-per-folder"]), (2, &["--camera-per-image"]), (3, &["--schema", "modern"])];
+    for (i, (n, options)) in runs.into_iter().enumerate() {
+        let run_dir = dir.path().join(format!("run{i}"));
         std::fs::create_dir(&run_dir).unwrap();
-        let args: Vec<&str> = base.iter().copied().chain(sharing).collect();
+        let args: Vec<&str> = base.iter().chain(options).copied().collect();
         let whole = unsharded_run(&run_dir, &images, &args);
         let merged = sharded_run(&run_dir, &images, n, &args);
-        assert_same_database(&whole, &merged, &format!("{n} shards, {sharing:?}"));
+        assert_same_database(&whole, &merged, &format!("{n} shards, {options:?}"));
     }
 }
 
