@@ -75,6 +75,13 @@ pub struct Args {
     /// Kubernetes indexed Job (JOB_COMPLETION_INDEX) or Slurm.
     #[arg(long, value_name = "K/N|auto|auto/N")]
     shard: Option<ShardSpec>,
+    /// Folder of masks: image NAME's mask is NAME.png in it; keypoints on its black pixels are
+    /// dropped; images without a mask keep all (COLMAP's --ImageReader.mask_path).
+    #[arg(long, visible_alias = "ImageReader.mask_path", value_name = "DIR")]
+    mask_path: Option<PathBuf>,
+    /// One mask for every image (COLMAP's --ImageReader.camera_mask_path).
+    #[arg(long, visible_alias = "ImageReader.camera_mask_path", value_name = "FILE")]
+    camera_mask_path: Option<PathBuf>,
     /// Precision of the stored descriptors: f32, or f16 for half the size (how matches compare:
     /// docs/performance.md; not for 64-d models, whose 128-byte rows COLMAP would read as SIFT).
     /// One database holds one precision.
@@ -120,6 +127,8 @@ impl Args {
             feature_model: self.weights.feature_model(),
             shard,
             descriptor_storage: self.descriptor_dtype,
+            mask_path: self.mask_path.clone(),
+            camera_mask: self.camera_mask_path.clone(),
             ..BatchOptions::new(&self.image_path)
         })
     }

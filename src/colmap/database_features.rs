@@ -107,6 +107,13 @@ impl Descriptors {
         Ok(self)
     }
 
+    /// Keep the rows `i` where `keep[i]` (rows past `keep`'s end go).
+    pub fn retain_rows(&mut self, keep: &[bool]) {
+        let dim = self.dim;
+        let kept: Vec<f32> = self.data.chunks_exact(dim).zip(keep).filter(|(_, &k)| k).flat_map(|(row, _)| row.iter().copied()).collect();
+        self.data = kept;
+    }
+
     /// The precision these descriptors are stored in.
     pub fn storage(&self) -> DescriptorStorage {
         self.storage

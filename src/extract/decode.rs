@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use candle_core::Device;
 use rayon::prelude::*;
 
+use super::mask::{image_mask, Mask};
 use super::outcome::Unusable;
 use super::plan::Job;
 use crate::colmap::{ColmapError, ExifCamera};
@@ -31,6 +32,8 @@ pub enum Prepared {
         job: Job,
         image: NetworkImage,
         exif: ExifCamera,
+        /// The image's own mask (`--mask-path`), if it has one.
+        mask: Option<Mask>,
         elapsed: Duration,
     },
     /// Complete already: only its EXIF, for camera sharing.
@@ -43,9 +46,9 @@ pub enum Prepared {
 
 /// Prepare `jobs` in windows of `window` images decoded in parallel and send
 /// them on in order. Stops early when the receiver is gone.
-pub fn decode_stage(jobs: &[Job], max_image_size: usize, window: usize, out: &SyncSender<Prepared>) {
-    for chunk in jobs.chunks(window.max(1)) {
-        let prepared: Vec<Prepared> = chunk.par_iter().map(|job| prepare_job(job.clone(), max_image_size)).collect();
+pub fn decode_stage(jobs: &[Job], options: &DecodeOptions, out: &SyncSender<Prepared>) {
+    for chunk in jobs.chunks(options.window.max(1)) {
+        let prepared: Vec<Prepared> = chunk.par_iter().map(|job| prepare_job(job.clone(), options)).collect();
         for item in prepared {
             if out.send(item).is_err() {
                 return;
@@ -54,15 +57,27 @@ pub fn decode_stage(jobs: &[Job], max_image_size: usize, window: usize, out: &Sy
     }
 }
 
-/// Decode one job's image (or, for a complete image, read only its EXIF).
-pub fn prepare_job(job: Job, max_image_size: usize) -> Prepared {
+/// How the decode stage reads images.
+pub struct DecodeOptions<'a> {
+    /// Longer side given to the network (0: full size).
+    pub max_image_size: usize,
+    /// Images decoded at once.
+    pub window: usize,
+    /// The folder of the images' masks (`--mask-path`).
+    pub mask_dir: Option<&'a Path>,
+}
+
+/// Decode one job's image and read its mask (or, for a complete image,
+/// read only its EXIF).
+pub fn prepare_job(job: Job, options: &DecodeOptions) -> Prepared {
     let start = Instant::now();
     let path = job.file.path.clone();
     let failed = |reason: String| Prepared::Failed(Unusable::new(path.clone(), reason));
     let image = if job.extract {
-        match decode(&path, max_image_size) {
-            Ok(image) => Some(image),
-            Err(reason) => return failed(reason),
+        let mask = options.mask_dir.map(|dir| image_mask(dir, &job.file.name)).transpose().map(Option::flatten);
+        match (decode(&path, options.max_image_size), mask) {
+            (Ok(image), Ok(mask)) => Some((image, mask)),
+            (Err(reason), _) | (_, Err(reason)) => return failed(reason),
         }
     } else {
         None
@@ -72,7 +87,7 @@ pub fn prepare_job(job: Job, max_image_size: usize) -> Prepared {
         Err(reason) => return failed(reason),
     };
     match image {
-        Some(image) => Prepared::Decoded { job, image, exif, elapsed: start.elapsed() },
+        Some((image, mask)) => Prepared::Decoded { job, image, exif, mask, elapsed: start.elapsed() },
         None => Prepared::Kept { job, exif },
     }
 }

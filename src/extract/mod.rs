@@ -7,10 +7,12 @@
 //! - [`plan`]: resume and idempotence against what the database holds;
 //! - [`pipeline`]: decode ([`decode`]) -> network ([`network`]) -> one
 //!   writer ([`writer`]), bounded queues, one transaction per image;
+//! - [`mask`]: COLMAP's image and camera masks;
 //! - [`outcome`]: per-image outcomes, progress, the summary.
 pub mod collection;
 pub mod decode;
 pub mod error;
+pub mod mask;
 pub mod network;
 pub mod outcome;
 pub mod pipeline;

@@ -15,8 +15,9 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use super::collection::{collect_images, Collection, ImageFile};
-use super::decode::{decode_stage, Prepared};
+use super::decode::{decode_stage, DecodeOptions, Prepared};
 use super::error::{ExtractError, Result};
+use super::mask::{apply_masks, Mask};
 use super::network::colmap_features;
 use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
 use super::plan::{check_descriptors, plan, Job};
@@ -59,6 +60,10 @@ pub struct BatchOptions {
     pub shard: Option<Shard>,
     /// Precision of the stored descriptors.
     pub descriptor_storage: DescriptorStorage,
+    /// Folder of per-image masks, `NAME.png` (COLMAP's `--ImageReader.mask_path`).
+    pub mask_path: Option<PathBuf>,
+    /// One mask for every image (COLMAP's `--ImageReader.camera_mask_path`).
+    pub camera_mask: Option<PathBuf>,
 }
 
 impl BatchOptions {
@@ -78,6 +83,8 @@ impl BatchOptions {
             feature_model: builtin_model_id().to_string(),
             shard: None,
             descriptor_storage: DescriptorStorage::Float32,
+            mask_path: None,
+            camera_mask: None,
         }
     }
 }
@@ -104,6 +111,9 @@ pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, pro
     Descriptors::new(model.arch.d_model, Vec::new())
         .and_then(|d| d.stored_as(options.descriptor_storage))
         .map_err(|e| ExtractError::InvalidOption { option: "--descriptor-dtype", reason: e.to_string() })?;
+    if let Some(dir) = options.mask_path.as_deref().filter(|d| !d.is_dir()) {
+        return Err(ExtractError::InvalidOption { option: "--mask-path", reason: format!("{} is not a folder", dir.display()) });
+    }
     let collection = collect_images(&options.image_path, options.image_list.as_deref())?;
     let cameras = CameraAssigner::new(CameraOptions {
         model: options.camera_model,
@@ -155,10 +165,20 @@ fn run_stages(
 ) -> Result<StageTimes> {
     let (decoded_tx, decoded_rx) = sync_channel::<Prepared>(1);
     let (write_tx, write_rx) = sync_channel::<ToWrite>(WRITE_QUEUE);
+    let camera_mask = options
+        .camera_mask
+        .as_deref()
+        .map(Mask::read)
+        .transpose()
+        .map_err(|reason| ExtractError::InvalidOption { option: "--camera-mask-path", reason })?;
+    let decoding =
+        DecodeOptions { max_image_size: options.max_image_size, window: options.decode_window, mask_dir: options.mask_path.as_deref() };
+    let network =
+        NetworkOptions { max_keypoints: options.max_keypoints, storage: options.descriptor_storage, camera_mask: camera_mask.as_ref() };
     thread::scope(|scope| {
-        let decoder = scope.spawn(move || decode_stage(jobs, options.max_image_size, options.decode_window, &decoded_tx));
+        let decoder = scope.spawn(move || decode_stage(jobs, &decoding, &decoded_tx));
         let writer = scope.spawn(move || write_stage(Writer::new(&*db, cameras, &options.feature_model), write_rx, summary, progress));
-        let mut times = network_stage(model, (options.max_keypoints, options.descriptor_storage), decoded_rx, write_tx);
+        let mut times = network_stage(model, &network, decoded_rx, write_tx);
         let written = writer.join().map_err(|_| ExtractError::Internal { stage: "writer" })?;
         decoder.join().map_err(|_| ExtractError::Internal { stage: "decoder" })?;
         times.write = written?;
@@ -166,14 +186,18 @@ fn run_stages(
     })
 }
 
-/// Run the network on each decoded image, in order, and pass everything on
-/// to the writer. Ends when the decoder is done or the writer stopped.
-fn network_stage(
-    model: &Rdd,
-    (max_keypoints, storage): (usize, DescriptorStorage),
-    input: Receiver<Prepared>,
-    output: SyncSender<ToWrite>,
-) -> StageTimes {
+/// What the network stage makes of each image.
+struct NetworkOptions<'a> {
+    max_keypoints: usize,
+    storage: DescriptorStorage,
+    /// One mask for every image (`--camera-mask-path`).
+    camera_mask: Option<&'a Mask>,
+}
+
+/// Run the network on each decoded image, in order, mask its keypoints, and
+/// pass everything on to the writer. Ends when the decoder is done or the
+/// writer stopped.
+fn network_stage(model: &Rdd, options: &NetworkOptions, input: Receiver<Prepared>, output: SyncSender<ToWrite>) -> StageTimes {
     let mut times = StageTimes::default();
     loop {
         let waiting = Instant::now();
@@ -182,10 +206,11 @@ fn network_stage(
         let to_write = match item {
             Prepared::Failed(unusable) => ToWrite::Failed(unusable),
             Prepared::Kept { job, exif } => ToWrite::Kept { job, exif },
-            Prepared::Decoded { job, image, exif, elapsed } => {
+            Prepared::Decoded { job, image, exif, mask, elapsed } => {
                 times.decode += elapsed;
                 let started = Instant::now();
-                let features = colmap_features(model, &image, max_keypoints, storage);
+                let masks: Vec<&Mask> = options.camera_mask.into_iter().chain(mask.as_ref()).collect();
+                let features = colmap_features(model, &image, options.max_keypoints, options.storage).map(|f| apply_masks(f, &masks));
                 times.network += started.elapsed();
                 let (w, h) = image.original_size;
                 match features {
