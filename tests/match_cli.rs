@@ -155,3 +155,48 @@ fn missing_or_featureless_databases_exit_with_3_and_bad_options_with_1_or_2() {
     assert_eq!(out.status.code(), Some(2));
     assert_eq!(verified_pairs(&db).len(), 0);
 }
+
+/// Total inliers over the verified pairs with a model (config above DEGENERATE).
+fn inliers(db: &Path) -> (usize, usize) {
+    let db = Database::open(db, SchemaGeneration::Legacy).unwrap();
+    let pairs = db.verified_pairs().unwrap();
+    let geometries: Vec<_> = pairs.iter().map(|&(a, b)| db.two_view_geometry(a, b).unwrap().unwrap()).collect();
+    let with_model: Vec<_> = geometries.iter().filter(|g| !g.inlier_matches.is_empty()).collect();
+    (with_model.len(), with_model.iter().map(|g| g.inlier_matches.len()).sum())
+}
+
+#[test]
+fn colmap_verification_options_in_either_spelling_take_effect() {
+    let dir = tempfile::tempdir().unwrap();
+    let (db, _) = synthetic_database(dir.path(), "scene.db", SchemaGeneration::Legacy, &SceneSpec { noise_px: 1.5, ..scene() });
+    run_match_ok(&db, &["--pairs", "exhaustive"]);
+    let (pairs, default_inliers) = inliers(&db);
+    assert_eq!(pairs, 28, "every pair verified at COLMAP's defaults");
+
+    // 3.8's spelling: a tighter error bound keeps fewer inliers.
+    run_match_ok(&db, &["--pairs", "exhaustive", "--overwrite", "--SiftMatching.max_error", "1", "--SiftMatching.multiple_models", "0"]);
+    let (_, tight) = inliers(&db);
+    assert!(tight < default_inliers, "max_error 1 px: {tight} inliers, 4 px: {default_inliers}");
+    // 4.x's spelling: more inliers required than any pair has.
+    run_match_ok(&db, &["--pairs", "exhaustive", "--overwrite", "--TwoViewGeometry.min_num_inliers", "100000"]);
+    assert_eq!(inliers(&db).0, 0, "no pair has 100000 inliers");
+    run_match_ok(
+        &db,
+        &[
+            "--pairs",
+            "exhaustive",
+            "--overwrite",
+            "--max-error",
+            "4",
+            "--confidence",
+            "0.999",
+            "--max-num-trials",
+            "10000",
+            "--min-inlier-ratio",
+            "0.25",
+        ],
+    );
+    assert_eq!(inliers(&db), (pairs, default_inliers), "COLMAP's defaults given explicitly change nothing");
+    let out = run_match(&db, &["--SiftMatching.multiple_models", "maybe"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+}

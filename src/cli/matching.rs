@@ -10,6 +10,8 @@ use rdd_colmap::match_pipeline::{match_database, MatchOptions, MatcherSettings, 
 use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
 use rdd_colmap::sharding::ShardSpec;
 
+use super::verification::VerificationArgs;
+
 /// Exit code of a database that cannot be matched (see the help text).
 const EXIT_UNSUITABLE_DATABASE: u8 = 3;
 
@@ -55,6 +57,8 @@ pub struct Args {
     /// Factor on the descriptor similarities before the softmaxes [default: 20].
     #[arg(long)]
     inv_temperature: Option<f32>,
+    #[command(flatten)]
+    verification: VerificationArgs,
     /// Write matches only, no two-view geometries (leave verification to COLMAP).
     #[arg(long)]
     no_verify: bool,
@@ -89,7 +93,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let options = MatchOptions {
         strategy: strategy(&args),
         matcher: MatcherSettings { inv_temperature: args.inv_temperature, threshold: args.min_confidence },
-        verification: if args.no_verify { None } else { MatchOptions::default().verification },
+        verification: if args.no_verify { None } else { MatchOptions::default().verification.map(|v| args.verification.apply(v)) },
         overwrite: args.overwrite,
         cache_budget_bytes: args.cache_mb.max(1) << 20,
         output: args.output.clone(),
