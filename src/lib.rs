@@ -19,5 +19,6 @@ pub mod pairs;
 pub mod process;
 pub mod profile;
 pub mod sharding;
+pub mod show;
 pub mod simd;
 pub mod train;

@@ -6,6 +6,7 @@ mod init_weights;
 mod matching;
 mod merge;
 mod model_info;
+mod show;
 mod train;
 mod verification;
 mod weights;
@@ -40,6 +41,8 @@ enum Command {
     Match(matching::Args),
     /// Merge databases (shards of `extract --shard` and `match --shard`) into one, as one run would have written it.
     Merge(merge::Args),
+    /// PNG pictures of a database: a pair's matches, an image's keypoints, the match matrix.
+    Show(show::Args),
     /// The whole pipeline on rendered views of a synthetic scene: extract, match and, with COLMAP on PATH, reconstruct.
     Demo(demo::Args),
     /// Train RDD (stage 1: descriptor branch; 2: keypoint branch; or both) on random-homography pairs of photos.
@@ -57,6 +60,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::InitWeights(a) => init_weights::run(a),
         Command::Match(a) => matching::run(a),
         Command::Merge(a) => merge::run(a),
+        Command::Show(a) => show::run(a),
         Command::Train(a) => train::run(a),
         Command::Demo(a) => demo::run(a),
     }
