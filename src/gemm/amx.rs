@@ -103,7 +103,8 @@ pub struct BlockProduct {
 
 thread_local! {
     /// Each thread's buffer of A's split rows, kept from one product to the
-    /// next: a fresh, zeroed one per task cost a linear layer 3-5%.
+    /// next: a fresh, zeroed one per task is an allocation and a pass over
+    /// memory per product.
     static SPLIT_A: Cell<Vec<u16>> = const { Cell::new(Vec::new()) };
 }
 

@@ -3,12 +3,10 @@
 //! `gemm` crate's fp32 kernels (AVX-512 with `x86-v4`, or AVX2, as the CPU
 //! has them).
 //!
-//! Measured with `cargo bench --bench gemm` on the encoder's shapes (58k
-//! tokens x 256 -> 1024 etc., 2 threads, one run): AMX 322-409 GFLOP/s (in
-//! fp32 operations), the `gemm` crate 198-243, candle's matmul 139-252;
-//! earlier, Debian's OpenBLAS 0.3.21 gave 15-17 as detected on this virtual
-//! CPU and 60-88 with OPENBLAS_CORETYPE=SkylakeX. The encoder's linear
-//! layers are most of RDD's arithmetic, so they call this directly.
+//! The encoder's linear layers are most of RDD's arithmetic, so they call
+//! this directly rather than candle's matmul or a system BLAS, both slower
+//! on these shapes (`cargo bench --bench gemm`; figures in
+//! `docs/performance.md`).
 
 #[cfg(target_arch = "x86_64")]
 pub mod amx;
@@ -118,10 +116,9 @@ pub type Epilogue<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
 const TASK_ROWS: usize = 4 * 32;
 
 /// The same on the `gemm` crate, which packs the weights into its own
-/// panels on every call: with 128 rows a task that cost the FFN bench 10%
-/// (on an AVX2 CPU, two runs: 136-142 GFLOP/s at 128 rows, 153-155 at 256,
-/// 151-160 at 512, 138-146 at 2048; the fused encoder layer, whose tasks
-/// take this size, ran 2-3% slower over the whole process at 256).
+/// panels on every call: larger tasks pay for that packing less often, up to
+/// where a task's rows no longer stay in cache (the sizes measured are in
+/// `docs/performance.md`).
 const FP32_TASK_ROWS: usize = 512;
 
 /// The rows of each task over `m` rows: at most [`TASK_ROWS`] where the

@@ -11,9 +11,8 @@ const EPS: f32 = 1e-6;
 /// Encoding of an `h x w` map with `d` channels: `[1, d, h, w]`.
 ///
 /// A y feature is constant along a row and an x feature along a column, so
-/// each is computed once per row or column (not once per pixel: that was
-/// 70 ms of sines on one thread at 1024 px) and the planes are filled in
-/// parallel.
+/// each is computed once per row or column (once per pixel, the sines
+/// dominated the encoding) and the planes are filled in parallel.
 pub fn sine_position_encoding(d: usize, h: usize, w: usize, device: &Device) -> Result<Tensor> {
     let half = d / 2;
     let scale = 2.0 * std::f32::consts::PI;

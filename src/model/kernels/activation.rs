@@ -6,8 +6,8 @@ use crate::simd::multiversion;
 /// `erf` by the rational minimax approximation Eigen and XLA use for f32
 /// (an odd degree-13 over an even degree-8 polynomial, error of a few ulp),
 /// on `x` clamped to [-4, 4], beyond which erf is +-1 in f32. One division
-/// and no exponential: Abramowitz & Stegun 7.1.26 needed both, and took
-/// 5.5% of an extraction's CPU time inside GELU.
+/// and no exponential: Abramowitz & Stegun 7.1.26 needs both, which made GELU
+/// a visible part of an extraction's time.
 #[inline(always)]
 pub(crate) fn erf(x: f32) -> f32 {
     const ALPHA: [f32; 7] =

@@ -77,9 +77,9 @@ fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec
 /// Depthwise `K x K` convolution, stride 1, zero padding `pad`, on `[1, H,
 /// W, C]`; `weight` `[C, 1, K, K]`, `bias` `[C]`.
 ///
-/// Candle lowers a grouped convolution to one small GEMM per group (well
-/// under 1 GFLOP/s); on CPU each output pixel sums 49 scaled channel
-/// vectors instead, in one op that training differentiates too.
+/// Candle lowers a grouped convolution to one small GEMM per group, which
+/// leaves the vector units idle; on CPU each output pixel sums 49 scaled
+/// channel vectors instead, in one op that training differentiates too.
 pub fn depthwise_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
     if cpu_kernels_on(x.device()) {
         autograd::depthwise::depthwise_conv(x, weight, bias, pad)

@@ -1,6 +1,6 @@
 //! Dense 2-D convolution on NCHW maps as tiles of im2col plus one GEMM:
-//! candle 0.11's CPU conv2d reaches about 20 GFLOP/s on a 3x3 convolution,
-//! and the keypoint branch runs its 3x3 convolutions at full resolution.
+//! candle 0.11's CPU conv2d runs far below the GEMM's rate, and the keypoint
+//! branch runs its 3x3 convolutions at full resolution.
 //!
 //! A tile of output rows is built as `patches` `[c_in * k * k, rows * W_out]`
 //! (one shifted copy of the input per channel and kernel tap, zero padded),

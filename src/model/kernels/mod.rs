@@ -116,7 +116,7 @@ pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
 
 /// [`par_init`] for kernels written over `&mut [f32]`: a vector of `len`
 /// values whose chunks of `chunk` values `fill` overwrites in parallel,
-/// with no zeroing pass first (which took 2-3% of an extraction's time).
+/// with no zeroing pass first (a whole extra pass over the output's memory).
 ///
 /// # Safety
 /// `fill` writes every value of its chunk before it reads any.

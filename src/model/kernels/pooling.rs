@@ -1,6 +1,6 @@
 //! Max pooling with a stride equal to its window (the keypoint branch's 2x2
-//! and 4x4 downsampling), output rows in parallel: candle's op ran on the
-//! calling thread (20 ms at full resolution).
+//! and 4x4 downsampling), output rows in parallel: candle's op runs on the
+//! calling thread alone.
 use candle_core::{Result, Tensor};
 
 use super::{par_overwrite, use_cpu_kernels, with_cpu_slice};
