@@ -9,6 +9,7 @@ pub mod colmap;
 pub mod demo;
 pub mod error;
 pub mod extract;
+pub mod fnv;
 pub mod gemm;
 pub mod geometry;
 pub mod images;

@@ -7,6 +7,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use super::load::BUILTIN_MODEL;
+use crate::fnv::fnv1a;
 
 /// The reference matcher's inverse temperature and threshold.
 pub const REFERENCE_MATCHING: MatchingDefaults = MatchingDefaults { inv_temperature: 20.0, threshold: 0.01 };
@@ -45,10 +46,6 @@ pub fn matching_defaults(model: &str) -> MatchingDefaults {
     } else {
         REFERENCE_MATCHING
     }
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 #[cfg(test)]
