@@ -73,14 +73,7 @@ impl Database {
         }
         conn.execute_batch("PRAGMA synchronous = NORMAL; PRAGMA foreign_keys = ON; PRAGMA temp_store = MEMORY;")
             .map_err(|e| classify(&path, "set pragmas", e))?;
-        let mut db = Database {
-            conn,
-            path,
-            schema: create_schema,
-            descriptors_have_type: false,
-            geometries_have_pose: false,
-            transaction_depth: Cell::new(0),
-        };
+        let mut db = Database::on(conn, path, create_schema);
         db.schema = db.create_or_detect(create_schema)?;
         db.read_column_flags()?;
         Ok(db)
@@ -101,10 +94,14 @@ impl Database {
         check_colmap_tables(&path, &tables)?;
         let schema = SchemaGeneration::detect(&tables)
             .ok_or_else(|| ColmapError::NotColmap { path: path.clone(), reason: "it holds no tables".into() })?;
-        let mut db =
-            Database { conn, path, schema, descriptors_have_type: false, geometries_have_pose: false, transaction_depth: Cell::new(0) };
+        let mut db = Database::on(conn, path, schema);
         db.read_column_flags()?;
         Ok(db)
+    }
+
+    /// A database on `conn` before its column flags are read.
+    fn on(conn: Connection, path: PathBuf, schema: SchemaGeneration) -> Self {
+        Database { conn, path, schema, descriptors_have_type: false, geometries_have_pose: false, transaction_depth: Cell::new(0) }
     }
 
     /// Create the tables in an empty database, or find the generation of an
