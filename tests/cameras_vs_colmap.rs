@@ -42,7 +42,7 @@ fn image_names(dir: &Path) -> Vec<String> {
 
 /// Our camera for every image of `dir`, assigned in COLMAP's order, with
 /// camera ids numbered as COLMAP numbers new cameras.
-fn our_cameras(dir: &Path, rule: FocalLengthRule) -> HashMap<String, Camera> {
+fn our_cameras(dir: &Path, rule: ExifRule) -> HashMap<String, Camera> {
     let options = CameraOptions { model: CameraModel::SimpleRadial, params: None, sharing: CameraSharing::ByExif, focal_rule: rule };
     let mut assigner = CameraAssigner::new(options).unwrap();
     let mut cameras: HashMap<CameraId, Camera> = HashMap::new();
@@ -50,7 +50,7 @@ fn our_cameras(dir: &Path, rule: FocalLengthRule) -> HashMap<String, Camera> {
     for name in image_names(dir) {
         let path = dir.join(&name);
         let (width, height) = image::image_dimensions(&path).unwrap();
-        let exif = ExifCamera::read(&path).unwrap();
+        let exif = ImageExif::read(&path).unwrap().camera;
         let decision = assigner.assign(&name, width, height, &exif).unwrap();
         let camera_id = match &decision.choice {
             CameraChoice::Existing(id) => *id,
@@ -118,7 +118,7 @@ fn colmap_3_8_feature_extractor_makes_our_cameras() {
     assert!(db.has_sift_descriptors().unwrap(), "COLMAP's own SIFT rows are recognised");
     let colmap = cameras_by_image(&db);
     assert!(colmap.values().all(|c| c.has_prior_focal_length), "the sceaux photos carry EXIF focal lengths");
-    assert_same_cameras(&colmap, &our_cameras(&images, FocalLengthRule::Colmap3), "COLMAP 3.8");
+    assert_same_cameras(&colmap, &our_cameras(&images, ExifRule::Colmap3), "COLMAP 3.8");
 }
 
 /// pycolmap 4.2.1's extraction (CPU SIFT, 2 threads), then a dump of the
@@ -174,7 +174,7 @@ fn pycolmap_4_2_1_extract_features_makes_our_cameras_rigs_and_frames() {
     assert!(theirs.has_sift_descriptors().unwrap());
     let colmap = cameras_by_image(&theirs);
     drop(theirs);
-    let ours = our_cameras(&images, FocalLengthRule::Colmap4);
+    let ours = our_cameras(&images, ExifRule::Colmap4);
     assert_same_cameras(&colmap, &ours, "pycolmap 4.2.1");
 
     // The same images written by our layer get the same rig and frame rows.

@@ -59,17 +59,22 @@ fn exhaustive_has_n_choose_2_pairs() {
 #[test]
 fn auto_is_exhaustive_up_to_the_limit_and_retrieval_above() {
     let auto = PairStrategy::default();
-    let small = select_pairs::<PairsError>(&auto, &names(30), || panic!("no retrieval for 30 images")).unwrap();
+    let small = select_pairs::<PairsError>(&auto, &names(30), || panic!("no retrieval for 30 images"), || panic!("no priors")).unwrap();
     assert_eq!(small.len(), 30 * 29 / 2);
 
     // 31 images: retrieval with 20 neighbours each.
     let scenes: Vec<usize> = (0..31).map(|k| k % 2).collect();
     let images = collection(&scenes, 5);
     let mut computed = false;
-    let large = select_pairs::<PairsError>(&auto, &names(31), || {
-        computed = true;
-        Ok(vlad_of(&images))
-    })
+    let large = select_pairs::<PairsError>(
+        &auto,
+        &names(31),
+        || {
+            computed = true;
+            Ok(vlad_of(&images))
+        },
+        || panic!("no priors"),
+    )
     .unwrap();
     assert!(computed);
     assert_eq!(large, retrieval_pairs(&vlad_of(&images), 20));

@@ -10,6 +10,7 @@ use rdd_colmap::match_pipeline::{match_database, MatchOptions, MatcherSettings, 
 use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
 use rdd_colmap::sharding::ShardSpec;
 
+use super::spatial::SpatialArgs;
 use super::verification::VerificationArgs;
 
 /// Exit code of a database that cannot be matched (see the help text).
@@ -32,7 +33,8 @@ pub struct Args {
     #[arg(long, visible_alias = "database_path", value_name = "PATH")]
     database: PathBuf,
     /// Pair selection: exhaustive up to --exhaustive-if-fewer images and retrieval above (auto),
-    /// all pairs, neighbours in name order, or the most similar images by VLAD.
+    /// all pairs, neighbours in name order, the most similar images by VLAD, or the nearest
+    /// images by position prior (EXIF GPS, as COLMAP's spatial_matcher).
     #[arg(long, value_enum, default_value_t = Pairs::Auto)]
     pairs: Pairs,
     /// Sequential: frames ahead each frame is paired with.
@@ -57,6 +59,8 @@ pub struct Args {
     /// Factor on the descriptor similarities before the softmaxes [default: 20].
     #[arg(long)]
     inv_temperature: Option<f32>,
+    #[command(flatten)]
+    spatial: SpatialArgs,
     #[command(flatten)]
     verification: VerificationArgs,
     /// Write matches only, no two-view geometries (leave verification to COLMAP).
@@ -87,6 +91,7 @@ enum Pairs {
     Exhaustive,
     Sequential,
     Retrieval,
+    Spatial,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -129,6 +134,7 @@ fn strategy(args: &Args) -> PairStrategy {
         Pairs::Auto => PairStrategy::Auto { exhaustive_if_fewer: args.exhaustive_if_fewer, num_neighbors: neighbors(20) },
         Pairs::Exhaustive => PairStrategy::Exhaustive,
         Pairs::Retrieval => PairStrategy::Retrieval { num_neighbors: neighbors(20) },
+        Pairs::Spatial => PairStrategy::Spatial(args.spatial.options()),
         Pairs::Sequential => PairStrategy::Sequential(SequentialOptions {
             overlap: args.overlap as usize,
             loop_closure: args

@@ -7,6 +7,7 @@ mod matching;
 mod merge;
 mod model_info;
 mod show;
+mod spatial;
 mod train;
 mod verification;
 mod weights;

@@ -28,7 +28,7 @@ pub struct VerificationArgs {
 }
 
 /// COLMAP's booleans (boost's): 1/0, true/false, yes/no, on/off.
-fn parse_bool(value: &str) -> Result<bool, String> {
+pub fn parse_bool(value: &str) -> Result<bool, String> {
     match value.to_ascii_lowercase().as_str() {
         "1" | "true" | "yes" | "on" => Ok(true),
         "0" | "false" | "no" | "off" => Ok(false),

@@ -13,7 +13,7 @@ use std::collections::{HashMap, HashSet};
 use super::camera::{Camera, CameraId};
 use super::camera_model::CameraModel;
 use super::error::{ColmapError, Result};
-use super::exif::{ExifCamera, FocalLengthRule, DEFAULT_FOCAL_LENGTH_FACTOR};
+use super::exif::{ExifCamera, ExifRule, DEFAULT_FOCAL_LENGTH_FACTOR};
 
 /// COLMAP's camera sharing modes (`--ImageReader.single_camera`,
 /// `single_camera_per_folder`, `single_camera_per_image`).
@@ -53,7 +53,7 @@ pub struct CameraOptions {
     /// Forced parameters (`--camera-params`); the focal then counts as known.
     pub params: Option<Vec<f64>>,
     pub sharing: CameraSharing,
-    pub focal_rule: FocalLengthRule,
+    pub focal_rule: ExifRule,
 }
 
 /// The camera for one image: one already written, or a new one to write.
@@ -114,7 +114,7 @@ impl CameraAssigner {
     /// An assigner that only replays recorded decisions
     /// ([`CameraAssigner::assign_keyed`]): it never makes a camera of its own.
     pub fn replaying(sharing: CameraSharing) -> Self {
-        let options = CameraOptions { model: CameraModel::SimpleRadial, params: None, sharing, focal_rule: FocalLengthRule::Colmap3 };
+        let options = CameraOptions { model: CameraModel::SimpleRadial, params: None, sharing, focal_rule: ExifRule::Colmap3 };
         Self::with_options(options)
     }
 
@@ -230,7 +230,7 @@ mod tests {
     use super::*;
 
     fn options(sharing: CameraSharing) -> CameraOptions {
-        CameraOptions { model: CameraModel::SimpleRadial, params: None, sharing, focal_rule: FocalLengthRule::Colmap3 }
+        CameraOptions { model: CameraModel::SimpleRadial, params: None, sharing, focal_rule: ExifRule::Colmap3 }
     }
 
     fn exif(model: &str) -> ExifCamera {

@@ -3,8 +3,8 @@
 //! (`Bitmap::ExifCameraModel`).
 //!
 //! COLMAP changed the 35 mm rule between 3.x and 4.x, so both are here
-//! ([`FocalLengthRule`]); use the one of the COLMAP that reads the database
-//! ([`FocalLengthRule::for_schema`]):
+//! ([`ExifRule`]); use the one of the COLMAP that reads the database
+//! ([`ExifRule::for_schema`]):
 //!
 //! - **COLMAP 3.8** (`src/util/bitmap.cc`): `FocalLengthIn35mmFilm` > 0 gives
 //!   `f35 / 35 * max(w, h)`. Else `FocalLength` (mm) with the sensor width
@@ -25,27 +25,28 @@ use std::path::Path;
 use exif::{In, Tag, Value};
 
 use super::error::{ColmapError, Result};
+use super::exif_gps::ExifGps;
 use super::schema::SchemaGeneration;
 use super::sensor_widths::sensor_width_mm;
 
 /// COLMAP's `ImageReaderOptions::default_focal_length_factor`.
 pub const DEFAULT_FOCAL_LENGTH_FACTOR: f64 = 1.2;
 
-/// Which COLMAP's EXIF focal length rules to follow.
+/// Which COLMAP's EXIF rules to follow (focal length, GPS).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FocalLengthRule {
+pub enum ExifRule {
     /// COLMAP 3.8 (writes and reads the legacy schema).
     Colmap3,
     /// COLMAP 4 (the modern schema).
     Colmap4,
 }
 
-impl FocalLengthRule {
+impl ExifRule {
     /// The rule of the COLMAP that writes databases of `schema`.
     pub fn for_schema(schema: SchemaGeneration) -> Self {
         match schema {
-            SchemaGeneration::Legacy => FocalLengthRule::Colmap3,
-            SchemaGeneration::Modern => FocalLengthRule::Colmap4,
+            SchemaGeneration::Legacy => ExifRule::Colmap3,
+            SchemaGeneration::Modern => ExifRule::Colmap4,
         }
     }
 }
@@ -66,19 +67,29 @@ pub struct ExifCamera {
     pub pixel_x_dimension: Option<u32>,
 }
 
-impl ExifCamera {
+/// What COLMAP's image reader takes from a photo's EXIF: the camera fields
+/// and the GPS position.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImageExif {
+    pub camera: ExifCamera,
+    pub gps: Option<ExifGps>,
+}
+
+impl ImageExif {
     /// Read the EXIF of the image file at `path` (JPEG, TIFF, PNG, WebP,
     /// HEIF). A file without EXIF, or with EXIF that cannot be parsed, gives
     /// the empty record, as COLMAP ignores such EXIF.
     pub fn read(path: &Path) -> Result<Self> {
         let file = std::fs::File::open(path).map_err(|source| ColmapError::Io { path: path.to_path_buf(), source })?;
         match exif::Reader::new().read_from_container(&mut BufReader::new(file)) {
-            Ok(exif) => Ok(Self::from_exif(&exif)),
+            Ok(exif) => Ok(ImageExif { camera: ExifCamera::from_exif(&exif), gps: ExifGps::from_exif(&exif) }),
             Err(exif::Error::Io(source)) => Err(ColmapError::Io { path: path.to_path_buf(), source }),
-            Err(_) => Ok(ExifCamera::default()),
+            Err(_) => Ok(ImageExif::default()),
         }
     }
+}
 
+impl ExifCamera {
     fn from_exif(exif: &exif::Exif) -> Self {
         let field = |tag| exif.get_field(tag, In::PRIMARY).map(|f| &f.value);
         ExifCamera {
@@ -94,13 +105,13 @@ impl ExifCamera {
 
     /// The focal length in pixels of a `width` x `height` image, or `None`
     /// when EXIF does not tell (see the module docs for the rules).
-    pub fn focal_length_px(&self, width: u32, height: u32, rule: FocalLengthRule) -> Option<f64> {
+    pub fn focal_length_px(&self, width: u32, height: u32, rule: ExifRule) -> Option<f64> {
         let (w, h) = (f64::from(width), f64::from(height));
         let max_size = w.max(h);
         if let Some(f35) = self.focal_length_35mm.filter(|f| *f > 0.0) {
             return Some(match rule {
-                FocalLengthRule::Colmap3 => f35 / 35.0 * max_size,
-                FocalLengthRule::Colmap4 => f35 / 43.27 * (w * w + h * h).sqrt(),
+                ExifRule::Colmap3 => f35 / 35.0 * max_size,
+                ExifRule::Colmap4 => f35 / 43.27 * (w * w + h * h).sqrt(),
             });
         }
         let focal_mm = self.focal_length_mm?;
@@ -109,8 +120,8 @@ impl ExifCamera {
             Some(focal_mm / width_mm * max_size)
         };
         match rule {
-            FocalLengthRule::Colmap3 => from_table().or_else(|| self.colmap3_from_focal_plane(focal_mm, max_size)),
-            FocalLengthRule::Colmap4 => self.colmap4_from_focal_plane(focal_mm).or_else(from_table),
+            ExifRule::Colmap3 => from_table().or_else(|| self.colmap3_from_focal_plane(focal_mm, max_size)),
+            ExifRule::Colmap4 => self.colmap4_from_focal_plane(focal_mm).or_else(from_table),
         }
     }
 
@@ -185,8 +196,8 @@ mod tests {
     #[test]
     fn thirty_five_mm_rules_of_colmap_3_and_4() {
         let exif = kodak();
-        assert_eq!(exif.focal_length_px(1416, 1064, FocalLengthRule::Colmap3), Some(1416.0));
-        let colmap4 = exif.focal_length_px(1416, 1064, FocalLengthRule::Colmap4).unwrap();
+        assert_eq!(exif.focal_length_px(1416, 1064, ExifRule::Colmap3), Some(1416.0));
+        let colmap4 = exif.focal_length_px(1416, 1064, ExifRule::Colmap4).unwrap();
         assert!((colmap4 - 35.0 / 43.27 * (1416.0f64.powi(2) + 1064.0f64.powi(2)).sqrt()).abs() < 1e-9);
     }
 
@@ -195,7 +206,7 @@ mod tests {
         let mut exif = kodak();
         exif.focal_length_35mm = None;
         // Table: 5.85 mm on a 5.75 mm wide sensor.
-        let f = exif.focal_length_px(1416, 1064, FocalLengthRule::Colmap3).unwrap();
+        let f = exif.focal_length_px(1416, 1064, ExifRule::Colmap3).unwrap();
         assert!((f - 5.85 / 5.75 * 1416.0).abs() < 1e-9);
         // EXIF focal plane: 1000 px per cm.
         let plane = ExifCamera {
@@ -205,10 +216,10 @@ mod tests {
             pixel_x_dimension: Some(2000),
             ..Default::default()
         };
-        assert_eq!(plane.focal_length_px(1000, 500, FocalLengthRule::Colmap3), Some(10.0 / 20.0 * 1000.0));
-        assert_eq!(plane.focal_length_px(1000, 500, FocalLengthRule::Colmap4), Some(1000.0));
+        assert_eq!(plane.focal_length_px(1000, 500, ExifRule::Colmap3), Some(10.0 / 20.0 * 1000.0));
+        assert_eq!(plane.focal_length_px(1000, 500, ExifRule::Colmap4), Some(1000.0));
         let unknown = ExifCamera { focal_length_mm: Some(10.0), ..Default::default() };
-        assert_eq!(unknown.focal_length_px(1000, 500, FocalLengthRule::Colmap3), None);
+        assert_eq!(unknown.focal_length_px(1000, 500, ExifRule::Colmap3), None);
         assert_eq!(ExifCamera::default().camera_key(10, 10), None);
         assert_eq!(kodak().camera_key(1416, 1064).unwrap(), "EASTMAN KODAK COMPANY-KODAK Z612 ZOOM DIGITAL CAMERA-35.000000-1416x1064");
     }

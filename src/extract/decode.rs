@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use super::mask::{image_mask, Mask};
 use super::outcome::Unusable;
 use super::plan::Job;
-use crate::colmap::{ColmapError, ExifCamera};
+use crate::colmap::{ColmapError, ImageExif};
 use image::ImageFormat;
 
 use crate::images::{prepare, NetworkImage};
@@ -31,7 +31,7 @@ pub enum Prepared {
     Decoded {
         job: Job,
         image: NetworkImage,
-        exif: ExifCamera,
+        exif: ImageExif,
         /// The image's own mask (`--mask-path`), if it has one.
         mask: Option<Mask>,
         elapsed: Duration,
@@ -39,7 +39,7 @@ pub enum Prepared {
     /// Complete already: only its EXIF, for camera sharing.
     Kept {
         job: Job,
-        exif: ExifCamera,
+        exif: ImageExif,
     },
     Failed(Unusable),
 }
@@ -129,10 +129,10 @@ fn is_truncated_jpeg(bytes: &[u8]) -> bool {
 
 /// The EXIF fields COLMAP uses. EXIF cut short by the end of the file (a
 /// truncated photo) counts as none, as COLMAP's image reader ignores it.
-fn read_exif(path: &Path) -> Result<ExifCamera, String> {
-    match ExifCamera::read(path) {
+fn read_exif(path: &Path) -> Result<ImageExif, String> {
+    match ImageExif::read(path) {
         Ok(exif) => Ok(exif),
-        Err(ColmapError::Io { source, .. }) if source.kind() == std::io::ErrorKind::UnexpectedEof => Ok(ExifCamera::default()),
+        Err(ColmapError::Io { source, .. }) if source.kind() == std::io::ErrorKind::UnexpectedEof => Ok(ImageExif::default()),
         Err(ColmapError::Io { source, .. }) => Err(format!("cannot read: {source}")),
         Err(other) => Err(format!("cannot read EXIF: {other}")),
     }

@@ -23,7 +23,7 @@ use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
 use super::plan::{check_descriptors, plan, Job};
 use super::writer::{ToWrite, Writer};
 use crate::colmap::{
-    CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, DescriptorStorage, Descriptors, FocalLengthRule, SchemaGeneration,
+    CameraAssigner, CameraModel, CameraOptions, CameraSharing, Database, DescriptorStorage, Descriptors, ExifRule, SchemaGeneration,
     ShardRecord, ShardRole,
 };
 use crate::model::feature_model::builtin_model_id;
@@ -119,7 +119,7 @@ pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, pro
         model: options.camera_model,
         params: options.camera_params.clone(),
         sharing: options.camera_sharing,
-        focal_rule: FocalLengthRule::for_schema(db.schema()),
+        focal_rule: ExifRule::for_schema(db.schema()),
     })?;
     check_descriptors(db, (model.arch.d_model, options.descriptor_storage), &options.feature_model, options.overwrite, progress)?;
     let (images, unusable, shard) = take_share(db, collection, options.shard)?;

@@ -8,7 +8,10 @@
 use super::network::ColmapFeatures;
 use super::outcome::{Outcome, Unusable};
 use super::plan::Job;
-use crate::colmap::{Camera, CameraAssigner, CameraChoice, CameraKey, CameraRef, ColmapError, Database, ExifCamera, ImageRow, Result};
+use crate::colmap::{
+    Camera, CameraAssigner, CameraChoice, CameraId, CameraKey, CameraRef, ColmapError, CoordinateSystem, Database, ExifRule, ImageExif,
+    ImageId, ImageRow, PositionPrior, Result,
+};
 
 /// What reaches the writer for one job, in name order.
 pub enum ToWrite {
@@ -16,13 +19,13 @@ pub enum ToWrite {
     Features {
         job: Job,
         size: (u32, u32),
-        exif: ExifCamera,
+        exif: ImageExif,
         features: ColmapFeatures,
     },
     /// An image complete already.
     Kept {
         job: Job,
-        exif: ExifCamera,
+        exif: ImageExif,
     },
     Failed(Unusable),
 }
@@ -52,7 +55,7 @@ impl<'db> Writer<'db> {
             ToWrite::Kept { job, exif } => {
                 if let Some(row) = &job.row {
                     if let Some(camera) = self.db.camera(row.camera_id)? {
-                        self.cameras.adopt(&row.name, &camera, &exif);
+                        self.cameras.adopt(&row.name, &camera, &exif.camera);
                     }
                 }
                 Ok(Outcome::AlreadyDone { name: job.file.name })
@@ -72,8 +75,8 @@ impl<'db> Writer<'db> {
     }
 
     /// A new image: camera (shared or new), image row and features at once.
-    fn add_image(&mut self, job: &Job, (w, h): (u32, u32), exif: &ExifCamera, f: &ColmapFeatures) -> Result<ImageWritten> {
-        let decision = match self.cameras.assign(&job.file.name, w, h, exif) {
+    fn add_image(&mut self, job: &Job, (w, h): (u32, u32), exif: &ImageExif, f: &ColmapFeatures) -> Result<ImageWritten> {
+        let decision = match self.cameras.assign(&job.file.name, w, h, &exif.camera) {
             Ok(decision) => decision,
             Err(ColmapError::Invalid { reason, .. }) => return Ok(Err(reason)),
             Err(e) => return Err(e),
@@ -86,6 +89,7 @@ impl<'db> Writer<'db> {
         let tx = self.db.begin()?;
         let (camera_id, image_id) = tx.add_image_with_features(&job.file.name, camera, &f.keypoints, &f.descriptors, self.feature_model)?;
         tx.write_camera_key(image_id, &key)?;
+        self.write_gps(image_id, camera_id, exif)?;
         tx.commit()?;
         self.cameras.confirm(decision, camera_id);
         Ok(Ok(()))
@@ -94,7 +98,7 @@ impl<'db> Writer<'db> {
     /// An image row already there (without features, or `--overwrite`): new
     /// features, replacing any old ones and the matches that pointed into
     /// them, for the camera it has.
-    fn refill_image(&mut self, row: &ImageRow, (w, h): (u32, u32), exif: &ExifCamera, f: &ColmapFeatures) -> Result<ImageWritten> {
+    fn refill_image(&mut self, row: &ImageRow, (w, h): (u32, u32), exif: &ImageExif, f: &ColmapFeatures) -> Result<ImageWritten> {
         let Some(camera) = self.db.camera(row.camera_id)? else {
             return Ok(Err(format!("its image row names camera {}, which the database lacks", row.camera_id)));
         };
@@ -104,10 +108,19 @@ impl<'db> Writer<'db> {
         let tx = self.db.begin()?;
         self.db.delete_features(row.image_id)?;
         self.db.write_features(row.image_id, &f.keypoints, &f.descriptors, self.feature_model)?;
-        self.db.write_camera_key(row.image_id, &CameraKey { sharing: self.cameras.sharing(), exif_key: exif.camera_key(w, h) })?;
+        self.db.write_camera_key(row.image_id, &CameraKey { sharing: self.cameras.sharing(), exif_key: exif.camera.camera_key(w, h) })?;
+        self.write_gps(row.image_id, row.camera_id, exif)?;
         tx.commit()?;
-        self.cameras.adopt(&row.name, &camera, exif);
+        self.cameras.adopt(&row.name, &camera, &exif.camera);
         Ok(Ok(()))
+    }
+
+    /// The photo's GPS position as the image's position prior, as COLMAP's
+    /// image reader records it for the database's schema.
+    fn write_gps(&self, image_id: ImageId, camera_id: CameraId, exif: &ImageExif) -> Result<()> {
+        let Some(gps) = &exif.gps else { return Ok(()) };
+        let position = gps.position(ExifRule::for_schema(self.db.schema()));
+        self.db.write_position_prior(image_id, camera_id, &PositionPrior { position, coordinate_system: CoordinateSystem::Wgs84 })
     }
 }
 

@@ -1,12 +1,14 @@
 //! Two-view geometry estimators, mirroring COLMAP's (`estimators/two_view_geometry.cc`):
 //! essential (5-point), fundamental (7- and 8-point) and homography (4-point)
 //! matrices in LO-RANSAC, and COLMAP's decision between CALIBRATED,
-//! UNCALIBRATED, PLANAR, PANORAMIC, WATERMARK and DEGENERATE.
+//! UNCALIBRATED, PLANAR, PANORAMIC, WATERMARK and DEGENERATE; and [`gps`],
+//! COLMAP's geodetic to Cartesian transform for position priors.
 
 pub mod camera;
 pub mod error;
 pub mod essential;
 pub mod fundamental;
+pub mod gps;
 pub mod homography;
 mod linear;
 mod polynomial;

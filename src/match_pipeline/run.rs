@@ -214,6 +214,7 @@ fn describe(strategy: &PairStrategy) -> String {
             }
         },
         PairStrategy::Retrieval { num_neighbors } => format!("retrieval, {num_neighbors} neighbours"),
+        PairStrategy::Spatial(o) => format!("spatial, up to {} neighbours within {} m", o.max_num_neighbors, o.max_distance),
         PairStrategy::File(path) => format!("pairs file {}", path.display()),
         PairStrategy::Auto { .. } => "auto".into(),
     }

@@ -9,6 +9,8 @@
 //!   (`pairs_from_sequential`);
 //! - [`retrieval`]: the most similar images by a global descriptor
 //!   (`pairs_from_retrieval`);
+//! - [`spatial`]: the nearest images by position prior (COLMAP's
+//!   `spatial_matcher`);
 //! - [`file`]: hloc's `name1 name2` text format;
 //! - [`vlad`] and [`kmeans`]: the global descriptor, VLAD over the RDD
 //!   descriptors themselves with a codebook learned from the collection;
@@ -20,6 +22,7 @@ pub mod file;
 pub mod kmeans;
 pub mod retrieval;
 pub mod sequential;
+pub mod spatial;
 pub mod strategy;
 pub mod vlad;
 
@@ -28,6 +31,7 @@ pub use exhaustive::exhaustive_pairs;
 pub use file::pairs_from_file;
 pub use retrieval::{retrieval_pairs, GlobalDescriptors};
 pub use sequential::{sequential_pairs, LoopClosure, SequentialOptions};
+pub use spatial::{spatial_pairs, SpatialOptions, SpatialRule};
 pub use strategy::{select_pairs, PairStrategy};
 pub use vlad::{collection_vlad, Vlad, VladOptions};
 

@@ -2,8 +2,10 @@
 
 use std::path::PathBuf;
 
+use super::spatial::{prior_positions, SpatialPriors};
 use super::{
-    exhaustive_pairs, pairs_from_file, retrieval_pairs, sequential_pairs, GlobalDescriptors, ImagePair, PairsError, SequentialOptions,
+    exhaustive_pairs, pairs_from_file, retrieval_pairs, sequential_pairs, spatial_pairs, GlobalDescriptors, ImagePair, PairsError,
+    SequentialOptions, SpatialOptions,
 };
 
 /// Collections up to this many images are matched exhaustively by `auto`
@@ -21,6 +23,8 @@ pub enum PairStrategy {
     Sequential(SequentialOptions),
     /// Each image with its most similar images by VLAD.
     Retrieval { num_neighbors: usize },
+    /// Each image with its nearest images by position prior.
+    Spatial(SpatialOptions),
     /// The pairs of an hloc pairs file.
     File(PathBuf),
     /// Exhaustive up to `exhaustive_if_fewer` images, retrieval above.
@@ -54,11 +58,13 @@ impl PairStrategy {
 }
 
 /// The canonical pairs of the images named `names` under `strategy`;
-/// `global` computes the global descriptors, only if the strategy needs them.
+/// `global` computes the global descriptors and `priors` reads the position
+/// priors, each only if the strategy needs them.
 pub fn select_pairs<E: From<PairsError>>(
     strategy: &PairStrategy,
     names: &[String],
     global: impl FnOnce() -> Result<GlobalDescriptors, E>,
+    priors: impl FnOnce() -> Result<SpatialPriors, E>,
 ) -> Result<Vec<ImagePair>, E> {
     let count = names.len();
     Ok(match strategy.resolve(count) {
@@ -71,6 +77,10 @@ pub fn select_pairs<E: From<PairsError>>(
             sequential_pairs(names, &options, global.as_ref())
         }
         PairStrategy::Retrieval { num_neighbors } => retrieval_pairs(&global()?, num_neighbors),
+        PairStrategy::Spatial(options) => {
+            let priors = priors()?;
+            spatial_pairs(&prior_positions(&priors, &options), &options, priors.rule)
+        }
         PairStrategy::File(path) => pairs_from_file(&path, names)?,
     })
 }

@@ -16,7 +16,9 @@ use std::time::Instant;
 use super::completeness::check_complete;
 use super::error::ShardError;
 use super::merge_cameras::CameraMapper;
-use crate::colmap::{pair_id, Camera, CameraId, CameraKey, Database, DescriptorFormat, ImageId, ImageRow, PairId, SchemaGeneration};
+use crate::colmap::{
+    pair_id, Camera, CameraId, CameraKey, Database, DescriptorFormat, ImageId, ImageRow, PairId, PositionPrior, SchemaGeneration,
+};
 
 /// Hears of the merge's progress (the CLI draws a bar).
 pub trait MergeProgress {
@@ -78,6 +80,7 @@ struct Source {
     db: Database,
     cameras: HashMap<CameraId, Camera>,
     keys: HashMap<ImageId, CameraKey>,
+    priors: HashMap<ImageId, PositionPrior>,
 }
 
 impl Source {
@@ -85,7 +88,8 @@ impl Source {
         let db = Database::open_read_only(path)?;
         let cameras = db.cameras()?.into_iter().map(|c| (c.camera_id, c)).collect();
         let keys = db.camera_keys()?;
-        Ok(Source { path: path.to_path_buf(), db, cameras, keys })
+        let priors = db.position_priors()?;
+        Ok(Source { path: path.to_path_buf(), db, cameras, keys, priors })
     }
 }
 
@@ -186,6 +190,9 @@ fn write_images(
         let key = source.keys.get(&chosen.row.image_id);
         let camera_id = cameras.camera_for(out, name, chosen.input, camera, key)?;
         let image_id = out.add_image(name, camera_id)?;
+        if let Some(prior) = source.priors.get(&chosen.row.image_id) {
+            out.write_position_prior(image_id, camera_id, prior)?;
+        }
         let mut keypoints = 0;
         if chosen.has_features {
             let features = Features::read(&source.db, chosen.row.image_id)?;
