@@ -45,10 +45,11 @@ pub enum CameraRef<'a> {
 
 impl Database {
     /// Write a new camera (its `camera_id` field is ignored) and, in a modern
-    /// database, its rig. Returns the new id.
+    /// database that keeps rigs, its rig. Returns the new id.
     pub fn add_camera(&self, camera: &Camera) -> Result<CameraId> {
         camera.verify_params()?;
         let tx = self.begin()?;
+        let with_rig = self.keeps_rigs_and_frames()?;
         self.conn
             .execute(
                 "INSERT INTO cameras(camera_id, model, width, height, params, prior_focal_length) VALUES(NULL, ?1, ?2, ?3, ?4, ?5)",
@@ -56,7 +57,9 @@ impl Database {
             )
             .map_err(|e| self.error("write camera", e))?;
         let camera_id = self.conn.last_insert_rowid() as CameraId;
-        self.ensure_rig(camera_id)?;
+        if with_rig {
+            self.ensure_rig(camera_id)?;
+        }
         tx.commit()?;
         Ok(camera_id)
     }
@@ -148,12 +151,9 @@ impl Database {
         Ok(camera)
     }
 
-    /// In a modern database, give camera `camera_id` its own rig unless some
-    /// rig already holds it (as COLMAP 4's `ImageReader` does).
+    /// Give camera `camera_id` its own rig unless some rig already holds it
+    /// (as COLMAP 4's `ImageReader` does).
     fn ensure_rig(&self, camera_id: CameraId) -> Result<()> {
-        if self.schema() != SchemaGeneration::Modern {
-            return Ok(());
-        }
         let in_rig: bool = self
             .conn
             .query_row(
@@ -187,16 +187,17 @@ impl Database {
     }
 
     /// Write a new image row for camera `camera_id` (which must exist); in a
-    /// modern database also its frame. `name` is the path relative to the
+    /// modern database that keeps rigs and frames also its frame. `name` is the path relative to the
     /// image folder with `/` separators (see [`image_name`]).
     pub fn add_image(&self, name: &str, camera_id: CameraId) -> Result<ImageId> {
         check_image_name(name)?;
         let tx = self.begin()?;
+        let with_frame = self.keeps_rigs_and_frames()?;
         self.conn
             .execute("INSERT INTO images(image_id, name, camera_id) VALUES(NULL, ?1, ?2)", params![name, camera_id])
             .map_err(|e| self.error(&format!("write image {name}"), e))?;
         let image_id = self.conn.last_insert_rowid() as ImageId;
-        if self.schema() == SchemaGeneration::Modern {
+        if with_frame {
             self.ensure_rig(camera_id)?;
             let rig_id = self.rig_of_camera(camera_id)?;
             self.conn
@@ -212,6 +213,20 @@ impl Database {
         }
         tx.commit()?;
         Ok(image_id)
+    }
+
+    /// Whether new cameras get rigs and new images frames: in a modern
+    /// database, unless it has cameras or images but neither rig nor frame.
+    /// That is a legacy database COLMAP 4 has migrated: its readers make a
+    /// rig for each camera only where no rig exists and a frame for each
+    /// image only where no frame exists (frames for some images only stop
+    /// them), so such a database stays without.
+    fn keeps_rigs_and_frames(&self) -> Result<bool> {
+        if self.schema() != SchemaGeneration::Modern {
+            return Ok(false);
+        }
+        let has_any = |table| Ok::<_, ColmapError>(self.count(table)? > 0);
+        Ok(has_any("rigs")? || has_any("frames")? || !(has_any("cameras")? || has_any("images")?))
     }
 
     /// Write a new image and, if `camera` is new, its camera, in one step.
