@@ -9,7 +9,7 @@ use std::collections::HashSet;
 
 use crate::colmap::{Database, ImageId};
 use crate::pairs::spatial::SpatialPriors;
-use crate::pairs::{collection_vlad, select_pairs, ImagePair, PairStrategy, SpatialRule, VladOptions};
+use crate::pairs::{collection_vlad, select_pairs, GlobalDescriptors, ImagePair, PairStrategy, SpatialRule, VladOptions};
 
 use super::collection::Collection;
 use super::error::MatchPipelineError;
@@ -27,24 +27,23 @@ pub struct Schedule {
 /// The pairs of `collection` under `strategy` (features read from `db`),
 /// sorted: every process that selects them from one database gets one list.
 pub fn strategy_pairs(db: &Database, collection: &Collection, strategy: &PairStrategy) -> Result<Vec<ImagePair>, MatchPipelineError> {
-    let mut pairs = select_pairs(
-        strategy,
-        &collection.names(),
-        || {
-            collection_vlad(collection.images.len(), collection.dim, &VladOptions::default(), |k| {
-                let descriptors = db.descriptors(collection.images[k].image_id)?;
-                Ok::<_, MatchPipelineError>(descriptors.map(|d| d.as_slice().to_vec()).unwrap_or_default())
-            })
-        },
-        || {
-            let mut priors = db.position_priors()?;
-            let priors = collection.images.iter().map(|image| priors.remove(&image.image_id)).collect();
-            Ok(SpatialPriors { priors, rule: SpatialRule::for_schema(db.schema()) })
-        },
-    )?;
+    let priors = || {
+        let mut priors = db.position_priors()?;
+        let priors = collection.images.iter().map(|image| priors.remove(&image.image_id)).collect();
+        Ok(SpatialPriors { priors, rule: SpatialRule::for_schema(db.schema()) })
+    };
+    let mut pairs = select_pairs(strategy, &collection.names(), || global_descriptors(db, collection), priors)?;
     pairs.sort_unstable();
     pairs.dedup();
     Ok(pairs)
+}
+
+/// The collection's VLAD global descriptors (of the features in `db`), as retrieval uses them.
+pub fn global_descriptors(db: &Database, collection: &Collection) -> Result<GlobalDescriptors, MatchPipelineError> {
+    collection_vlad(collection.images.len(), collection.dim, &VladOptions::default(), |k| {
+        let descriptors = db.descriptors(collection.images[k].image_id)?;
+        Ok::<_, MatchPipelineError>(descriptors.map(|d| d.as_slice().to_vec()).unwrap_or_default())
+    })
 }
 
 impl Schedule {

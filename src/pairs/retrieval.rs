@@ -61,7 +61,7 @@ pub fn retrieval_pairs(global: &GlobalDescriptors, num_neighbors: usize) -> Vec<
 /// `(query, neighbour)` for each of `queries` and each of its `k` most
 /// similar images that are not `excluded(query, image)`; the most similar
 /// first, ties to the lower index.
-pub(crate) fn top_neighbors(
+pub fn top_neighbors(
     global: &GlobalDescriptors,
     queries: &[usize],
     k: usize,
