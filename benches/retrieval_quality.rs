@@ -6,8 +6,11 @@
 //! K nearest by VLAD, exactly what `match --pairs retrieval` selects), the
 //! true pairs an oracle ranking of each image's partners by their inlier
 //! counts can hold at that K (the ceiling of any global descriptor), the
-//! first as a share of the second and of all true pairs; then the mean
-//! average precision of the VLAD ranking.
+//! first as a share of the second and of all true pairs; per image, the
+//! true partners among its own K neighbours against the most any ranking
+//! can hold there (min(K, its true partners)), summed over the images (the
+//! union of the lists depends on how mutual they are, this does not); then
+//! the mean average precision of the VLAD ranking.
 //!
 //! `cargo bench --bench retrieval_quality -- DATABASE...`
 use std::collections::{BTreeSet, HashMap};
@@ -16,7 +19,7 @@ use rdd_colmap::colmap::Database;
 use rdd_colmap::match_pipeline::collection::Collection;
 use rdd_colmap::match_pipeline::schedule::{global_descriptors, strategy_pairs};
 use rdd_colmap::pairs::retrieval::top_neighbors;
-use rdd_colmap::pairs::{canonical, ImagePair, PairStrategy};
+use rdd_colmap::pairs::{canonical, GlobalDescriptors, ImagePair, PairStrategy};
 
 /// Fewest verified inliers of a true pair.
 const MIN_INLIERS: usize = 50;
@@ -25,14 +28,15 @@ fn main() {
     rdd_colmap::process::configure();
     let paths: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     assert!(!paths.is_empty(), "usage: retrieval_quality DATABASE...");
-    println!("| database | images | true pairs | K | retrieved true | oracle ceiling | of ceiling | of all true | mAP |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| database | images | true pairs | K | retrieved true | oracle ceiling | of ceiling | of all true | per image: found / possible | mAP |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for path in paths {
         let db = Database::open_read_only(&path).expect("open the database");
         let collection = Collection::read(&db).expect("read the collection");
         let inliers = inlier_counts(&db, &collection);
         let truth: BTreeSet<ImagePair> = inliers.iter().filter(|(_, &n)| n >= MIN_INLIERS).map(|(&p, _)| p).collect();
-        let average_precision = mean_average_precision(&db, &collection, &truth);
+        let global = global_descriptors(&db, &collection).expect("VLAD");
+        let average_precision = mean_average_precision(&global, &truth);
         let n = collection.images.len();
         for k in [5, 10] {
             let retrieved: BTreeSet<ImagePair> = strategy_pairs(&db, &collection, &PairStrategy::Retrieval { num_neighbors: k })
@@ -41,12 +45,14 @@ fn main() {
                 .collect();
             let found = retrieved.intersection(&truth).count();
             let ceiling = oracle_pairs(&inliers, n, k).intersection(&truth).count();
+            let (own, possible) = per_image(&global, &truth, k);
             let share = |a: usize, b: usize| if b == 0 { "n/a".to_string() } else { format!("{:.1} %", 100.0 * a as f64 / b as f64) };
             println!(
-                "| {path} | {n} | {} | {k} | {found} | {ceiling} | {} | {} | {average_precision:.3} |",
+                "| {path} | {n} | {} | {k} | {found} | {ceiling} | {} | {} | {own} / {possible} ({}) | {average_precision:.3} |",
                 truth.len(),
                 share(found, ceiling),
-                share(found, truth.len())
+                share(found, truth.len()),
+                share(own, possible)
             );
         }
     }
@@ -77,13 +83,23 @@ fn oracle_pairs(inliers: &HashMap<ImagePair, usize>, n: usize, k: usize) -> BTre
     canonical(pairs).into_iter().collect()
 }
 
+/// Over all images: the true partners among each image's own `k` VLAD
+/// neighbours, and the most any ranking can put there.
+fn per_image(global: &GlobalDescriptors, truth: &BTreeSet<ImagePair>, k: usize) -> (usize, usize) {
+    let n = global.count();
+    let queries: Vec<usize> = (0..n).collect();
+    let found =
+        top_neighbors(global, &queries, k, |q, o| q == o).into_iter().filter(|&(q, o)| truth.contains(&(q.min(o), q.max(o)))).count();
+    let possible = (0..n).map(|q| truth.iter().filter(|&&(a, b)| a == q || b == q).count().min(k)).sum();
+    (found, possible)
+}
+
 /// The mean over images with a true partner of the average precision of
 /// their VLAD ranking of all other images.
-fn mean_average_precision(db: &Database, collection: &Collection, truth: &BTreeSet<ImagePair>) -> f64 {
-    let global = global_descriptors(db, collection).expect("VLAD");
-    let n = collection.images.len();
+fn mean_average_precision(global: &GlobalDescriptors, truth: &BTreeSet<ImagePair>) -> f64 {
+    let n = global.count();
     let queries: Vec<usize> = (0..n).collect();
-    let ranked = top_neighbors(&global, &queries, n - 1, |q, o| q == o);
+    let ranked = top_neighbors(global, &queries, n - 1, |q, o| q == o);
     let mut precisions = Vec::new();
     for q in 0..n {
         let relevant = |o: usize| truth.contains(&(q.min(o), q.max(o)));

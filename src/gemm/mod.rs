@@ -220,9 +220,7 @@ thread_local! {
 /// `task(first_row, rows)` must write every value of its rows.
 fn per_task(m: usize, n: usize, on_amx: bool, task: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
     let rows = task_rows(m, on_amx);
-    // SAFETY: every task writes all its values before reading any (tile
-    // stores, bias rows), so no uninitialised value is ever read.
-    unsafe { par_overwrite(m * n, rows * n, |i, out| task(i * rows, out)) }
+    par_overwrite(m * n, rows * n, |i, out| task(i * rows, out))
 }
 
 /// A linear layer's weights as a task's products read them: packed into

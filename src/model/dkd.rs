@@ -75,26 +75,20 @@ impl Dkd {
 /// Max over the `(2r+1)^2` window, windows clipped at the border (PyTorch's
 /// max_pool2d with -inf padding).
 fn max_pool(values: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
-    // SAFETY: each pass fills a row before reading it.
-    let rows = unsafe {
-        par_overwrite(values.len(), w, |y, out| {
-            let row = &values[y * w..][..w];
-            for (x, o) in out.iter_mut().enumerate() {
-                let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
-                *o = row[a..=b].iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            }
-        })
-    };
-    // SAFETY: as above (-inf first).
-    unsafe {
-        par_overwrite(values.len(), w, |y, out| {
-            let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
-            out.fill(f32::NEG_INFINITY);
-            for row in rows[a * w..(b + 1) * w].chunks_exact(w) {
-                out.iter_mut().zip(row).for_each(|(o, &v)| *o = o.max(v));
-            }
-        })
-    }
+    let rows = par_overwrite(values.len(), w, |y, out| {
+        let row = &values[y * w..][..w];
+        for (x, o) in out.iter_mut().enumerate() {
+            let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
+            *o = row[a..=b].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        }
+    });
+    par_overwrite(values.len(), w, |y, out| {
+        let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
+        out.fill(f32::NEG_INFINITY);
+        for row in rows[a * w..(b + 1) * w].chunks_exact(w) {
+            out.iter_mut().zip(row).for_each(|(o, &v)| *o = o.max(v));
+        }
+    })
 }
 
 /// SuperPoint's fast NMS with two rounds of suppression, as the reference.

@@ -56,22 +56,19 @@ fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> 
 fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec<f32> {
     let (oh, ow) = (h / k, w / k);
     let len = c * k * k;
-    // SAFETY: every value of a row of patches is copied from the input, none read.
-    unsafe {
-        par_overwrite(oh * ow * len, ow * len, |oy, row| {
-            for ox in 0..ow {
-                let patch = &mut row[ox * len..(ox + 1) * len];
-                for ky in 0..k {
-                    for kx in 0..k {
-                        let px = &xs[((oy * k + ky) * w + ox * k + kx) * c..][..c];
-                        for (ch, v) in px.iter().enumerate() {
-                            patch[ch * k * k + ky * k + kx] = *v;
-                        }
+    par_overwrite(oh * ow * len, ow * len, |oy, row| {
+        for ox in 0..ow {
+            let patch = &mut row[ox * len..(ox + 1) * len];
+            for ky in 0..k {
+                for kx in 0..k {
+                    let px = &xs[((oy * k + ky) * w + ox * k + kx) * c..][..c];
+                    for (ch, v) in px.iter().enumerate() {
+                        patch[ch * k * k + ky * k + kx] = *v;
                     }
                 }
             }
-        })
-    }
+        }
+    })
 }
 
 /// Depthwise `K x K` convolution, stride 1, zero padding `pad`, on `[1, H,
@@ -119,10 +116,7 @@ pub(crate) fn depthwise_convolve(
     biases: &[f32],
 ) -> Vec<f32> {
     let image = h * w * c;
-    // SAFETY: `depthwise_row` starts every pixel from the bias.
-    unsafe {
-        par_overwrite(xs.len(), w * c, |r, row| depthwise_row(&xs[r / h * image..][..image], (h, w, c), taps, k, pad, biases, r % h, row))
-    }
+    par_overwrite(xs.len(), w * c, |r, row| depthwise_row(&xs[r / h * image..][..image], (h, w, c), taps, k, pad, biases, r % h, row))
 }
 
 multiversion! {

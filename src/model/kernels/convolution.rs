@@ -136,17 +136,14 @@ fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &G
     let plane = s.h_out * s.w_out;
     let image_len = s.c_in * s.h * s.w;
     let taps = s.c_in * s.k * s.k;
-    // SAFETY: every value of the row is written (the bias) before any is read.
-    unsafe {
-        par_overwrite(n * c_out * plane, s.w_out, |row, out| {
-            let (image, c, y) = (row / (c_out * s.h_out), row / s.h_out % c_out, row % s.h_out);
-            out.fill(bias[c]);
-            direct_row(&x[image * image_len..][..image_len], &weight[c * taps..][..taps], s, y, out);
-            if relu {
-                relu_serial(out);
-            }
-        })
-    }
+    par_overwrite(n * c_out * plane, s.w_out, |row, out| {
+        let (image, c, y) = (row / (c_out * s.h_out), row / s.h_out % c_out, row % s.h_out);
+        out.fill(bias[c]);
+        direct_row(&x[image * image_len..][..image_len], &weight[c * taps..][..taps], s, y, out);
+        if relu {
+            relu_serial(out);
+        }
+    })
 }
 
 multiversion! {
@@ -206,20 +203,17 @@ pub fn reduce_relu_score(x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<
     let out = with_cpu_slice(x, |xs| {
         with_cpu_slice(reducer, |rs| {
             with_cpu_slice(head, |hs| {
-                // SAFETY: `score_pixels` writes every value before reading any.
-                unsafe {
-                    par_overwrite(n * plane, SCORE_CHUNK, |task, out| {
-                        // A chunk may straddle images: one run of pixels per image.
-                        let (mut at, mut rest) = (task * SCORE_CHUNK, out);
-                        while !rest.is_empty() {
-                            let (image, p) = (at / plane, at % plane);
-                            let (run, tail) = rest.split_at_mut((plane - p).min(rest.len()));
-                            score_pixels(&xs[image * c_in * plane..][..c_in * plane], plane, p, rs, hs, run);
-                            at += run.len();
-                            rest = tail;
-                        }
-                    })
-                }
+                par_overwrite(n * plane, SCORE_CHUNK, |task, out| {
+                    // A chunk may straddle images: one run of pixels per image.
+                    let (mut at, mut rest) = (task * SCORE_CHUNK, out);
+                    while !rest.is_empty() {
+                        let (image, p) = (at / plane, at % plane);
+                        let (run, tail) = rest.split_at_mut((plane - p).min(rest.len()));
+                        score_pixels(&xs[image * c_in * plane..][..c_in * plane], plane, p, rs, hs, run);
+                        at += run.len();
+                        rest = tail;
+                    }
+                })
             })
         })
     })???;

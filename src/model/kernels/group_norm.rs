@@ -15,14 +15,11 @@ pub fn group_norm_cpu(x: &Tensor, groups: usize, weight: &Tensor, bias: &Tensor,
     let (weight, bias) = (cpu_f32(weight)?, cpu_f32(bias)?);
     let (channels, plane) = (c / groups, h * w);
     let out = with_cpu_slice(x, |xs| {
-        // SAFETY: `normalise_group` writes every value of its group, reading only `xs`.
-        unsafe {
-            par_overwrite(xs.len(), channels * plane, |i, out| {
-                let first = (i % groups) * channels;
-                let affine = (&weight[first..first + channels], &bias[first..first + channels]);
-                normalise_group(&xs[i * channels * plane..][..channels * plane], plane, affine, eps, out);
-            })
-        }
+        par_overwrite(xs.len(), channels * plane, |i, out| {
+            let first = (i % groups) * channels;
+            let affine = (&weight[first..first + channels], &bias[first..first + channels]);
+            normalise_group(&xs[i * channels * plane..][..channels * plane], plane, affine, eps, out);
+        })
     })?;
     Tensor::from_vec(out, x.shape(), x.device())
 }

@@ -41,14 +41,11 @@ impl NormWeights<'_> {
     /// `LayerNorm(x [+ residual])`, blocks of rows in parallel.
     pub fn par_rows(&self, xs: &[f32], residual: Option<&[f32]>) -> Vec<f32> {
         let d = self.weight.len();
-        // SAFETY: `normalise_rows` writes each row (input plus residual) before reading it.
-        unsafe {
-            par_overwrite(xs.len(), d * ROWS, |i, block| {
-                let at = i * d * ROWS;
-                let rs = residual.map(|r| &r[at..at + block.len()]);
-                self.rows(&xs[at..at + block.len()], rs, block);
-            })
-        }
+        par_overwrite(xs.len(), d * ROWS, |i, block| {
+            let at = i * d * ROWS;
+            let rs = residual.map(|r| &r[at..at + block.len()]);
+            self.rows(&xs[at..at + block.len()], rs, block);
+        })
     }
 }
 

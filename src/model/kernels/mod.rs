@@ -108,29 +108,27 @@ pub(crate) fn with_cpu_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Resu
 /// the calling thread while the workers wait.
 pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
     par_init(len, 1 << 16, |_, chunk| {
-        chunk.iter_mut().for_each(|v| {
-            v.write(0.0);
-        })
+        zeroed(chunk);
     })
 }
 
 /// [`par_init`] for kernels written over `&mut [f32]`: a vector of `len`
-/// values whose chunks of `chunk` values `fill` overwrites in parallel,
-/// with no zeroing pass first (a whole extra pass over the output's memory).
-///
-/// # Safety
-/// `fill` writes every value of its chunk before it reads any.
-pub(crate) unsafe fn par_overwrite(len: usize, chunk: usize, fill: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
-    // SAFETY: the caller's `fill` never reads a value it has not written.
-    par_init(len, chunk, |i, c| fill(i, unsafe { assume_written(c) }))
+/// values whose chunks of `chunk` values `fill` overwrites in parallel.
+/// Each worker zeroes its chunk just before `fill` runs on it, while the
+/// chunk is in its cache, rather than in a separate pass over the whole
+/// output first.
+pub(crate) fn par_overwrite(len: usize, chunk: usize, fill: impl Fn(usize, &mut [f32]) + Sync) -> Vec<f32> {
+    par_init(len, chunk, |i, c| fill(i, zeroed(c)))
 }
 
-/// Values not yet written, as floats for a kernel to write.
-///
-/// # Safety
-/// The caller writes every value before it reads any.
-pub(crate) unsafe fn assume_written(values: &mut [MaybeUninit<f32>]) -> &mut [f32] {
-    &mut *(values as *mut [MaybeUninit<f32>] as *mut [f32])
+/// `values` set to zero, as the floats they now are.
+fn zeroed(values: &mut [MaybeUninit<f32>]) -> &mut [f32] {
+    for v in values.iter_mut() {
+        v.write(0.0);
+    }
+    // SAFETY: every value was initialised just above, and `MaybeUninit<f32>`
+    // has the size, alignment and validity of `f32` once initialised.
+    unsafe { &mut *(values as *mut [MaybeUninit<f32>] as *mut [f32]) }
 }
 
 /// A vector of `len` values whose chunks of `chunk` values `init` writes,

@@ -14,18 +14,15 @@ pub fn max_pool2d(x: &Tensor, k: usize) -> Result<Tensor> {
     let (n, c, h, w) = x.dims4()?;
     let (oh, ow) = (h / k, w / k);
     let out = with_cpu_slice(x, |xs| {
-        // SAFETY: every output value starts at -inf before any is read.
-        unsafe {
-            par_overwrite(n * c * oh * ow, ow, |row, out| {
-                let (plane, y) = (row / oh, row % oh);
-                out.fill(f32::NEG_INFINITY);
-                for line in xs[(plane * h + y * k) * w..][..k * w].chunks_exact(w) {
-                    for (o, window) in out.iter_mut().zip(line.chunks_exact(k)) {
-                        *o = window.iter().fold(*o, |m, &v| m.max(v));
-                    }
+        par_overwrite(n * c * oh * ow, ow, |row, out| {
+            let (plane, y) = (row / oh, row % oh);
+            out.fill(f32::NEG_INFINITY);
+            for line in xs[(plane * h + y * k) * w..][..k * w].chunks_exact(w) {
+                for (o, window) in out.iter_mut().zip(line.chunks_exact(k)) {
+                    *o = window.iter().fold(*o, |m, &v| m.max(v));
                 }
-            })
-        }
+            }
+        })
     })?;
     Tensor::from_vec(out, (n, c, oh, ow), x.device())
 }

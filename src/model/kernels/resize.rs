@@ -39,10 +39,7 @@ pub fn resize_bilinear_cpu(x: &Tensor, h: usize, w: usize, align_corners: bool) 
     let (n, c, h_in, w_in) = x.dims4()?;
     let (rows, cols) = (linear_taps(h_in, h, align_corners), linear_taps(w_in, w, align_corners));
     let out = with_cpu_slice(x, |xs| {
-        // SAFETY: `resize_plane` writes every output row from the source lines.
-        unsafe {
-            par_overwrite(n * c * h * w, h * w, |p, dst| resize_plane(&xs[p * h_in * w_in..][..h_in * w_in], w_in, &rows, &cols, dst))
-        }
+        par_overwrite(n * c * h * w, h * w, |p, dst| resize_plane(&xs[p * h_in * w_in..][..h_in * w_in], w_in, &rows, &cols, dst))
     })?;
     Tensor::from_vec(out, (n, c, h, w), x.device())
 }

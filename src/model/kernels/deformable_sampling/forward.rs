@@ -6,7 +6,7 @@ use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
-use super::super::{assume_written, line_slack, line_start, with_scratch};
+use super::super::{line_slack, line_start, par_zeros, with_scratch};
 use super::DeformableLayout;
 use crate::simd::{exp, lane_max, lane_sum, multiversion, prefetch};
 
@@ -46,21 +46,16 @@ pub(super) fn forward(inputs: &Inputs) -> Vec<f32> {
     let refs = inputs.layout.reference_points();
     let starts = inputs.layout.level_starts();
     let samples = inputs.layout.heads * inputs.samples();
-    // Not zeroed first: the heads together write every value (each its
-    // head_dim columns of every row), and none reads any.
-    let mut out = Vec::with_capacity(tokens * d);
+    // The heads together write every value, each its head_dim columns of every row.
+    let mut out = par_zeros(tokens * d);
     for h in 0..inputs.layout.heads {
         let head = HeadSampler { layout: inputs.layout, starts: &starts, plane: planes.plane(h), head_dim, head: h };
-        out.spare_capacity_mut()[..tokens * d].par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
-            // SAFETY: `sample_rows` only writes its head's columns.
-            let rows = unsafe { assume_written(rows) };
+        out.par_chunks_mut(d * QUERY_CHUNK).enumerate().for_each(|(chunk, rows)| {
             let first = chunk * QUERY_CHUNK;
             let (offsets, logits) = (&inputs.offsets[first * samples * 2..], &inputs.logits[first * samples..]);
             sample_rows(&head, rows, &refs[first..], offsets, logits);
         });
     }
-    // SAFETY: all heads have written their columns of every row.
-    unsafe { out.set_len(tokens * d) };
     out
 }
 
