@@ -2,7 +2,8 @@
 //! keypoints with 256-d descriptors from a synthetic two-view scene (0.5 px
 //! noise, 20 % outliers), timed in its two stages: dual-softmax matching
 //! (goal <= 100 ms) and COLMAP-style verification of the matches (goal
-//! <= 30 ms).
+//! <= 30 ms); then RDD*'s semi-dense matching of the same keypoints with
+//! 8192 dense points an image after them (anchors, F, dense matches).
 //!
 //! `cargo bench --bench match_pair` prints the best and the median of the
 //! runs; on a shared, busy machine the best is the figure to quote.
@@ -10,9 +11,10 @@ use std::time::{Duration, Instant};
 
 use rdd_colmap::geometry::{estimate_two_view_geometry, TwoViewGeometryOptions};
 use rdd_colmap::match_pipeline::synthetic::{SceneSpec, SyntheticScene, SyntheticView};
-use rdd_colmap::matching::DualSoftmaxMatcher;
+use rdd_colmap::matching::{DualSoftmaxMatcher, PointSet, SemiDenseMatcher, SemiDenseOptions};
 
 const KEYPOINTS: usize = 4096;
+const DENSE: usize = 8192;
 const DIM: usize = 256;
 const THREADS: usize = 2;
 const RUNS: usize = 15;
@@ -30,23 +32,26 @@ fn time<T>(mut f: impl FnMut() -> T) -> (Duration, Duration, T) {
     (times[0], times[RUNS / 2], out)
 }
 
-/// The first `KEYPOINTS` keypoints of a view (they are shuffled).
-fn truncated(view: &SyntheticView) -> (Vec<nalgebra::Vector2<f64>>, Vec<f32>) {
-    assert!(view.keypoints.len() >= KEYPOINTS, "{} keypoints", view.keypoints.len());
-    let points = view.keypoints[..KEYPOINTS].iter().map(|&[x, y]| nalgebra::Vector2::new(x as f64, y as f64)).collect();
-    (points, view.descriptors[..KEYPOINTS * DIM].to_vec())
+/// The first `n` keypoints of a view (they are shuffled).
+fn truncated(view: &SyntheticView, n: usize) -> (Vec<nalgebra::Vector2<f64>>, Vec<f32>) {
+    assert!(view.keypoints.len() >= n, "{} keypoints", view.keypoints.len());
+    let points = view.keypoints[..n].iter().map(|&[x, y]| nalgebra::Vector2::new(x as f64, y as f64)).collect();
+    (points, view.descriptors[..n * DIM].to_vec())
 }
 
 fn main() {
-    let spec = SceneSpec { num_cameras: 2, num_points: 3400, visibility: 1.0, arc_degrees: 20.0, dim: DIM, seed: 1, ..Default::default() };
+    let spec =
+        SceneSpec { num_cameras: 2, num_points: 10_300, visibility: 1.0, arc_degrees: 20.0, dim: DIM, seed: 1, ..Default::default() };
     let scene = SyntheticScene::generate(&spec);
-    let (points1, d1) = truncated(&scene.views[0]);
-    let (points2, d2) = truncated(&scene.views[1]);
+    let (all1, all_d1) = truncated(&scene.views[0], KEYPOINTS + DENSE);
+    let (all2, all_d2) = truncated(&scene.views[1], KEYPOINTS + DENSE);
+    let (points1, d1) = (all1[..KEYPOINTS].to_vec(), &all_d1[..KEYPOINTS * DIM]);
+    let (points2, d2) = (all2[..KEYPOINTS].to_vec(), &all_d2[..KEYPOINTS * DIM]);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(THREADS).build().expect("thread pool");
     let matcher = DualSoftmaxMatcher::default();
     let options = TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() };
     pool.install(|| {
-        let (best, median, matches) = time(|| matcher.match_descriptors(&d1, KEYPOINTS, &d2, KEYPOINTS, DIM).expect("valid descriptors"));
+        let (best, median, matches) = time(|| matcher.match_descriptors(d1, KEYPOINTS, d2, KEYPOINTS, DIM).expect("valid descriptors"));
         let matches: Vec<[u32; 2]> = matches.iter().map(|m| [m.i, m.j]).collect();
         println!(
             "matching     {KEYPOINTS} x {KEYPOINTS}, {DIM}-d, {THREADS} threads: best {:.1} ms, median {:.1} ms ({} matches)",
@@ -64,6 +69,15 @@ fn main() {
             ms(median),
             geometry.config,
             geometry.inlier_matches.len()
+        );
+        let semi_dense = SemiDenseMatcher { matcher: matcher.clone(), options: SemiDenseOptions::default() };
+        let (a, b) = (PointSet { points: &all1, descriptors: &all_d1, sparse: KEYPOINTS }, PointSet { points: &all2, descriptors: &all_d2, sparse: KEYPOINTS });
+        let (best, median, matches) = time(|| semi_dense.match_pair(&a, &b, DIM).expect("valid descriptors"));
+        println!(
+            "semi-dense   {KEYPOINTS} + {DENSE} x {KEYPOINTS} + {DENSE}, {DIM}-d, {THREADS} threads: best {:.1} ms, median {:.1} ms ({} matches)",
+            ms(best),
+            ms(median),
+            matches.len()
         );
     });
 }

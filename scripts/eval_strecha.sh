@@ -9,12 +9,13 @@
 #
 # Usage: scripts/eval_strecha.sh [--weights FILE] [--max-image-size S]
 #          [--cameras single|default] [--min-confidence P] [--features-from DIR]
-#          [--sets "SET..."] WORK_DIR
+#          [--sets "SET..."] [--dense N] WORK_DIR
 #   --cameras default: COLMAP's defaults (one camera an image: these files
 #   have no EXIF) instead of one camera for the set; --min-confidence: match's
 #   threshold (default: match's own); --features-from: copy each set's
 #   database from an earlier WORK_DIR and match it again (--overwrite)
-#   instead of extracting; --sets: default all three Strecha sets.
+#   instead of extracting; --sets: default all three Strecha sets; --dense N:
+#   RDD* (extract --dense N, match --semi-dense).
 #   WORK_DIR/<set>/ gets the database, the sparse models and one log per step;
 #   WORK_DIR/results.md the table. Exit status 1 when a step fails (named on stderr).
 # Environment: RDD_COLMAP (binary; default target/release/rdd-colmap),
@@ -31,7 +32,7 @@ camera_args=(--single-camera --camera-model SIMPLE_RADIAL)
 match_args=()
 features_from=
 
-usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] [--cameras single|default] [--min-confidence P] [--features-from DIR] [--sets \"SET...\"] WORK_DIR" >&2; exit 2; }
+usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] [--cameras single|default] [--min-confidence P] [--features-from DIR] [--sets \"SET...\"] [--dense N] WORK_DIR" >&2; exit 2; }
 die() { echo "eval_strecha: $*" >&2; exit 1; }
 
 model_args=()
@@ -45,7 +46,8 @@ while [ $# -gt 0 ]; do
     --min-confidence) [ $# -ge 2 ] || usage; match_args+=(--min-confidence "$2"); min_confidence=$2; shift 2 ;;
     --features-from) [ $# -ge 2 ] || usage; features_from=$(cd "$2" && pwd); shift 2 ;;
     --sets) [ $# -ge 2 ] || usage; read -r -a sets <<< "$2"; shift 2 ;;
-    -h|--help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --dense) [ $# -ge 2 ] || usage; model_args+=(--dense "$2"); match_args+=(--semi-dense); shift 2 ;;
+    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) usage ;;
     *) [ -z "$work" ] || usage; work=$1; shift ;;
   esac

@@ -42,6 +42,10 @@ pub struct Args {
     /// Keypoints kept per image.
     #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u32).range(1..))]
     max_keypoints: u32,
+    /// Also store up to N RDD* dense points an image (the most matchable cells of the
+    /// descriptor map), after its keypoints, for `match --semi-dense`.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    dense: Option<u32>,
     /// Downscale images whose longer side exceeds this before the network (area filter); 0 = no limit.
     /// Keypoints are written in the file's pixels.
     #[arg(long, default_value_t = 1024)]
@@ -122,6 +126,7 @@ impl Args {
             camera_params: self.camera_params.clone(),
             camera_sharing: self.sharing(),
             max_keypoints: self.max_keypoints as usize,
+            dense: self.dense.map(|n| n as usize),
             max_image_size: self.max_image_size,
             overwrite: self.overwrite,
             feature_model: self.weights.feature_model(),

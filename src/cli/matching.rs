@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rdd_colmap::match_pipeline::{match_database, MatchOptions, MatcherSettings, Progress, DEFAULT_CACHE_BUDGET_BYTES};
+use rdd_colmap::matching::SemiDenseOptions;
 use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
 use rdd_colmap::sharding::ShardSpec;
 
@@ -63,6 +64,10 @@ pub struct Args {
     spatial: SpatialArgs,
     #[command(flatten)]
     verification: VerificationArgs,
+    /// RDD*'s semi-dense matching: the dense points of `extract --dense` matched too, kept
+    /// where the epipolar geometry of the keypoints' matches agrees.
+    #[arg(long)]
+    semi_dense: bool,
     /// Write matches only, no two-view geometries (leave verification to COLMAP).
     #[arg(long)]
     no_verify: bool,
@@ -98,6 +103,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let options = MatchOptions {
         strategy: strategy(&args),
         matcher: MatcherSettings { inv_temperature: args.inv_temperature, threshold: args.min_confidence },
+        semi_dense: args.semi_dense.then(SemiDenseOptions::default),
         verification: if args.no_verify { None } else { MatchOptions::default().verification.map(|v| args.verification.apply(v)) },
         overwrite: args.overwrite,
         cache_budget_bytes: args.cache_mb.max(1) << 20,

@@ -382,6 +382,7 @@ impl Database {
         }
         self.delete_feature_model(Some(image_id))?;
         self.delete_descriptor_storage(Some(image_id))?;
+        self.delete_sparse_count(Some(image_id))?;
         tx.commit()
     }
 
@@ -394,6 +395,7 @@ impl Database {
         }
         self.delete_feature_model(None)?;
         self.delete_descriptor_storage(None)?;
+        self.delete_sparse_count(None)?;
         tx.commit()
     }
 

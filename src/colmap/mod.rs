@@ -15,6 +15,7 @@ pub mod camera_model;
 pub mod camera_sharing;
 pub mod database;
 mod database_camera_keys;
+mod database_dense_points;
 mod database_descriptor_storage;
 mod database_feature_models;
 mod database_features;

@@ -57,6 +57,7 @@ pub fn apply_masks(mut features: ColmapFeatures, masks: &[&Mask]) -> ColmapFeatu
         return features;
     }
     let keep: Vec<bool> = features.keypoints.iter().map(|&p| masks.iter().all(|m| m.keeps(p))).collect();
+    features.sparse = features.sparse.map(|n| keep[..n].iter().filter(|&&k| k).count());
     let mut flags = keep.iter();
     features.keypoints.retain(|_| *flags.next().unwrap_or(&false));
     features.descriptors.retain_rows(&keep);
@@ -79,9 +80,11 @@ mod tests {
         let features = ColmapFeatures {
             keypoints: vec![[0.5, 0.5], [2.5, 0.5], [3.5, 1.5]],
             descriptors: Descriptors::new(2, vec![1.0, 0.0, 0.0, 1.0, 0.6, 0.8]).unwrap(),
+            sparse: Some(2),
         };
         let kept = apply_masks(features, &[&mask]);
         assert_eq!(kept.keypoints, [[2.5, 0.5], [3.5, 1.5]]);
         assert_eq!(kept.descriptors.as_slice(), [0.0, 1.0, 0.6, 0.8]);
+        assert_eq!(kept.sparse, Some(1), "one of the two sparse keypoints is left, then the dense point");
     }
 }

@@ -18,7 +18,7 @@ use super::collection::{collect_images, Collection, ImageFile};
 use super::decode::{decode_stage, DecodeOptions, Prepared};
 use super::error::{ExtractError, Result};
 use super::mask::{apply_masks, Mask};
-use super::network::colmap_features;
+use super::network::{colmap_features, FeatureOptions};
 use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
 use super::plan::{check_descriptors, plan, Job};
 use super::writer::{ToWrite, Writer};
@@ -46,6 +46,8 @@ pub struct BatchOptions {
     pub camera_params: Option<Vec<f64>>,
     pub camera_sharing: CameraSharing,
     pub max_keypoints: usize,
+    /// RDD* dense points (at most) of each image, stored after its keypoints.
+    pub dense: Option<usize>,
     /// Longer side given to the network (0: full size).
     pub max_image_size: usize,
     /// Re-extract images that are complete already.
@@ -77,6 +79,7 @@ impl BatchOptions {
             camera_params: None,
             camera_sharing: CameraSharing::ByExif,
             max_keypoints: 4096,
+            dense: None,
             max_image_size: 1024,
             overwrite: false,
             decode_window: rayon::current_num_threads().clamp(1, 4),
@@ -173,8 +176,10 @@ fn run_stages(
         .map_err(|reason| ExtractError::InvalidOption { option: "--camera-mask-path", reason })?;
     let decoding =
         DecodeOptions { max_image_size: options.max_image_size, window: options.decode_window, mask_dir: options.mask_path.as_deref() };
-    let network =
-        NetworkOptions { max_keypoints: options.max_keypoints, storage: options.descriptor_storage, camera_mask: camera_mask.as_ref() };
+    let network = NetworkOptions {
+        features: FeatureOptions { max_keypoints: options.max_keypoints, dense: options.dense, storage: options.descriptor_storage },
+        camera_mask: camera_mask.as_ref(),
+    };
     thread::scope(|scope| {
         let decoder = scope.spawn(move || decode_stage(jobs, &decoding, &decoded_tx));
         let writer = scope.spawn(move || write_stage(Writer::new(&*db, cameras, &options.feature_model), write_rx, summary, progress));
@@ -188,8 +193,7 @@ fn run_stages(
 
 /// What the network stage makes of each image.
 struct NetworkOptions<'a> {
-    max_keypoints: usize,
-    storage: DescriptorStorage,
+    features: FeatureOptions,
     /// One mask for every image (`--camera-mask-path`).
     camera_mask: Option<&'a Mask>,
 }
@@ -210,7 +214,7 @@ fn network_stage(model: &Rdd, options: &NetworkOptions, input: Receiver<Prepared
                 times.decode += elapsed;
                 let started = Instant::now();
                 let masks: Vec<&Mask> = options.camera_mask.into_iter().chain(mask.as_ref()).collect();
-                let features = colmap_features(model, &image, options.max_keypoints, options.storage).map(|f| apply_masks(f, &masks));
+                let features = colmap_features(model, &image, &options.features).map(|f| apply_masks(f, &masks));
                 times.network += started.elapsed();
                 let (w, h) = image.original_size;
                 match features {

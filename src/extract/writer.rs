@@ -90,6 +90,9 @@ impl<'db> Writer<'db> {
         let (camera_id, image_id) = tx.add_image_with_features(&job.file.name, camera, &f.keypoints, &f.descriptors, self.feature_model)?;
         tx.write_camera_key(image_id, &key)?;
         self.write_gps(image_id, camera_id, exif)?;
+        if let Some(sparse) = f.sparse {
+            tx.write_sparse_count(image_id, sparse)?;
+        }
         tx.commit()?;
         self.cameras.confirm(decision, camera_id);
         Ok(Ok(()))
@@ -110,6 +113,9 @@ impl<'db> Writer<'db> {
         self.db.write_features(row.image_id, &f.keypoints, &f.descriptors, self.feature_model)?;
         self.db.write_camera_key(row.image_id, &CameraKey { sharing: self.cameras.sharing(), exif_key: exif.camera.camera_key(w, h) })?;
         self.write_gps(row.image_id, row.camera_id, exif)?;
+        if let Some(sparse) = f.sparse {
+            self.db.write_sparse_count(row.image_id, sparse)?;
+        }
         tx.commit()?;
         self.cameras.adopt(&row.name, &camera, &exif.camera);
         Ok(Ok(()))

@@ -2,7 +2,7 @@
 //! descriptors, their cameras, and the descriptor dimension they share.
 use std::collections::HashMap;
 
-use crate::colmap::{Camera, CameraId, Database, DescriptorFormat, ImageRow};
+use crate::colmap::{Camera, CameraId, Database, DescriptorFormat, ImageId, ImageRow};
 use crate::model::feature_model::{matching_defaults, MatchingDefaults, REFERENCE_MATCHING};
 
 use super::error::MatchPipelineError;
@@ -18,6 +18,8 @@ pub struct Collection {
     pub without_features: usize,
     /// The model that made the features, where the database records it.
     pub feature_model: Option<String>,
+    /// Sparse keypoints of the images with RDD* dense points after them, by image id.
+    pub sparse_counts: HashMap<ImageId, usize>,
 }
 
 impl Collection {
@@ -42,13 +44,20 @@ impl Collection {
         if images.is_empty() {
             return Err(MatchPipelineError::NoFeatures(db.path().to_path_buf()));
         }
-        Ok(Collection { images, cameras, dim, without_features, feature_model })
+        let sparse_counts = db.sparse_counts()?;
+        Ok(Collection { images, cameras, dim, without_features, feature_model, sparse_counts })
     }
 
     /// The matcher settings of the features' model; the reference's where
     /// the database does not say.
     pub fn matching_defaults(&self) -> MatchingDefaults {
         self.feature_model.as_deref().map_or(REFERENCE_MATCHING, matching_defaults)
+    }
+
+    /// How many of the `points` of image `index` are sparse keypoints (all
+    /// of them without dense points).
+    pub fn sparse_points(&self, index: usize, points: usize) -> usize {
+        self.sparse_counts.get(&self.images[index].image_id).map_or(points, |&n| n.min(points))
     }
 
     /// The names of the images, by index.

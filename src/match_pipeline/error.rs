@@ -21,6 +21,9 @@ pub enum MatchPipelineError {
     /// No image has descriptors.
     #[error("COLMAP database {0} has no images with keypoints and descriptors (run `rdd-colmap extract` first)")]
     NoFeatures(PathBuf),
+    /// `--semi-dense` on a database without RDD* dense points.
+    #[error("COLMAP database {0} has no RDD* dense points: extract with `rdd-colmap extract --dense N` for semi-dense matching")]
+    NoDensePoints(PathBuf),
     /// Images were extracted with different descriptor dimensions.
     #[error("COLMAP database {path} mixes descriptor dimensions {dims:?}; re-extract all images with one model")]
     MixedDimensions { path: PathBuf, dims: Vec<usize> },
@@ -59,6 +62,7 @@ impl MatchPipelineError {
             Self::DatabaseMissing(_)
                 | Self::ForeignDescriptors { .. }
                 | Self::NoFeatures(_)
+                | Self::NoDensePoints(_)
                 | Self::MixedDimensions { .. }
                 | Self::MixedFeatureModels { .. }
         )

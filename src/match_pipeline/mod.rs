@@ -31,7 +31,7 @@ pub use summary::{config_name, MatchSummary};
 use std::path::PathBuf;
 
 use crate::geometry::TwoViewGeometryOptions;
-use crate::matching::DualSoftmaxMatcher;
+use crate::matching::{DualSoftmaxMatcher, SemiDenseOptions};
 use crate::model::feature_model::MatchingDefaults;
 use crate::pairs::PairStrategy;
 use crate::sharding::Shard;
@@ -50,6 +50,8 @@ pub struct MatchOptions {
     pub matcher: MatcherSettings,
     /// COLMAP's verification options; `None` writes matches only.
     pub verification: Option<TwoViewGeometryOptions>,
+    /// RDD*'s semi-dense matching of the images' dense points too; `None`: sparse keypoints only.
+    pub semi_dense: Option<SemiDenseOptions>,
     /// Redo pairs the database already has.
     pub overwrite: bool,
     /// Bytes of image features the cache may hold.
@@ -70,6 +72,7 @@ impl Default for MatchOptions {
             strategy: PairStrategy::default(),
             matcher: MatcherSettings::default(),
             verification: Some(TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() }),
+            semi_dense: None,
             overwrite: false,
             cache_budget_bytes: DEFAULT_CACHE_BUDGET_BYTES,
             output: None,

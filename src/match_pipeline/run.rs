@@ -15,6 +15,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::colmap::{pair_id, Database, SchemaGeneration, ShardRecord, ShardRole};
+use crate::matching::SemiDenseMatcher;
 use crate::pairs::{ImagePair, PairStrategy};
 use crate::sharding::fingerprint::fingerprint;
 use crate::sharding::Shard;
@@ -53,6 +54,9 @@ pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progre
         Some(_) => Database::open_read_only(path)?,
     };
     let collection = Collection::read(&reader)?;
+    if options.semi_dense.is_some() && collection.sparse_counts.is_empty() {
+        return Err(MatchPipelineError::NoDensePoints(path.to_path_buf()));
+    }
     let matcher = options.matcher.resolve(collection.matching_defaults());
     let tile = tile_size(options.cache_budget_bytes, mean_image_bytes(&reader, &collection)?, collection.images.len());
     let verify = options.verification.is_some();
@@ -80,7 +84,9 @@ pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progre
     };
     progress.start(schedule.pairs.len());
     let cache = FeatureCache::new(reader, &collection.images, collection.dim, options.cache_budget_bytes);
-    let processor = PairProcessor { collection: &collection, cache: &cache, matcher, verification: options.verification.clone() };
+    let semi_dense = options.semi_dense.clone().map(|options| SemiDenseMatcher { matcher: matcher.clone(), options });
+    let processor =
+        PairProcessor { collection: &collection, cache: &cache, matcher, verification: options.verification.clone(), semi_dense };
     let (sender, receiver) = sync_channel::<PairResult>(IN_FLIGHT);
     let counts = &mut summary;
     let (written, processed) = std::thread::scope(|scope| {

@@ -5,13 +5,16 @@
 //! - [`softmax`]: pass 1, the normalisers of the row and column softmaxes;
 //! - [`mutual`]: pass 2, the mutual maxima of the dual softmax;
 //! - [`simd`]: the vectorised row kernels of both passes;
+//! - [`semi_dense`]: RDD*'s semi-dense matching, anchors and epipolar-checked dense matches;
 //! - [`error`] holds [`MatchError`].
 pub mod error;
 pub mod matcher;
 pub mod mutual;
+pub mod semi_dense;
 pub mod simd;
 pub mod similarity;
 pub mod softmax;
 
 pub use error::MatchError;
 pub use matcher::{DualSoftmaxMatcher, Match, DEFAULT_MEMORY_BUDGET_BYTES};
+pub use semi_dense::{PointSet, SemiDenseMatcher, SemiDenseOptions};

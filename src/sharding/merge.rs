@@ -81,6 +81,7 @@ struct Source {
     cameras: HashMap<CameraId, Camera>,
     keys: HashMap<ImageId, CameraKey>,
     priors: HashMap<ImageId, PositionPrior>,
+    sparse_counts: HashMap<ImageId, usize>,
 }
 
 impl Source {
@@ -89,7 +90,8 @@ impl Source {
         let cameras = db.cameras()?.into_iter().map(|c| (c.camera_id, c)).collect();
         let keys = db.camera_keys()?;
         let priors = db.position_priors()?;
-        Ok(Source { path: path.to_path_buf(), db, cameras, keys, priors })
+        let sparse_counts = db.sparse_counts()?;
+        Ok(Source { path: path.to_path_buf(), db, cameras, keys, priors, sparse_counts })
     }
 }
 
@@ -203,6 +205,9 @@ fn write_images(
             }
             if let Some(key) = key {
                 out.write_camera_key(image_id, key)?;
+            }
+            if let Some(&sparse) = source.sparse_counts.get(&chosen.row.image_id) {
+                out.write_sparse_count(image_id, sparse)?;
             }
             keypoints = features.keypoints.len();
             summary.images_with_features += 1;

@@ -1,0 +1,149 @@
+//! RDD* in COLMAP: `extract --dense N` stores each image's dense points as
+//! ordinary keypoints after its sparse ones (the split in a table of ours),
+//! plain `match` keeps to the sparse keypoints, `match --semi-dense` adds
+//! the dense matches between stored points, and COLMAP 3.8's mapper and
+//! pycolmap 4.2.1 read the database and build more points from it, on six
+//! fountain-P11 photos.
+mod match_common;
+mod requirements;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use match_common::{colmap, pycolmap_json};
+use rdd_colmap::colmap::{Database, SchemaGeneration};
+use requirements::Need;
+
+const DENSE: usize = 4096;
+
+fn rdd_colmap(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rdd-colmap")).args(args).output().unwrap()
+}
+
+fn ok(args: &[&str]) {
+    let out = rdd_colmap(args);
+    assert!(out.status.success(), "rdd-colmap {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// Six fountain-P11 photos in `dir/images`.
+fn photos(dir: &Path) -> PathBuf {
+    let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/images/strecha/fountain-P11/images");
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for k in 0..6 {
+        let name = format!("{k:04}.jpg");
+        std::fs::copy(source.join(&name), images.join(&name)).unwrap();
+    }
+    images
+}
+
+/// Per image id: (keypoints, sparse keypoints recorded).
+fn points(db: &Path) -> HashMap<u32, (usize, Option<usize>)> {
+    let db = Database::open(db, SchemaGeneration::Legacy).unwrap();
+    let sparse = db.sparse_counts().unwrap();
+    db.images()
+        .unwrap()
+        .into_iter()
+        .map(|i| (i.image_id, (db.keypoints(i.image_id).unwrap().unwrap().len(), sparse.get(&i.image_id).copied())))
+        .collect()
+}
+
+/// A pair of image ids and its matches.
+type PairMatches = ((u32, u32), Vec<[u32; 2]>);
+
+/// Every pair's matches.
+fn all_matches(db: &Path) -> Vec<PairMatches> {
+    let db = Database::open(db, SchemaGeneration::Legacy).unwrap();
+    db.matched_pairs().unwrap().into_iter().map(|(a, b)| ((a, b), db.matches(a, b).unwrap().unwrap())).collect()
+}
+
+/// (registered images, points) of COLMAP 3.8's largest model.
+fn colmap_3_8_model(db: &Path, images: &Path, dir: &Path) -> (usize, usize) {
+    let sparse = dir.join("sparse");
+    std::fs::create_dir_all(&sparse).unwrap();
+    let out = colmap()
+        .arg("mapper")
+        .arg("--database_path")
+        .arg(db)
+        .arg("--image_path")
+        .arg(images)
+        .arg("--output_path")
+        .arg(&sparse)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "colmap mapper failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let out = colmap().arg("model_analyzer").arg("--path").arg(sparse.join("0")).output().unwrap();
+    let log = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    let value = |key: &str| -> usize {
+        let line = log.lines().find(|l| l.contains(key)).unwrap_or_else(|| panic!("no {key} in:\n{log}"));
+        line.rsplit(' ').next().unwrap().trim().parse().unwrap()
+    };
+    (value("Registered images:"), value("Points:"))
+}
+
+#[test]
+fn dense_points_are_keypoints_that_semi_dense_matching_tracks() {
+    if !requirements::met(&[Need::Shared, Need::Colmap, Need::Pycolmap]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let images = photos(dir.path());
+    let db = dir.path().join("dense.db");
+    let db_arg = db.to_str().unwrap();
+    ok(&["extract", "--quiet", "--database", db_arg, "--image-path", images.to_str().unwrap(), "--dense", &DENSE.to_string()]);
+    let counts = points(&db);
+    assert_eq!(counts.len(), 6);
+    for (id, (all, sparse)) in &counts {
+        let sparse = sparse.unwrap_or_else(|| panic!("image {id} records its sparse keypoints"));
+        assert_eq!(*all, sparse + DENSE, "image {id}: keypoints then {DENSE} dense points");
+    }
+    // pycolmap reads every point as a keypoint, with its descriptor.
+    let script = "import sys, json, pycolmap\ndb = pycolmap.Database.open(sys.argv[1])\nprint(json.dumps({i.image_id: [len(db.read_keypoints(i.image_id)), db.read_descriptors(i.image_id).data.shape[0]] for i in db.read_all_images()}))";
+    let copy = dir.path().join("pycolmap.db");
+    std::fs::copy(&db, &copy).unwrap();
+    let read = pycolmap_json(script, &[&copy]);
+    for (id, (all, _)) in &counts {
+        assert_eq!(read[id.to_string()], serde_json::json!([all, all]), "pycolmap reads image {id}");
+    }
+
+    let sparse_db = dir.path().join("sparse.db");
+    std::fs::copy(&db, &sparse_db).unwrap();
+    ok(&["match", "--quiet", "--database", sparse_db.to_str().unwrap()]);
+    let sparse_of = |id: u32| counts[&id].1.unwrap() as u32;
+    for ((a, b), matches) in all_matches(&sparse_db) {
+        assert!(matches.iter().all(|m| m[0] < sparse_of(a) && m[1] < sparse_of(b)), "plain match keeps to the keypoints ({a}, {b})");
+    }
+
+    ok(&["match", "--quiet", "--semi-dense", "--database", db_arg]);
+    let semi = all_matches(&db);
+    let dense_matches: usize =
+        semi.iter().map(|((a, b), m)| m.iter().filter(|m| m[0] >= sparse_of(*a) && m[1] >= sparse_of(*b)).count()).sum();
+    let mixed = semi.iter().any(|((a, b), m)| m.iter().any(|m| (m[0] >= sparse_of(*a)) != (m[1] >= sparse_of(*b))));
+    assert!(!mixed, "a match joins two keypoints or two dense points");
+    let sparse_total: usize = all_matches(&sparse_db).iter().map(|(_, m)| m.len()).sum();
+    assert!(dense_matches > sparse_total / 2, "{dense_matches} dense matches beside {sparse_total} sparse ones");
+
+    let (registered_sparse, points_sparse) = colmap_3_8_model(&sparse_db, &images, &dir.path().join("a"));
+    let (registered_semi, points_semi) = colmap_3_8_model(&db, &images, &dir.path().join("b"));
+    eprintln!(
+        "COLMAP 3.8: sparse {registered_sparse} images, {points_sparse} points; semi-dense {registered_semi} images, {points_semi} points"
+    );
+    assert_eq!((registered_sparse, registered_semi), (6, 6), "every image registered both ways");
+    assert!(points_semi >= 2 * points_sparse, "semi-dense at least doubles the points");
+}
+
+#[test]
+fn semi_dense_matching_needs_dense_points() {
+    if !requirements::met(&[Need::Shared]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let images = photos(dir.path());
+    let db = dir.path().join("plain.db");
+    let db_arg = db.to_str().unwrap();
+    ok(&["extract", "--quiet", "--database", db_arg, "--image-path", images.to_str().unwrap(), "--max-keypoints", "256"]);
+    let out = rdd_colmap(&["match", "--quiet", "--semi-dense", "--database", db_arg]);
+    assert_eq!(out.status.code(), Some(3), "an unsuitable database");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("extract --dense N"), "{}", String::from_utf8_lossy(&out.stderr));
+}
