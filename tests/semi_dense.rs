@@ -3,7 +3,8 @@
 //! plain `match` keeps to the sparse keypoints, `match --semi-dense` adds
 //! the dense matches between stored points, and COLMAP 3.8's mapper and
 //! pycolmap 4.2.1 read the database and build more points from it, on six
-//! fountain-P11 photos.
+//! fountain-P11 photos; and the dense matching against the reference's own
+//! on the fixture of `fixtures/semi_dense` (needs nothing outside the repository).
 mod match_common;
 mod requirements;
 
@@ -146,4 +147,69 @@ fn semi_dense_matching_needs_dense_points() {
     let out = rdd_colmap(&["match", "--quiet", "--semi-dense", "--database", db_arg]);
     assert_eq!(out.status.code(), Some(3), "an unsuitable database");
     assert!(String::from_utf8_lossy(&out.stderr).contains("extract --dense N"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+// ------------------------------------------------- parity with the reference
+
+/// The reference's dense matching on a synthetic pair
+/// (`scripts/make_semi_dense_fixture.py`): the same anchors; with the
+/// reference's fundamental matrix (poselib's, which ours need not equal) and
+/// its either-offset test, the same dense matches kept, moved onto their
+/// epipolar lines to within 0.01 px (the reference computes in float32:
+/// about 1e-4 px at these coordinates).
+#[test]
+fn dense_matching_matches_the_reference() {
+    use candle_core::{DType, Device, Tensor};
+    use nalgebra::{Matrix3, Vector2};
+    use rdd_colmap::matching::{DualSoftmaxMatcher, LineTest, PointSet, SemiDenseMatcher, SemiDenseOptions};
+    use std::collections::HashSet;
+
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/semi_dense/pair.safetensors");
+    let fixture = candle_core::safetensors::load(path, &Device::Cpu).unwrap();
+    let floats = |key: &str| fixture[key].to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+    let pairs = |key: &str| -> Vec<[u32; 2]> {
+        let t: &Tensor = &fixture[key];
+        t.to_dtype(DType::I64).unwrap().to_vec2::<i64>().unwrap().into_iter().map(|r| [r[0] as u32, r[1] as u32]).collect()
+    };
+    let points = |key: &str| floats(key).chunks(2).map(|p| Vector2::new(p[0], p[1])).collect::<Vec<_>>();
+    let dim = fixture["descriptors_a"].dim(1).unwrap();
+    let matcher = DualSoftmaxMatcher { inv_temperature: 20.0, threshold: 0.01, ..Default::default() };
+    let descriptors = |k: &str| floats(k).into_iter().map(|v| v as f32).collect::<Vec<f32>>();
+
+    let (da, db) = (descriptors("descriptors_a"), descriptors("descriptors_b"));
+    let anchors: Vec<[u32; 2]> =
+        matcher.match_descriptors(&da, da.len() / dim, &db, db.len() / dim, dim).unwrap().into_iter().map(|m| [m.i, m.j]).collect();
+    assert_eq!(anchors, pairs("anchors"), "the same anchors, in the same order");
+
+    // Dense points only (sparse = 0): indices are the dense ones.
+    let (pa, pb) = (points("dense_a"), points("dense_b"));
+    let (dda, ddb) = (descriptors("dense_descriptors_a"), descriptors("dense_descriptors_b"));
+    let (a, b) = (PointSet { points: &pa, descriptors: &dda, sparse: 0 }, PointSet { points: &pb, descriptors: &ddb, sparse: 0 });
+    let f = Matrix3::from_row_slice(&floats("fundamental"));
+    let reference = SemiDenseMatcher { matcher, options: SemiDenseOptions { line_test: LineTest::EitherOffset, ..Default::default() } };
+    let ours = reference.dense_matches(&f, &a, &b, dim).unwrap();
+    let kept = pairs("kept");
+    let refined = points("refined_b");
+    let theirs: HashMap<[u32; 2], Vector2<f64>> = kept.iter().copied().zip(refined).collect();
+    let common: Vec<_> = ours.iter().filter(|m| theirs.contains_key(&m.indices)).collect();
+    assert!(
+        common.len() as f64 >= 0.99 * kept.len().max(ours.len()) as f64,
+        "{} common of {} ours, {} theirs",
+        common.len(),
+        ours.len(),
+        kept.len()
+    );
+    let worst = common.iter().map(|m| (m.on_line - theirs[&m.indices]).norm()).fold(0.0, f64::max);
+    assert!(worst < 0.01, "refined positions differ by up to {worst} px");
+    let dense_found: HashSet<[u32; 2]> = ours.iter().map(|m| m.indices).collect();
+    assert!(kept.iter().all(|m| dense_found.contains(m)), "every match the reference keeps");
+    // Our distance test keeps a subset.
+    let strict = SemiDenseMatcher { options: SemiDenseOptions::default(), ..reference.clone() }.dense_matches(&f, &a, &b, dim).unwrap();
+    assert!(strict.len() <= ours.len() && strict.iter().all(|m| dense_found.contains(&m.indices)));
+    eprintln!(
+        "dense parity: {} of {} kept as the reference, worst {worst:.2e} px; the distance test keeps {}",
+        common.len(),
+        kept.len(),
+        strict.len()
+    );
 }

@@ -17,4 +17,4 @@ pub mod softmax;
 
 pub use error::MatchError;
 pub use matcher::{DualSoftmaxMatcher, Match, DEFAULT_MEMORY_BUDGET_BYTES};
-pub use semi_dense::{PointSet, SemiDenseMatcher, SemiDenseOptions};
+pub use semi_dense::{DenseMatch, LineTest, PointSet, SemiDenseMatcher, SemiDenseOptions};
