@@ -16,7 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use match_common::{colmap, pycolmap_json};
+use match_common::{colmap_3_8_largest_model, pycolmap_json};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use requirements::Need;
 
@@ -79,33 +79,6 @@ fn pairs(db: &Path) -> BTreeMap<(u32, u32), (usize, usize, String)> {
         .collect()
 }
 
-/// Images in the largest model of COLMAP 3.8's mapper.
-fn colmap_3_8_registered(db: &Path, images: &Path, dir: &Path) -> usize {
-    let sparse = dir.join("sparse");
-    std::fs::create_dir_all(&sparse).unwrap();
-    let out = colmap()
-        .arg("mapper")
-        .arg("--database_path")
-        .arg(db)
-        .arg("--image_path")
-        .arg(images)
-        .arg("--output_path")
-        .arg(&sparse)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "colmap mapper failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    std::fs::read_dir(&sparse)
-        .unwrap()
-        .map(|model| {
-            let out = colmap().arg("model_analyzer").arg("--path").arg(model.unwrap().path()).output().unwrap();
-            let log = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
-            let line = log.lines().find(|l| l.contains("Registered images:")).unwrap_or_else(|| panic!("model_analyzer:\n{log}"));
-            line.rsplit(' ').next().unwrap().trim().parse::<usize>().unwrap()
-        })
-        .max()
-        .unwrap_or(0)
-}
-
 const PYCOLMAP_MAPPING: &str = r#"
 import json, sys
 import pycolmap
@@ -165,7 +138,7 @@ fn round_trip(schema: SchemaGeneration, migrate: bool) {
     let expected_schema = if migrate { SchemaGeneration::Modern } else { schema };
     assert_eq!(Database::open(&db, SchemaGeneration::Legacy).unwrap().schema(), expected_schema);
     if expected_schema == SchemaGeneration::Legacy {
-        assert_eq!(colmap_3_8_registered(&db, &images, dir.path()), all.len(), "COLMAP 3.8's mapper registers every image");
+        assert_eq!(colmap_3_8_largest_model(&db, &images, dir.path()).0, all.len(), "COLMAP 3.8's mapper registers every image");
     }
     let sparse = dir.path().join("pycolmap");
     std::fs::create_dir_all(&sparse).unwrap();

@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use match_common::{colmap, pycolmap_json};
+use match_common::{colmap_3_8_largest_model, pycolmap_json};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use requirements::Need;
 
@@ -59,30 +59,6 @@ fn all_matches(db: &Path) -> Vec<PairMatches> {
     db.matched_pairs().unwrap().into_iter().map(|(a, b)| ((a, b), db.matches(a, b).unwrap().unwrap())).collect()
 }
 
-/// (registered images, points) of COLMAP 3.8's largest model.
-fn colmap_3_8_model(db: &Path, images: &Path, dir: &Path) -> (usize, usize) {
-    let sparse = dir.join("sparse");
-    std::fs::create_dir_all(&sparse).unwrap();
-    let out = colmap()
-        .arg("mapper")
-        .arg("--database_path")
-        .arg(db)
-        .arg("--image_path")
-        .arg(images)
-        .arg("--output_path")
-        .arg(&sparse)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "colmap mapper failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    let out = colmap().arg("model_analyzer").arg("--path").arg(sparse.join("0")).output().unwrap();
-    let log = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
-    let value = |key: &str| -> usize {
-        let line = log.lines().find(|l| l.contains(key)).unwrap_or_else(|| panic!("no {key} in:\n{log}"));
-        line.rsplit(' ').next().unwrap().trim().parse().unwrap()
-    };
-    (value("Registered images:"), value("Points:"))
-}
-
 #[test]
 fn dense_points_are_keypoints_that_semi_dense_matching_tracks() {
     if !requirements::met(&[Need::Shared, Need::Colmap, Need::Pycolmap]) {
@@ -125,8 +101,8 @@ fn dense_points_are_keypoints_that_semi_dense_matching_tracks() {
     let sparse_total: usize = all_matches(&sparse_db).iter().map(|(_, m)| m.len()).sum();
     assert!(dense_matches > sparse_total / 2, "{dense_matches} dense matches beside {sparse_total} sparse ones");
 
-    let (registered_sparse, points_sparse) = colmap_3_8_model(&sparse_db, &images, &dir.path().join("a"));
-    let (registered_semi, points_semi) = colmap_3_8_model(&db, &images, &dir.path().join("b"));
+    let (registered_sparse, points_sparse) = colmap_3_8_largest_model(&sparse_db, &images, &dir.path().join("a"));
+    let (registered_semi, points_semi) = colmap_3_8_largest_model(&db, &images, &dir.path().join("b"));
     eprintln!(
         "COLMAP 3.8: sparse {registered_sparse} images, {points_sparse} points; semi-dense {registered_semi} images, {points_semi} points"
     );

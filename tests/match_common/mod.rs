@@ -57,6 +57,37 @@ pub fn colmap() -> Command {
     Command::new("colmap")
 }
 
+/// `(registered images, 3D points)` of the largest model COLMAP 3.8's
+/// mapper makes of `db` (models written under `dir`).
+pub fn colmap_3_8_largest_model(db: &Path, images: &Path, dir: &Path) -> (usize, usize) {
+    let sparse = dir.join("sparse");
+    std::fs::create_dir_all(&sparse).unwrap();
+    let out = colmap()
+        .arg("mapper")
+        .arg("--database_path")
+        .arg(db)
+        .arg("--image_path")
+        .arg(images)
+        .arg("--output_path")
+        .arg(&sparse)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "colmap mapper failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::read_dir(&sparse)
+        .unwrap()
+        .map(|model| {
+            let out = colmap().arg("model_analyzer").arg("--path").arg(model.unwrap().path()).output().unwrap();
+            let log = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+            let value = |key: &str| -> usize {
+                let line = log.lines().find(|l| l.contains(key)).unwrap_or_else(|| panic!("no {key} in model_analyzer's output:\n{log}"));
+                line.rsplit(' ').next().unwrap().trim().parse().unwrap()
+            };
+            (value("Registered images:"), value("Points:"))
+        })
+        .max()
+        .unwrap_or((0, 0))
+}
+
 /// Runs a python script with pycolmap and the given arguments; returns its
 /// stdout parsed as JSON.
 pub fn pycolmap_json(script: &str, args: &[&Path]) -> serde_json::Value {
