@@ -9,7 +9,11 @@
 //! Matches stay between stored points: a dense match is filtered, not moved
 //! onto its epipolar line as the reference moves it, because COLMAP builds
 //! tracks from each image's keypoint ids, and a point moved differently in
-//! every pair would no longer be one keypoint.
+//! every pair would no longer be one keypoint. Moving each point once, to
+//! the mean of its feet over all its pairs (`scripts/dense_positions.py`),
+//! lowered the reprojection error but left the pose accuracy as it was
+//! (docs/performance.md), and would tie a point's position to every pair
+//! matched so far, which a resumed or sharded `match` cannot keep.
 //!
 //! One deviation: the reference keeps a dense match when either coordinate
 //! of its move onto the line is below 4 px, which keeps any distance from a
