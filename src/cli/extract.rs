@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use rdd_colmap::colmap::{CameraModel, CameraSharing, DescriptorStorage, SchemaGeneration};
-use rdd_colmap::extract::{self as batch, BatchOptions, Outcome, Progress, Summary};
+use rdd_colmap::extract::{self as batch, BatchOption, BatchOptions, ExtractError, Outcome, Progress, Summary};
 use rdd_colmap::sharding::ShardSpec;
 
 use super::weights::WeightsArgs;
@@ -147,6 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("opening the COLMAP database {}", args.database.display()))?;
     let mut report = Report::new(args.quiet);
     let summary = batch::extract_batch(&mut db, &model, &options, &mut report)
+        .map_err(in_flag_spelling)
         .with_context(|| format!("extracting {} into {}", args.image_path.display(), args.database.display()))?;
     report.bar.finish_and_clear();
     if !args.quiet {
@@ -156,6 +157,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // its whole share done, not a failure.
     let empty_shard = args.shard.is_some() && summary.failed == 0;
     Ok(if summary.extracted + summary.already_done > 0 || empty_shard { ExitCode::SUCCESS } else { ExitCode::from(NO_IMAGE_EXTRACTED) })
+}
+
+/// The library's error, with a refused option named by its flag.
+fn in_flag_spelling(e: ExtractError) -> anyhow::Error {
+    match e {
+        ExtractError::InvalidOption { option, reason } => {
+            let flag = match option {
+                BatchOption::MaxKeypoints => "--max-keypoints",
+                BatchOption::DescriptorStorage => "--descriptor-dtype",
+                BatchOption::MaskPath => "--mask-path",
+                BatchOption::CameraMask => "--camera-mask-path",
+            };
+            anyhow::anyhow!("invalid option {flag}: {reason}")
+        }
+        other => anyhow::Error::new(other),
+    }
 }
 
 fn print_summary(s: &Summary, args: &Args) {

@@ -27,8 +27,8 @@ pub enum ExtractError {
     #[error("{path} is an existing {} COLMAP database; --schema {} applies to new databases only", schema_name(*have), schema_name(*asked))]
     SchemaMismatch { path: PathBuf, have: SchemaGeneration, asked: SchemaGeneration },
     /// An option value that cannot work.
-    #[error("invalid option {option}: {reason}")]
-    InvalidOption { option: &'static str, reason: String },
+    #[error("invalid option {}: {reason}", option.name())]
+    InvalidOption { option: BatchOption, reason: String },
     /// The database (or camera setup) failed as a whole.
     #[error(transparent)]
     Colmap(#[from] ColmapError),
@@ -45,5 +45,27 @@ fn schema_name(schema: SchemaGeneration) -> &'static str {
     match schema {
         SchemaGeneration::Legacy => "legacy",
         SchemaGeneration::Modern => "modern",
+    }
+}
+
+/// The options of [`crate::extract::BatchOptions`] that can be refused,
+/// named by their fields (the CLI names them by its flags).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BatchOption {
+    MaxKeypoints,
+    DescriptorStorage,
+    MaskPath,
+    CameraMask,
+}
+
+impl BatchOption {
+    /// The field's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::MaxKeypoints => "max_keypoints",
+            Self::DescriptorStorage => "descriptor_storage",
+            Self::MaskPath => "mask_path",
+            Self::CameraMask => "camera_mask",
+        }
     }
 }

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use super::collection::{collect_images, Collection, ImageFile};
 use super::decode::{decode_stage, DecodeOptions, Prepared};
-use super::error::{ExtractError, Result};
+use super::error::{BatchOption, ExtractError, Result};
 use super::mask::{apply_masks, Mask};
 use super::network::{colmap_features, FeatureOptions};
 use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
@@ -109,13 +109,13 @@ pub fn open_database(path: &Path, schema: Option<SchemaGeneration>) -> Result<Da
 pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, progress: &mut dyn Progress) -> Result<Summary> {
     let start = Instant::now();
     if options.max_keypoints == 0 {
-        return Err(ExtractError::InvalidOption { option: "--max-keypoints", reason: "must be at least 1".into() });
+        return Err(ExtractError::InvalidOption { option: BatchOption::MaxKeypoints, reason: "must be at least 1".into() });
     }
     Descriptors::new(model.arch.d_model, Vec::new())
         .and_then(|d| d.stored_as(options.descriptor_storage))
-        .map_err(|e| ExtractError::InvalidOption { option: "--descriptor-dtype", reason: e.to_string() })?;
+        .map_err(|e| ExtractError::InvalidOption { option: BatchOption::DescriptorStorage, reason: e.to_string() })?;
     if let Some(dir) = options.mask_path.as_deref().filter(|d| !d.is_dir()) {
-        return Err(ExtractError::InvalidOption { option: "--mask-path", reason: format!("{} is not a folder", dir.display()) });
+        return Err(ExtractError::InvalidOption { option: BatchOption::MaskPath, reason: format!("{} is not a folder", dir.display()) });
     }
     let collection = collect_images(&options.image_path, options.image_list.as_deref())?;
     let cameras = CameraAssigner::new(CameraOptions {
@@ -173,7 +173,7 @@ fn run_stages(
         .as_deref()
         .map(Mask::read)
         .transpose()
-        .map_err(|reason| ExtractError::InvalidOption { option: "--camera-mask-path", reason })?;
+        .map_err(|reason| ExtractError::InvalidOption { option: BatchOption::CameraMask, reason })?;
     let decoding =
         DecodeOptions { max_image_size: options.max_image_size, window: options.decode_window, mask_dir: options.mask_path.as_deref() };
     let network = NetworkOptions {
