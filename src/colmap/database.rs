@@ -201,6 +201,13 @@ impl Database {
     }
 
     /// Count the rows of `table` (one of COLMAP's).
+    /// Whether `table` has any row (without counting them all).
+    pub(crate) fn has_rows(&self, table: &str) -> Result<bool> {
+        self.conn
+            .query_row(&format!("SELECT EXISTS(SELECT 1 FROM {table})"), [], |r| r.get(0))
+            .map_err(|e| self.error(&format!("look into {table}"), e))
+    }
+
     pub(crate) fn count(&self, table: &str) -> Result<usize> {
         let n: i64 = self
             .conn

@@ -225,8 +225,7 @@ impl Database {
         if self.schema() != SchemaGeneration::Modern {
             return Ok(false);
         }
-        let has_any = |table| Ok::<_, ColmapError>(self.count(table)? > 0);
-        Ok(has_any("rigs")? || has_any("frames")? || !(has_any("cameras")? || has_any("images")?))
+        Ok(self.has_rows("rigs")? || self.has_rows("frames")? || !(self.has_rows("cameras")? || self.has_rows("images")?))
     }
 
     /// Write a new image and, if `camera` is new, its camera, in one step.
