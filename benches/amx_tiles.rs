@@ -16,8 +16,8 @@ fn main() {
     use std::arch::asm;
     use std::time::Instant;
 
-    if !rdd_colmap::gemm::amx::available() {
-        println!("no AMX on this CPU (or RDD_COLMAP_GEMM=fp32)");
+    if !rdd_colmap::gemm::amx::supported() {
+        println!("no AMX on this CPU");
         return;
     }
     // The kernel's own tile configuration (eight tiles of 16 rows x 64

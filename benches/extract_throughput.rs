@@ -18,7 +18,7 @@ use rdd_colmap::extract::{extract_batch, open_database, BatchOptions, Summary};
 use rdd_colmap::model::architecture::Architecture;
 use rdd_colmap::model::config;
 use rdd_colmap::model::weights::RandomWeights;
-use rdd_colmap::model::Rdd;
+use rdd_colmap::model::{Compute, Rdd};
 
 const TARGET_OUTSIDE_SHARE: f64 = 0.10;
 
@@ -52,7 +52,7 @@ fn model() -> Rdd {
     let yaml = std::env::var_os("RDD_BENCH_CONFIG").map(PathBuf::from).unwrap_or_else(|| shared().join("parity/v2_mini_shared.yaml"));
     let resolved = config::resolve(Some(&yaml), None).expect("model config");
     let arch = Architecture::from_config(&resolved.config).expect("architecture");
-    Rdd::new(&RandomWeights::new(0).var_builder(&Device::Cpu), arch).expect("network")
+    Rdd::new(&RandomWeights::new(0).var_builder(&Device::Cpu), arch, Compute::default()).expect("network")
 }
 
 fn run(db: &Path, options: &BatchOptions, model: &Rdd) -> Summary {

@@ -1,5 +1,5 @@
 //! GEMM backends on the encoder's shapes (1024x683 input: ~58k tokens):
-//! `rdd_colmap::gemm::sgemm` (AMX bf16x3 where the CPU has it), the `gemm`
+//! `rdd_colmap::gemm::Gemm::sgemm` (AMX bf16x3 where the CPU has it), the `gemm`
 //! crate's fp32 kernels and candle's matmul, best of 5, fp32. `RAYON_NUM_THREADS=2 cargo bench --bench gemm`.
 use std::time::Instant;
 
@@ -31,7 +31,7 @@ fn main() {
         let mut c = vec![0f32; m * n];
         let flop = 2.0 * (m * n * k) as f64 / 1e9;
         // beta = 1 as a linear layer calls it (c holds the bias).
-        let ours = flop / best_of(5, || gemm::sgemm(m, n, k, &a, &b, true, &mut c, 1.0, 1.0));
+        let ours = flop / best_of(5, || gemm::Gemm::default().sgemm(m, n, k, &a, &b, true, &mut c, 1.0, 1.0));
         let fp32 = flop / best_of(5, || gemm::sgemm_fp32(m, n, k, &a, &b, true, &mut c, 1.0, 1.0));
         let ta = Tensor::from_vec(a.clone(), (m, k), &Device::Cpu).unwrap();
         let tb = Tensor::from_vec(b.clone(), (n, k), &Device::Cpu).unwrap().t().unwrap().contiguous().unwrap();
@@ -64,7 +64,7 @@ fn feed_forward() {
         let (first, second) = (gemm::LinearWeights { weight: &w1, bias: &b1 }, gemm::LinearWeights { weight: &w2, bias: &b2 });
         let runs = if m < 1000 { 50 } else { 5 };
         let s = best_of(runs, || {
-            std::hint::black_box(gemm::feed_forward(&x, first, &relu, second, None));
+            std::hint::black_box(gemm::Gemm::default().feed_forward(&x, first, &relu, second, None));
         });
         println!("feed-forward, {name}, {m} x {k} -> {hidden} -> {k}: {:.4} s, {:.1} GFLOP/s", s, 4.0 * (m * k * hidden) as f64 / 1e9 / s);
     }
@@ -75,7 +75,7 @@ fn feed_forward() {
 /// of 384 -> 1536 -> 384) are most of the model's values.
 #[cfg(target_arch = "x86_64")]
 fn pack_weights() {
-    if !gemm::amx::available() {
+    if !gemm::amx::supported() {
         return;
     }
     let (n, k) = (1536, 384);

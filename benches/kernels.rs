@@ -9,6 +9,7 @@ use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_c
 use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
 use rdd_colmap::model::kernels::transpose::transposed;
+use rdd_colmap::model::Compute;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
     (0..runs)
@@ -31,12 +32,12 @@ fn main() -> candle_core::Result<()> {
     let offsets = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8 * 2), &dev)?;
     let logits = Tensor::randn(0f32, 1.0, (t, 8 * 5 * 8), &dev)?;
     let kernel = best_of(3, || {
-        deformable_sampling(&value, &offsets, &logits, &layout).unwrap();
+        deformable_sampling(Compute::default(), &value, &offsets, &logits, &layout).unwrap();
     });
     println!("deformable sampling, {t} queries (one layer), offsets ~ N(0, 1): kernel {kernel:.3} s");
     let spread = (grid_offsets(&layout, t)? + &offsets)?;
     let kernel = best_of(3, || {
-        deformable_sampling(&value, &spread, &logits, &layout).unwrap();
+        deformable_sampling(Compute::default(), &value, &spread, &logits, &layout).unwrap();
     });
     println!("deformable sampling, {t} queries (one layer), offsets on Deformable DETR's initial grid: kernel {kernel:.3} s");
 
@@ -44,7 +45,7 @@ fn main() -> candle_core::Result<()> {
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
     let b = Tensor::randn(0f32, 1.0, 96, &dev)?;
     let fast = best_of(3, || {
-        depthwise_conv_nhwc(&x, &w, &b, 3).unwrap();
+        depthwise_conv_nhwc(Compute::default(), &x, &w, &b, 3).unwrap();
     });
     let slow = best_of(1, || {
         depthwise_conv_nhwc_ops(&x, &w, &b, 3).unwrap();
@@ -66,7 +67,7 @@ fn main() -> candle_core::Result<()> {
     // goes channels-last: five such transposes a run).
     let level = Tensor::randn(0f32, 1.0, (256, 168 * 256), &dev)?;
     let fast = best_of(3, || {
-        transposed(&level).unwrap();
+        transposed(Compute::default(), &level).unwrap();
     });
     let slow = best_of(1, || {
         level.t().unwrap().contiguous().unwrap();
@@ -74,7 +75,7 @@ fn main() -> candle_core::Result<()> {
     println!("transpose, 256 x 43008 (level 0, channels to token rows): kernel {fast:.3} s, candle {slow:.3} s");
     let tokens = Tensor::randn(0f32, 1.0, (168 * 256, 256), &dev)?;
     let fast = best_of(3, || {
-        transposed(&tokens).unwrap();
+        transposed(Compute::default(), &tokens).unwrap();
     });
     println!("transpose, 43008 x 256 (level 0, token rows to channels): kernel {fast:.3} s");
 

@@ -7,7 +7,8 @@
 //! path's mean loss over the last quarter of the steps.
 use std::path::PathBuf;
 
-use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
+use candle_core::Device;
+use rdd_colmap::model::Compute;
 use rdd_colmap::train::stage::Stage;
 use rdd_colmap::train::trainer::{StageOptions, StepDecay, TrainOptions, Trainer};
 
@@ -21,8 +22,7 @@ fn main() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     println!("step,path,loss,descriptor,keypoint");
     let mut tails = Vec::new();
-    for (name, candle_ops) in [("cpu-kernels", false), ("candle-autograd", true)] {
-        use_candle_ops_on_cpu(candle_ops);
+    for (name, compute) in [("cpu-kernels", Compute::default()), ("candle-autograd", Compute::candle_ops())] {
         let options = TrainOptions {
             images: vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")],
             output: dir.path().join(format!("{name}.safetensors")),
@@ -35,6 +35,8 @@ fn main() -> anyhow::Result<()> {
             checkpoint_every: steps + 1,
             schedule: StepDecay { base: 3e-4, ..StepDecay::default() },
             weight_decay: 0.01,
+            device: Device::Cpu,
+            compute,
         };
         let stages = StageOptions { stage: Some(Stage::Both), init: Some(root.join("models/rdd-small.safetensors")) };
         let mut trainer = Trainer::with_stage(options, stages)?;

@@ -10,7 +10,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
+use candle_core::Device;
+use rdd_colmap::model::Compute;
 use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
 
 fn seconds(f: impl FnOnce()) -> f64 {
@@ -41,7 +42,7 @@ fn main() -> anyhow::Result<()> {
     let (resolution, batch) = (args.first().copied().unwrap_or(256), args.get(1).copied().unwrap_or(4));
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images");
     let dir = tempfile::tempdir()?;
-    let options = TrainOptions {
+    let options = |compute| TrainOptions {
         images: vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")],
         output: dir.path().join("m.safetensors"),
         steps: 1,
@@ -53,12 +54,13 @@ fn main() -> anyhow::Result<()> {
         checkpoint_every: 1000,
         schedule: StepDecay::default(),
         weight_decay: 0.01,
+        device: Device::Cpu,
+        compute,
     };
     println!("threads: {}, resolution {resolution}, batch {batch}", rayon::current_num_threads());
     let mut per_step = Vec::new();
-    for (name, candle_ops, warm_up, timed) in [("CPU kernels", false, 2, 5), ("candle autograd", true, 1, 3)] {
-        use_candle_ops_on_cpu(candle_ops);
-        let mut trainer = Trainer::new(options.clone())?;
+    for (name, compute, warm_up, timed) in [("CPU kernels", Compute::default(), 2, 5), ("candle autograd", Compute::candle_ops(), 1, 3)] {
+        let mut trainer = Trainer::new(options(compute))?;
         let forward = seconds(|| drop(trainer.batch_loss(0)));
         let step = median_step(&mut trainer, warm_up, timed)?;
         let rss = rdd_colmap::process::peak_rss_bytes().map_or("unknown".into(), |b| format!("{:.2} GB", b as f64 / 1e9));

@@ -161,3 +161,39 @@ fn without_weights_the_built_in_model_is_used() {
     let out = run(bin().arg("model-info").arg("--model-config").arg(parity("v2_mini_shared.yaml")));
     assert_one_error_line(&out, "--model-config");
 }
+
+/// The keypoints `features` writes for the repository's parity photo with
+/// the built-in model and `flags`.
+fn builtin_keypoints(flags: &[&str]) -> Vec<Vec<f32>> {
+    let image = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/parity/image_chelsea.png");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("f.safetensors");
+    let status = run(bin().args(["--threads", "2", "features"]).arg(&image).args(flags).arg("-o").arg(&out));
+    assert!(status.status.success(), "{flags:?}: {}", String::from_utf8_lossy(&status.stderr));
+    candle_core::safetensors::load(&out, &Device::Cpu).unwrap()["keypoints"].to_vec2::<f32>().unwrap()
+}
+
+/// `--gemm fp32` and `--kernel-path candle-ops` choose paths that compute
+/// the default path's keypoints, within the parity tolerance (0.01 px for
+/// 99% of them).
+#[test]
+fn the_compute_flags_choose_paths_that_agree() {
+    let default = builtin_keypoints(&[]);
+    assert!(default.len() > 100, "{} keypoints", default.len());
+    for flags in [["--gemm", "fp32"], ["--kernel-path", "candle-ops"]] {
+        let other = builtin_keypoints(&flags);
+        assert_eq!(other.len(), default.len(), "{flags:?}: keypoint count");
+        let near = |p: &Vec<f32>| other.iter().any(|q| (p[0] - q[0]).abs() <= 0.01 && (p[1] - q[1]).abs() <= 0.01);
+        let close = default.iter().filter(|p| near(p)).count();
+        assert!(close * 100 >= default.len() * 99, "{flags:?}: {close} of {} keypoints within 0.01 px", default.len());
+    }
+}
+
+#[test]
+fn a_device_this_binary_cannot_use_is_one_clear_error() {
+    if !cfg!(feature = "cuda") {
+        assert_one_error_line(&run(bin().args(["model-info", "--device", "cuda"])), "--features cuda");
+    }
+    assert_one_error_line(&run(bin().args(["model-info", "--device", "tpu"])), "expected cpu, cuda[:N] or metal[:N]");
+    assert_one_error_line(&run(bin().args(["model-info", "--device", "cuda:x"])), "not a device number");
+}

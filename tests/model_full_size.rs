@@ -4,24 +4,19 @@
 //! and the dedicated CPU kernels agree with the candle-ops path (what CUDA
 //! and Metal run) within the parity tolerances, on a real photo.
 use std::path::Path;
-use std::sync::Mutex;
 
 use candle_core::Device;
 use rdd_colmap::images::load_image;
 use rdd_colmap::model::architecture::Architecture;
 use rdd_colmap::model::checkpoint::{save_safetensors, CONFIG_METADATA_KEY};
 use rdd_colmap::model::config::{self, RddConfig};
-use rdd_colmap::model::kernels::use_candle_ops_on_cpu;
 use rdd_colmap::model::weights::RandomWeights;
-use rdd_colmap::model::{ExtractOptions, Rdd};
+use rdd_colmap::model::{Compute, ExtractOptions, Rdd};
 
 mod common;
 mod requirements;
 use common::{assert_map_close, assert_points_close, Reference};
 use requirements::Need;
-
-/// The candle-ops switch is process-wide: one comparison at a time.
-static SERIAL: Mutex<()> = Mutex::new(());
 
 fn full_size_config(backbone: &str) -> RddConfig {
     let mut cfg = config::resolve(None, None).unwrap().config;
@@ -31,17 +26,16 @@ fn full_size_config(backbone: &str) -> RddConfig {
 }
 
 fn check_full_size(backbone: &str, seed: u64) {
-    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = full_size_config(backbone);
     let random = RandomWeights::new(seed);
     let arch = Architecture::from_config(&cfg).unwrap();
-    let original = Rdd::new(&random.var_builder(&Device::Cpu), arch).unwrap();
+    let original = Rdd::new(&random.var_builder(&Device::Cpu), arch, Compute::default()).unwrap();
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("full.safetensors");
     let meta = [(CONFIG_METADATA_KEY.to_string(), serde_json::to_string(&cfg).unwrap())].into();
     save_safetensors(&random.tensors(), Some(meta), &path).unwrap();
-    let (reloaded, report) = Rdd::load(&path, None, &Device::Cpu).unwrap();
+    let (reloaded, report) = Rdd::load(&path, None, &Device::Cpu, Compute::default()).unwrap();
     assert_eq!(reloaded.arch, original.arch, "{backbone}: architecture read back from the shapes");
     assert!(report.parameters > 20_000_000, "{backbone}: {} parameters", report.parameters);
 
@@ -65,10 +59,8 @@ fn check_full_size(backbone: &str, seed: u64) {
     assert_eq!(lazy.sparse.scores, full.sparse.scores, "{backbone}: features() scores");
     assert_eq!(lazy.sparse.descriptors, full.sparse.descriptors, "{backbone}: features() descriptors");
 
-    use_candle_ops_on_cpu(true);
-    let ops = reloaded.extract(&image.tensor, &options);
-    use_candle_ops_on_cpu(false);
-    let (c, maps_c) = ops.unwrap();
+    let (candle_ops, _) = Rdd::load(&path, None, &Device::Cpu, Compute::candle_ops()).unwrap();
+    let (c, maps_c) = candle_ops.extract(&image.tensor, &options).unwrap();
     assert_map_close(&format!("{backbone} descriptor_map"), &maps_a.descriptor.descriptor_map, &maps_c.descriptor.descriptor_map);
     assert_map_close(&format!("{backbone} scoremap"), &maps_a.scoremap, &maps_c.scoremap);
     assert_map_close(&format!("{backbone} matchability"), &maps_a.descriptor.matchability, &maps_c.descriptor.matchability);

@@ -12,9 +12,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
+use rdd_colmap::gemm::GemmArithmetic;
 use rdd_colmap::images::load_image;
 use rdd_colmap::model::extract::resize_to_multiple_of_32;
-use rdd_colmap::model::{ExtractOptions, PointFeatures, Rdd};
+use rdd_colmap::model::{Compute, ExtractOptions, KernelPath, PointFeatures, Rdd};
 
 mod common;
 mod requirements;
@@ -66,18 +67,30 @@ fn shared_case<'a>(name: &'a str, weights: &str, yaml: Option<&'a str>, config_t
     Case { weights: fixture(&dir, weights), dir, name, yaml, config_top_k, images: &["a", "b"], inner_maps: true }
 }
 
+/// The case with the CPU kernels on both GEMM arithmetics (the same fp32
+/// products on a CPU without AMX).
 fn check_case(case: &Case) {
+    for arithmetic in [GemmArithmetic::Fastest, GemmArithmetic::Fp32] {
+        check_case_on(case, Compute::new(KernelPath::CpuKernels, arithmetic));
+    }
+}
+
+fn check_case_on(case: &Case, compute: Compute) {
     let (dir, name) = (&case.dir, case.name);
     let model_config = case.yaml.map(|y| fixture(dir, y));
-    let (model, _) = Rdd::load(&case.weights, model_config.as_deref(), &Device::Cpu).expect("load checkpoint");
+    let (model, _) = Rdd::load(&case.weights, model_config.as_deref(), &Device::Cpu, compute).expect("load checkpoint");
     assert_eq!(model.arch.top_k, case.config_top_k, "{name}: top_k of the resolved config");
     let exp: HashMap<String, Tensor> =
         candle_core::safetensors::load(fixture(dir, &format!("{name}.expected.safetensors")), &Device::Cpu).expect("expected outputs");
     for image in case.images {
         let get = |k: &str| exp.get(&format!("{image}.{k}")).unwrap_or_else(|| panic!("{name}: no {image}.{k} in the fixture"));
-        let tag = format!("{name}/{image}");
+        let tag = format!("{name}/{image} ({:?})", compute.gemm);
         let input = load_image(&fixture(dir, &format!("image_{image}.png")), 0, &Device::Cpu).expect("image");
-        assert_map_close(&format!("{tag} preprocessed"), &resize_to_multiple_of_32(&input.tensor).unwrap(), get("preprocessed"));
+        assert_map_close(
+            &format!("{tag} preprocessed"),
+            &resize_to_multiple_of_32(model.compute(), &input.tensor).unwrap(),
+            get("preprocessed"),
+        );
         let options = ExtractOptions { dense: Some(1000), ..ExtractOptions::new(FIXTURE_TOP_K) };
         let (features, maps) = model.extract(&input.tensor, &options).expect("extract");
         if case.inner_maps {

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use candle_core::Device;
 use rdd_colmap::model::checkpoint::{Checkpoint, CONFIG_METADATA_KEY};
-use rdd_colmap::model::Rdd;
+use rdd_colmap::model::{Compute, Rdd};
 use rdd_colmap::train::trainer::{sibling, StepDecay, TrainOptions, Trainer};
 use requirements::Need;
 
@@ -40,6 +40,8 @@ fn loss_goes_down_on_a_fixed_batch_and_the_checkpoint_loads() {
         // A larger rate than the paper's 1e-4 so that 30 steps show the trend.
         schedule: StepDecay { base: 1e-3, ..StepDecay::default() },
         weight_decay: 0.01,
+        device: Device::Cpu,
+        compute: Compute::default(),
     };
     let mut trainer = Trainer::new(options).unwrap();
     let records: Vec<_> = (0..STEPS).map(|_| trainer.update_on(0).unwrap()).collect();
@@ -54,7 +56,7 @@ fn loss_goes_down_on_a_fixed_batch_and_the_checkpoint_loads() {
     let checkpoint = Checkpoint::load(&output).unwrap();
     let embedded = checkpoint.embedded_config.expect("config embedded");
     assert_eq!(embedded["descriptor"]["d_model"], 64, "{CONFIG_METADATA_KEY}: {embedded}");
-    let (model, report) = Rdd::load(&output, None, &Device::Cpu).unwrap();
+    let (model, report) = Rdd::load(&output, None, &Device::Cpu, Compute::default()).unwrap();
     assert_eq!(model.arch, trainer.arch);
     assert!(report.parameters > 100_000);
     // The loss log has a header and one row per step.

@@ -5,6 +5,8 @@ mod requirements;
 
 use std::path::{Path, PathBuf};
 
+use candle_core::Device;
+use rdd_colmap::model::Compute;
 use rdd_colmap::train::trainer::{sibling, StepDecay, TrainOptions, Trainer};
 use requirements::Need;
 
@@ -23,6 +25,8 @@ fn options(output: &Path, steps: usize, resume: bool) -> TrainOptions {
         checkpoint_every: 2,
         schedule: StepDecay { base: 1e-3, start: 2, every: 1, gamma: 0.5 },
         weight_decay: 0.01,
+        device: Device::Cpu,
+        compute: Compute::default(),
     }
 }
 

@@ -9,6 +9,8 @@ mod requirements;
 
 use std::path::{Path, PathBuf};
 
+use candle_core::Device;
+use rdd_colmap::model::Compute;
 use rdd_colmap::train::stage::{Stage, KEYPOINT_PREFIX};
 use rdd_colmap::train::trainer::{LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
 use rdd_colmap::train::TrainError;
@@ -36,6 +38,8 @@ fn options(output: &Path, resume: bool) -> TrainOptions {
         // A larger rate than the paper's 1e-4 so that a few steps show the trend.
         schedule: StepDecay { base: 5e-3, ..StepDecay::default() },
         weight_decay: 0.01,
+        device: Device::Cpu,
+        compute: Compute::default(),
     }
 }
 

@@ -9,7 +9,7 @@ use candle_core::Device;
 use rdd_colmap::model::architecture::Architecture;
 use rdd_colmap::model::config;
 use rdd_colmap::model::weights::RandomWeights;
-use rdd_colmap::model::Rdd;
+use rdd_colmap::model::{Compute, Rdd};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -27,7 +27,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let resolved = config::resolve(args.model_config.as_deref(), None)?;
     let arch = Architecture::from_config(&resolved.config)?;
     let random = RandomWeights::new(args.seed);
-    Rdd::new(&random.var_builder(&Device::Cpu), arch).context("building the network")?;
+    Rdd::new(&random.var_builder(&Device::Cpu), arch, Compute::default()).context("building the network")?;
     let tensors = random.tensors();
     let count: usize = tensors.values().map(|t| t.elem_count()).sum();
     let embedded = serde_json::to_string(&resolved.config).context("serialising the config")?;

@@ -1,4 +1,5 @@
 //! Subcommands of `rdd-colmap`.
+mod compute;
 mod demo;
 mod extract;
 mod features;

@@ -9,6 +9,8 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use rdd_colmap::train::stage::Stage;
 use rdd_colmap::train::trainer::{LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
 
+use super::compute::ComputeArgs;
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Folders of training photos (.jpg, .jpeg, .png; searched recursively).
@@ -64,6 +66,8 @@ pub struct Args {
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
+    #[command(flatten)]
+    compute: ComputeArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -79,6 +83,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         checkpoint_every: args.checkpoint_every,
         schedule: StepDecay { base: args.lr, start: args.lr_decay_start, every: args.lr_decay_every, gamma: 0.5 },
         weight_decay: args.weight_decay,
+        device: args.compute.device()?,
+        compute: args.compute.compute(),
     };
     let mut trainer = Trainer::with_stage(options, StageOptions { stage: args.stage, init: args.init })?;
     let bar = progress_bar(args.quiet, trainer.options.steps as u64, trainer.step_count() as u64);

@@ -2,10 +2,11 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use candle_core::Device;
 use rdd_colmap::model::feature_model::{builtin_model_id, weights_model_id};
 use rdd_colmap::model::rdd::LoadReport;
 use rdd_colmap::model::Rdd;
+
+use super::compute::ComputeArgs;
 
 #[derive(clap::Args, Clone)]
 pub struct WeightsArgs {
@@ -16,6 +17,8 @@ pub struct WeightsArgs {
     /// Model config in the reference's yacs YAML format (overrides the checkpoint's own).
     #[arg(long)]
     pub model_config: Option<PathBuf>,
+    #[command(flatten)]
+    pub compute: ComputeArgs,
 }
 
 impl WeightsArgs {
@@ -25,13 +28,14 @@ impl WeightsArgs {
     }
 
     pub fn load(&self) -> anyhow::Result<(Rdd, LoadReport)> {
+        let (device, compute) = (self.compute.device()?, self.compute.compute());
         let Some(weights) = &self.weights else {
             if self.model_config.is_some() {
                 bail!("--model-config describes the checkpoint given with --weights; the built-in model has its own");
             }
-            return Rdd::load_builtin(&Device::Cpu).context("loading the built-in model");
+            return Rdd::load_builtin(&device, compute).context("loading the built-in model");
         };
-        Rdd::load(weights, self.model_config.as_deref(), &Device::Cpu)
+        Rdd::load(weights, self.model_config.as_deref(), &device, compute)
             .with_context(|| format!("loading the model from {}", weights.display()))
     }
 }

@@ -38,11 +38,10 @@ enum Part {
 }
 
 /// Whether the CPU has AMX-BF16 and the kernel lets this process use the
-/// tile registers (Linux grants them on request), unless
-/// `RDD_COLMAP_GEMM=fp32` asks for the AVX-512 path.
-pub fn available() -> bool {
-    static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    *AVAILABLE.get_or_init(|| std::env::var("RDD_COLMAP_GEMM").map_or(true, |v| v != "fp32") && cpu_has_amx() && request_tile_data())
+/// tile registers (Linux grants them on request, once per process).
+pub fn supported() -> bool {
+    static SUPPORTED: OnceLock<bool> = OnceLock::new();
+    *SUPPORTED.get_or_init(|| cpu_has_amx() && request_tile_data())
 }
 
 fn cpu_has_amx() -> bool {
@@ -283,7 +282,7 @@ impl Tiles {
             config[48 + t] = ROWS as u8;
         }
         // SAFETY: a valid palette-1 configuration; the process has the tile
-        // permission (`available`).
+        // permission (`supported`).
         unsafe { asm!("ldtilecfg [{0}]", in(reg) config.as_ptr(), options(nostack, readonly)) };
         Tiles
     }
@@ -415,7 +414,7 @@ mod tests {
 
     #[test]
     fn bias_start_ignores_the_output() {
-        if !available() {
+        if !supported() {
             eprintln!("no AMX on this CPU: the AVX-512 path serves every product");
             return;
         }
@@ -438,7 +437,7 @@ mod tests {
 
     #[test]
     fn agrees_with_the_definition_to_single_precision_scale() {
-        if !available() {
+        if !supported() {
             eprintln!("no AMX on this CPU: the AVX-512 path serves every product");
             return;
         }

@@ -15,22 +15,121 @@ use std::cell::Cell;
 
 use crate::model::kernels::{par_overwrite, with_scratch};
 
-/// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
-/// `k x n`, stored as `b` (`k x n`) or, with `b_transposed`, as `n x k`.
-///
-/// A linear layer's product (`c += a . b^T`, `c` holding the bias) runs on
-/// AMX tiles where the CPU has them ([`amx`]), the rest on the `gemm` crate.
-#[allow(clippy::too_many_arguments)]
-pub fn sgemm(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: bool, c: &mut [f32], alpha: f32, beta: f32) {
-    #[cfg(target_arch = "x86_64")]
-    if b_transposed && alpha == 1.0 && beta == 1.0 && n.is_multiple_of(32) && m >= 32 && amx::available() {
-        let done = amx::accumulate_a_bt(m, n, k, a, b, c);
-        return sgemm_fp32(m - done, n, k, &a[done * k..], b, b_transposed, &mut c[done * n..], alpha, beta);
-    }
-    sgemm_fp32(m, n, k, a, b, b_transposed, c, alpha, beta)
+/// The arithmetic of the CPU matrix products: a choice a model's options
+/// carry, resolved against what the CPU has by [`Gemm::new`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum GemmArithmetic {
+    /// AMX tiles with bf16x3 splitting where the CPU has them, else fp32.
+    #[default]
+    Fastest,
+    /// fp32 on every CPU (the `gemm` crate).
+    Fp32,
 }
 
-/// [`sgemm`] on the `gemm` crate's fp32 kernels.
+/// The matrix products of one [`GemmArithmetic`] on this CPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Gemm {
+    amx: bool,
+}
+
+impl Default for Gemm {
+    fn default() -> Self {
+        Self::new(GemmArithmetic::Fastest)
+    }
+}
+
+impl Gemm {
+    /// The products `arithmetic` asks for, on AMX only where the CPU and
+    /// the kernel allow it.
+    pub fn new(arithmetic: GemmArithmetic) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        let amx = arithmetic == GemmArithmetic::Fastest && amx::supported();
+        #[cfg(not(target_arch = "x86_64"))]
+        let amx = false;
+        Self { amx }
+    }
+
+    /// fp32 products.
+    pub fn fp32() -> Self {
+        Self { amx: false }
+    }
+
+    /// Whether linear layers' products run on AMX tiles.
+    pub fn on_amx(self) -> bool {
+        self.amx
+    }
+
+    /// `c = alpha * a . op(b) + beta * c`, row-major: `a` is `m x k`; `op(b)` is
+    /// `k x n`, stored as `b` (`k x n`) or, with `b_transposed`, as `n x k`.
+    ///
+    /// A linear layer's product (`c += a . b^T`, `c` holding the bias) runs on
+    /// AMX tiles where they are on ([`amx`]), the rest on the `gemm` crate.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sgemm(self, m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: bool, c: &mut [f32], alpha: f32, beta: f32) {
+        #[cfg(target_arch = "x86_64")]
+        if self.amx && b_transposed && alpha == 1.0 && beta == 1.0 && n.is_multiple_of(32) && m >= 32 {
+            let done = amx::accumulate_a_bt(m, n, k, a, b, c);
+            return sgemm_fp32(m - done, n, k, &a[done * k..], b, b_transposed, &mut c[done * n..], alpha, beta);
+        }
+        sgemm_fp32(m, n, k, a, b, b_transposed, c, alpha, beta)
+    }
+
+    /// Bound on the error of a dot product of `depth` terms as these
+    /// products and the layers compute it, relative to `sum |a_i b_i|`. On
+    /// AMX, bf16x3 drops `lo_a lo_b` and what each operand's two bf16 parts
+    /// leave of it, each within 2^-16 of `|a b|`; fp32's rounding adds at
+    /// most 2^-24 a term (product and sum) on every path.
+    pub fn dot_error_bound(self, depth: usize) -> f32 {
+        let split = if self.amx { 3.0 * 2f32.powi(-16) } else { 0.0 };
+        split + (depth + 1) as f32 * 2f32.powi(-24)
+    }
+
+    /// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`, in
+    /// parallel tasks of [`task_rows`] rows.
+    ///
+    /// Each task's products start from the bias (so the output is written
+    /// once, never pre-filled) and the epilogue runs on the task's rows while
+    /// they are in cache.
+    pub fn linear(self, x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
+        let (n, k) = (layer.outputs(), layer.inputs());
+        let m = x.len() / k.max(1);
+        let prepared = Prepared::new(layer, m, self);
+        per_task(m, n, prepared.on_amx(), |first, out| {
+            prepared.rows(&x[first * k..][..out.len() / n * k], out);
+            epilogue(out);
+        })
+    }
+
+    /// The transformer's feed-forward network, `second(activation(first(x)))`,
+    /// plus `residual` (`m x n`, ConvNeXt's skip connection) where given.
+    ///
+    /// Each task's rows go through both layers at once, so the wide hidden
+    /// activations (`rows x ffn_dim`) only ever exist a task at a time, in
+    /// L2: no pass over memory fills, activates or re-reads them, and no
+    /// fresh pages are touched for them. On AMX a task's four 32-row blocks
+    /// share each block of packed weights while it is in L1.
+    pub fn feed_forward(
+        self,
+        x: &[f32],
+        first: LinearWeights,
+        activation: Epilogue,
+        second: LinearWeights,
+        residual: Option<&[f32]>,
+    ) -> Vec<f32> {
+        let (k, n) = (first.inputs(), second.outputs());
+        let m = x.len() / k.max(1);
+        assert!(residual.is_none_or(|r| r.len() == m * n), "feed_forward: residual size");
+        let network = FeedForward::new(first, activation, second, m, self);
+        per_task(m, n, network.on_amx(), |first_row, out| {
+            network.rows(&x[first_row * k..][..out.len() / n * k], out);
+            if let Some(residual) = residual {
+                add_rows(out, &residual[first_row * n..]);
+            }
+        })
+    }
+}
+
+/// [`Gemm::sgemm`] on the `gemm` crate's fp32 kernels.
 #[allow(clippy::too_many_arguments)]
 pub fn sgemm_fp32(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], b_transposed: bool, c: &mut [f32], alpha: f32, beta: f32) {
     let threads = rayon::current_num_threads();
@@ -77,19 +176,6 @@ pub fn sgemm_a_transposed(m: usize, n: usize, k: usize, a: &[f32], b: &[f32], c:
     }
 }
 
-/// Bound on the error of a dot product of `depth` terms as [`sgemm`] and
-/// the layers here compute it, relative to `sum |a_i b_i|`. Where products
-/// run on AMX, bf16x3 drops `lo_a lo_b` and what each operand's two bf16
-/// parts leave of it, each within 2^-16 of `|a b|`; fp32's rounding adds at
-/// most 2^-24 a term (product and sum) on every path.
-pub fn dot_error_bound(depth: usize) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    let split = if amx::available() { 3.0 * 2f32.powi(-16) } else { 0.0 };
-    #[cfg(not(target_arch = "x86_64"))]
-    let split = 0.0;
-    split + (depth + 1) as f32 * 2f32.powi(-24)
-}
-
 /// One linear layer's weights: `weight` `n x k` (PyTorch's layout), `bias` `n`.
 #[derive(Clone, Copy)]
 pub struct LinearWeights<'a> {
@@ -133,45 +219,6 @@ fn task_rows(m: usize, on_amx: bool) -> usize {
     m.div_ceil(rounds * threads).next_multiple_of(multiple).min(most)
 }
 
-/// A linear layer, `epilogue(x . W^T + b)`, over the rows of `x`, in
-/// parallel tasks of [`task_rows`] rows.
-///
-/// Each task's products start from the bias (so the output is written
-/// once, never pre-filled) and the epilogue runs on the task's rows while
-/// they are in cache.
-pub fn linear(x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
-    let (n, k) = (layer.outputs(), layer.inputs());
-    let m = x.len() / k.max(1);
-    let prepared = Prepared::new(layer, m);
-    per_task(m, n, prepared.on_amx(), |first, out| {
-        prepared.rows(&x[first * k..][..out.len() / n * k], out);
-        epilogue(out);
-    })
-}
-
-/// The transformer's feed-forward network, `second(activation(first(x)))`,
-/// plus `residual` (`m x n`, ConvNeXt's skip connection) where given.
-///
-/// Each task's rows go through both layers at once, so the wide hidden
-/// activations (`rows x ffn_dim`) only ever exist a task at a time, in
-/// L2: no pass over memory fills, activates or re-reads them, and no
-/// fresh pages are touched for them. On AMX a task's four 32-row blocks
-/// share each block of packed weights while it is in L1 (one block at a
-/// time streamed all the weights per 32 rows: FFN bench median 0.197 ->
-/// 0.160 s).
-pub fn feed_forward(x: &[f32], first: LinearWeights, activation: Epilogue, second: LinearWeights, residual: Option<&[f32]>) -> Vec<f32> {
-    let (k, n) = (first.inputs(), second.outputs());
-    let m = x.len() / k.max(1);
-    assert!(residual.is_none_or(|r| r.len() == m * n), "feed_forward: residual size");
-    let network = FeedForward::new(first, activation, second, m);
-    per_task(m, n, network.on_amx(), |first_row, out| {
-        network.rows(&x[first_row * k..][..out.len() / n * k], out);
-        if let Some(residual) = residual {
-            add_rows(out, &residual[first_row * n..]);
-        }
-    })
-}
-
 /// A feed-forward network's layers, ready for tasks of rows.
 pub(crate) struct FeedForward<'a> {
     first: Prepared<'a>,
@@ -181,8 +228,8 @@ pub(crate) struct FeedForward<'a> {
 
 impl<'a> FeedForward<'a> {
     /// Ready for up to `m` rows.
-    pub(crate) fn new(first: LinearWeights<'a>, activation: Epilogue<'a>, second: LinearWeights<'a>, m: usize) -> Self {
-        Self { first: Prepared::new(first, m), activation, second: Prepared::new(second, m) }
+    pub(crate) fn new(first: LinearWeights<'a>, activation: Epilogue<'a>, second: LinearWeights<'a>, m: usize, gemm: Gemm) -> Self {
+        Self { first: Prepared::new(first, m, gemm), activation, second: Prepared::new(second, m, gemm) }
     }
 
     fn on_amx(&self) -> bool {
@@ -233,18 +280,18 @@ pub(crate) struct Prepared<'a> {
 }
 
 impl<'a> Prepared<'a> {
-    /// Ready for products over up to `m` rows (AMX takes a layer only
-    /// where it has a whole 32-row block).
-    pub(crate) fn new(layer: LinearWeights<'a>, m: usize) -> Self {
+    /// Ready for products over up to `m` rows (AMX, where `gemm` is on it,
+    /// takes a layer only where it has a whole 32-row block).
+    pub(crate) fn new(layer: LinearWeights<'a>, m: usize, gemm: Gemm) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
             let (n, k) = (layer.outputs(), layer.inputs());
-            let amx_fits = n.is_multiple_of(amx::BLOCK_ROWS) && m >= amx::BLOCK_ROWS && amx::available();
+            let amx_fits = gemm.amx && n.is_multiple_of(amx::BLOCK_ROWS) && m >= amx::BLOCK_ROWS;
             Self { layer, tiles: amx_fits.then(|| amx::PackedB::new(n, k, layer.weight)) }
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
-            let _ = m;
+            let _ = (m, gemm);
             Self { layer }
         }
     }
@@ -364,6 +411,18 @@ mod tests {
             .collect()
     }
 
+    fn abs(v: &[f32]) -> Vec<f32> {
+        v.iter().map(|x| x.abs()).collect()
+    }
+
+    /// Whether `got` is within `bound` of `want`, value by value.
+    fn within(got: &[f32], want: &[f32], bound: &[f32]) -> bool {
+        got.len() == want.len() && got.iter().zip(want).zip(bound).all(|((g, w), b)| (g - w).abs() <= *b)
+    }
+
+    /// On both arithmetics (AMX is fp32 where the CPU has none): each
+    /// output within [`Gemm::dot_error_bound`] of its `sum |x w| + |b|`;
+    /// the second layer adds what the first's error becomes through it.
     #[test]
     fn linear_and_feed_forward_agree_with_the_definition() {
         // 1061 rows: whole tasks (128 rows on AMX; on the gemm crate as
@@ -377,12 +436,22 @@ mod tests {
         let mut want_hidden = naive_linear(&x, &w1, &b1);
         relu(&mut want_hidden);
         let want = naive_linear(&want_hidden, &w2, &b2);
-        let close = |got: &[f32], want: &[f32]| got.len() == want.len() && got.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-4);
-        assert!(close(&linear(&x, first, &relu), &want_hidden), "linear");
-        assert!(close(&feed_forward(&x, first, &relu, second, None), &want), "feed_forward");
         let residual = values(m * n, 541);
         let with_residual: Vec<f32> = want.iter().zip(&residual).map(|(w, r)| w + r).collect();
-        assert!(close(&feed_forward(&x, first, &relu, second, Some(&residual)), &with_residual), "feed_forward with residual");
+        for gemm in [Gemm::fp32(), Gemm::new(GemmArithmetic::Fastest)] {
+            let hidden_bound: Vec<f32> = naive_linear(&abs(&x), &abs(&w1), &abs(&b1)).iter().map(|v| gemm.dot_error_bound(k) * v).collect();
+            let through_second = naive_linear(&hidden_bound, &abs(&w2), &vec![0.0; n]);
+            let out_bound: Vec<f32> = naive_linear(&abs(&want_hidden), &abs(&w2), &abs(&b2))
+                .iter()
+                .zip(&through_second)
+                .zip(&residual)
+                .map(|((v, t), r)| gemm.dot_error_bound(hidden + 1) * (v + r.abs()) + t)
+                .collect();
+            assert!(within(&gemm.linear(&x, first, &relu), &want_hidden, &hidden_bound), "linear, {gemm:?}");
+            assert!(within(&gemm.feed_forward(&x, first, &relu, second, None), &want, &out_bound), "feed_forward, {gemm:?}");
+            let got = gemm.feed_forward(&x, first, &relu, second, Some(&residual));
+            assert!(within(&got, &with_residual, &out_bound), "feed_forward with residual, {gemm:?}");
+        }
     }
 
     #[test]
@@ -390,13 +459,16 @@ mod tests {
         let (m, n, k) = (37, 29, 53);
         let a: Vec<f32> = (0..m * k).map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5).collect();
         let b: Vec<f32> = (0..k * n).map(|i| ((i * 104729) % 89) as f32 / 89.0 - 0.5).collect();
+        // n = 29 is no multiple of 32, so every product is fp32: 53 terms
+        // under 0.25 in magnitude round to within 54 * 2^-24 * 13.25 = 4.3e-5.
+        let gemm = Gemm::new(GemmArithmetic::Fastest);
         for bt in [false, true] {
             let want = naive(m, n, k, &a, &b, bt);
             let mut got = vec![1f32; m * n];
-            sgemm(m, n, k, &a, &b, bt, &mut got, 1.0, 0.0);
+            gemm.sgemm(m, n, k, &a, &b, bt, &mut got, 1.0, 0.0);
             assert!(want.iter().zip(&got).all(|(x, y)| (x - y).abs() < 1e-4));
             let mut acc = vec![1f32; m * n];
-            sgemm(m, n, k, &a, &b, bt, &mut acc, 1.0, 1.0);
+            gemm.sgemm(m, n, k, &a, &b, bt, &mut acc, 1.0, 1.0);
             assert!(want.iter().zip(&acc).all(|(x, y)| (x + 1.0 - y).abs() < 1e-4));
         }
     }

@@ -6,6 +6,7 @@ use candle_nn::VarBuilder;
 
 use super::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use super::layers::Linear;
+use super::Compute;
 use crate::profile;
 
 pub struct MsDeformAttn {
@@ -13,16 +14,18 @@ pub struct MsDeformAttn {
     attention_weights: Linear,
     value_proj: Linear,
     output_proj: Linear,
+    compute: Compute,
 }
 
 impl MsDeformAttn {
-    pub fn new(vb: VarBuilder, d_model: usize, levels: usize, heads: usize, points: usize) -> Result<Self> {
+    pub fn new(vb: VarBuilder, compute: Compute, d_model: usize, levels: usize, heads: usize, points: usize) -> Result<Self> {
         let samples = heads * levels * points;
         Ok(Self {
-            sampling_offsets: Linear::new(vb.pp("sampling_offsets"), d_model, samples * 2)?,
-            attention_weights: Linear::new(vb.pp("attention_weights"), d_model, samples)?,
-            value_proj: Linear::new(vb.pp("value_proj"), d_model, d_model)?,
-            output_proj: Linear::new(vb.pp("output_proj"), d_model, d_model)?,
+            sampling_offsets: Linear::new(vb.pp("sampling_offsets"), compute, d_model, samples * 2)?,
+            attention_weights: Linear::new(vb.pp("attention_weights"), compute, d_model, samples)?,
+            value_proj: Linear::new(vb.pp("value_proj"), compute, d_model, d_model)?,
+            output_proj: Linear::new(vb.pp("output_proj"), compute, d_model, d_model)?,
+            compute,
         })
     }
 
@@ -35,7 +38,8 @@ impl MsDeformAttn {
             Ok((self.value_proj.forward(input)?, self.sampling_offsets.forward(&query)?, self.attention_weights.forward(&query)?))
         })?;
         drop(query);
-        let sampled = profile::stage("encoder > deformable sampling", || deformable_sampling(&value, &offsets, &logits, layout))?;
+        let sampled =
+            profile::stage("encoder > deformable sampling", || deformable_sampling(self.compute, &value, &offsets, &logits, layout))?;
         profile::stage("encoder > attention linears", || self.output_proj.forward(&sampled))
     }
 

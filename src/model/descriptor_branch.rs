@@ -12,6 +12,7 @@ use super::kernels::elementwise::add;
 use super::kernels::resize::linear_taps;
 use super::layers::{resize_bilinear, BatchNormKind, Conv2d, GroupNorm};
 use super::position_encoding::sine_position_encoding;
+use super::Compute;
 use crate::profile;
 
 /// Dense outputs of the descriptor branch for one image.
@@ -33,8 +34,11 @@ struct InputProjection {
 }
 
 impl InputProjection {
-    fn new(vb: VarBuilder, c_in: usize, d: usize, k: usize, stride: usize) -> Result<Self> {
-        Ok(Self { conv: Conv2d::new(vb.pp("0"), c_in, d, k, stride, k / 2, true)?, norm: GroupNorm::new(vb.pp("1"), 32, d)? })
+    fn new(vb: VarBuilder, compute: Compute, c_in: usize, d: usize, k: usize, stride: usize) -> Result<Self> {
+        Ok(Self {
+            conv: Conv2d::new(vb.pp("0"), compute, c_in, d, k, stride, k / 2, true)?,
+            norm: GroupNorm::new(vb.pp("1"), compute, 32, d)?,
+        })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -48,8 +52,9 @@ struct BasicLayer {
 }
 
 impl BasicLayer {
-    fn new(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
-        Ok(Self { conv: Conv2d::with_batch_norm(vb.pp("layer.0"), vb.pp("layer.1"), c_in, c_out, 1, 1, BatchNormKind::NotAffine)? })
+    fn new(vb: VarBuilder, compute: Compute, c_in: usize, c_out: usize) -> Result<Self> {
+        let conv = Conv2d::with_batch_norm(vb.pp("layer.0"), vb.pp("layer.1"), compute, c_in, c_out, 1, 1, BatchNormKind::NotAffine)?;
+        Ok(Self { conv })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -65,13 +70,13 @@ struct MatchabilityHead {
 }
 
 impl MatchabilityHead {
-    fn new(vb: VarBuilder, d: usize) -> Result<Self> {
+    fn new(vb: VarBuilder, compute: Compute, d: usize) -> Result<Self> {
         let hidden = (d / 2).max(64);
         let low = (hidden / 2).max(32);
         Ok(Self {
-            hidden: BasicLayer::new(vb.pp("0"), d, hidden)?,
-            low: BasicLayer::new(vb.pp("1"), hidden, low)?,
-            out: Conv2d::new(vb.pp("2"), low, 1, 1, 1, 0, true)?,
+            hidden: BasicLayer::new(vb.pp("0"), compute, d, hidden)?,
+            low: BasicLayer::new(vb.pp("1"), compute, hidden, low)?,
+            out: Conv2d::new(vb.pp("2"), compute, low, 1, 1, 1, 0, true)?,
         })
     }
 
@@ -87,35 +92,37 @@ pub struct DescriptorBranch {
     encoder: Option<DeformableEncoder>,
     matchability: MatchabilityHead,
     d_model: usize,
+    compute: Compute,
 }
 
 impl DescriptorBranch {
     /// `vb` is the model's root.
-    pub fn new(vb: &VarBuilder, arch: &Architecture) -> Result<Self> {
+    pub fn new(vb: &VarBuilder, compute: Compute, arch: &Architecture) -> Result<Self> {
         let d = arch.d_model;
         let channels = arch.backbone.channels();
         let used = &channels[4 - arch.backbone_levels..];
         let proj_vb = vb.pp("descriptor.input_proj");
         let mut projections = Vec::with_capacity(arch.num_levels);
         for (l, &c) in used.iter().enumerate() {
-            projections.push(InputProjection::new(proj_vb.pp(l), c, d, 1, 1)?);
+            projections.push(InputProjection::new(proj_vb.pp(l), compute, c, d, 1, 1)?);
         }
         for l in used.len()..arch.num_levels {
             // The first extra level reads the last backbone map, later ones the previous level.
             let c_in = if l == used.len() { channels[3] } else { d };
-            projections.push(InputProjection::new(proj_vb.pp(l), c_in, d, 3, 2)?);
+            projections.push(InputProjection::new(proj_vb.pp(l), compute, c_in, d, 3, 2)?);
         }
         let encoder = match &arch.encoder {
-            Some(e) => Some(DeformableEncoder::new(vb.pp("descriptor.transformer"), e, d, arch.num_levels)?),
+            Some(e) => Some(DeformableEncoder::new(vb.pp("descriptor.transformer"), compute, e, d, arch.num_levels)?),
             None => None,
         };
         Ok(Self {
-            backbone: Backbone::new(vb, &arch.backbone)?,
+            backbone: Backbone::new(vb, compute, &arch.backbone)?,
             backbone_levels: arch.backbone_levels,
             projections,
             encoder,
-            matchability: MatchabilityHead::new(vb.pp("descriptor.matchibility_head"), d)?,
+            matchability: MatchabilityHead::new(vb.pp("descriptor.matchibility_head"), compute, d)?,
             d_model: d,
+            compute,
         })
     }
 
@@ -123,7 +130,7 @@ impl DescriptorBranch {
         let backbone = profile::stage("backbone", || self.backbone.forward(image))?;
         profile::stage("encoder, descriptor map, matchability", || {
             let (positions, encoded) = self.encode(&backbone, None)?;
-            let descriptor_map = profile::stage("descriptor map", || upsample_and_sum(&encoded))?;
+            let descriptor_map = profile::stage("descriptor map", || upsample_and_sum(self.compute, &encoded))?;
             let matchability = profile::stage("matchability", || self.matchability.forward(&descriptor_map))?;
             Ok(DescriptorOutput { backbone, positions, descriptor_map, matchability })
         })
@@ -139,7 +146,7 @@ impl DescriptorBranch {
         let backbone = profile::stage("backbone", || self.backbone.forward(image))?;
         profile::stage("encoder, descriptor map", || {
             let (_, encoded) = self.encode(&backbone, Some(read))?;
-            profile::stage("descriptor map", || upsample_and_sum(&encoded))
+            profile::stage("descriptor map", || upsample_and_sum(self.compute, &encoded))
         })
     }
 
@@ -200,11 +207,11 @@ fn tokens_summed_into(shapes: &[(usize, usize)], cells: &[bool]) -> Vec<usize> {
 }
 
 /// Every level upsampled bilinearly (align_corners=False) to level 0's size, summed.
-fn upsample_and_sum(levels: &[Tensor]) -> Result<Tensor> {
+fn upsample_and_sum(compute: Compute, levels: &[Tensor]) -> Result<Tensor> {
     let (h, w) = (levels[0].dim(2)?, levels[0].dim(3)?);
     let mut sum = levels[0].clone();
     for level in &levels[1..] {
-        sum = add(&sum, &resize_bilinear(level, h, w, false)?)?;
+        sum = add(compute, &sum, &resize_bilinear(compute, level, h, w, false)?)?;
     }
     Ok(sum)
 }

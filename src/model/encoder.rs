@@ -11,8 +11,9 @@ use super::kernels::deformable_sampling::{AttentionLayers, DeformableLayout};
 use super::kernels::elementwise::add;
 use super::kernels::encoder_layer::{encoder_layer, EncoderLayerWeights};
 use super::kernels::transpose::{tokens_of_levels, transposed};
-use super::kernels::use_cpu_kernels;
 use super::layers::{feed_forward, Epilogue, LayerNorm, Linear};
+use super::Compute;
+use crate::gemm::Gemm;
 use crate::profile;
 
 const EPS: f32 = 1e-5;
@@ -24,17 +25,19 @@ struct EncoderLayer {
     linear2: Linear,
     norm2: LayerNorm,
     activation: Activation,
+    compute: Compute,
 }
 
 impl EncoderLayer {
-    fn new(vb: VarBuilder, arch: &EncoderArch, d: usize, levels: usize) -> Result<Self> {
+    fn new(vb: VarBuilder, compute: Compute, arch: &EncoderArch, d: usize, levels: usize) -> Result<Self> {
         Ok(Self {
-            self_attn: MsDeformAttn::new(vb.pp("self_attn"), d, levels, arch.heads, arch.points)?,
-            norm1: LayerNorm::new(vb.pp("norm1"), d, EPS)?,
-            linear1: Linear::new(vb.pp("linear1"), d, arch.ffn_dim)?,
-            linear2: Linear::new(vb.pp("linear2"), arch.ffn_dim, d)?,
-            norm2: LayerNorm::new(vb.pp("norm2"), d, EPS)?,
+            self_attn: MsDeformAttn::new(vb.pp("self_attn"), compute, d, levels, arch.heads, arch.points)?,
+            norm1: LayerNorm::new(vb.pp("norm1"), compute, d, EPS)?,
+            linear1: Linear::new(vb.pp("linear1"), compute, d, arch.ffn_dim)?,
+            linear2: Linear::new(vb.pp("linear2"), compute, arch.ffn_dim, d)?,
+            norm2: LayerNorm::new(vb.pp("norm2"), compute, d, EPS)?,
             activation: arch.activation,
+            compute,
         })
     }
 
@@ -44,7 +47,7 @@ impl EncoderLayer {
         if self.runs_fused(&src, pos) {
             return self.forward_fused(src, pos, layout, only);
         }
-        let attended = self.self_attn.forward(add(&src, pos)?, &src, layout)?;
+        let attended = self.self_attn.forward(add(self.compute, &src, pos)?, &src, layout)?;
         let src = profile::stage("encoder > norms", || self.norm1.forward_sum(&src, &attended))?;
         let out = profile::stage("encoder > feed-forward", || feed_forward(&src, &self.linear1, self.epilogue(), &self.linear2))?;
         profile::stage("encoder > norms", || self.norm2.forward_sum(&src, &out))
@@ -57,13 +60,13 @@ impl EncoderLayer {
         }
     }
 
-    /// Whether the whole layer runs as one CPU kernel: on CPU, nothing
-    /// tracked for a gradient.
+    /// Whether the whole layer runs as one CPU kernel: on CPU on the CPU
+    /// kernels, nothing tracked for a gradient.
     fn runs_fused(&self, src: &Tensor, pos: &Tensor) -> bool {
         let mut inputs = vec![src, pos];
         inputs.extend(self.self_attn.linears().into_iter().chain([&self.linear1, &self.linear2]).flat_map(Linear::tensors));
         inputs.extend([&self.norm1, &self.norm2].into_iter().flat_map(LayerNorm::tensors));
-        use_cpu_kernels(&inputs)
+        self.compute.forward_kernels(&inputs)
     }
 
     /// The layer as [`encoder_layer`], a chunk of queries at a time, in
@@ -89,13 +92,14 @@ impl EncoderLayer {
             norm2: norm2.borrowed(),
         };
         let src = src.contiguous()?;
-        src.inplace_op2(&pos.contiguous()?, &InPlaceLayer { weights: &weights, layout, only })?;
+        src.inplace_op2(&pos.contiguous()?, &InPlaceLayer { gemm: self.compute.gemm, weights: &weights, layout, only })?;
         Ok(src)
     }
 }
 
 /// [`encoder_layer`] as a candle op that overwrites the token rows.
 struct InPlaceLayer<'a> {
+    gemm: Gemm,
     weights: &'a EncoderLayerWeights<'a>,
     layout: &'a DeformableLayout,
     only: Option<&'a [usize]>,
@@ -113,7 +117,7 @@ impl InplaceOp2 for InPlaceLayer<'_> {
         let (Some((t0, t1)), Some((p0, p1))) = (tokens_layout.contiguous_offsets(), pos_layout.contiguous_offsets()) else {
             candle_core::bail!("encoder layer: contiguous tokens and positions expected");
         };
-        encoder_layer(&mut tokens[t0..t1], &pos[p0..p1], self.weights, self.layout, self.only);
+        encoder_layer(self.gemm, &mut tokens[t0..t1], &pos[p0..p1], self.weights, self.layout, self.only);
         Ok(())
     }
 }
@@ -123,14 +127,16 @@ pub struct DeformableEncoder {
     level_embed: Tensor,
     heads: usize,
     points: usize,
+    compute: Compute,
 }
 
 impl DeformableEncoder {
     /// `vb` at `descriptor.transformer`.
-    pub fn new(vb: VarBuilder, arch: &EncoderArch, d: usize, levels: usize) -> Result<Self> {
-        let layers =
-            (0..arch.layers).map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), arch, d, levels)).collect::<Result<_>>()?;
-        Ok(Self { layers, level_embed: vb.get((levels, d), "level_embed")?, heads: arch.heads, points: arch.points })
+    pub fn new(vb: VarBuilder, compute: Compute, arch: &EncoderArch, d: usize, levels: usize) -> Result<Self> {
+        let layers = (0..arch.layers)
+            .map(|i| EncoderLayer::new(vb.pp(format!("encoder.layers.{i}")), compute, arch, d, levels))
+            .collect::<Result<_>>()?;
+        Ok(Self { layers, level_embed: vb.get((levels, d), "level_embed")?, heads: arch.heads, points: arch.points, compute })
     }
 
     /// `srcs[l]`, `pos[l]`: `[1, d, H_l, W_l]`. Returns the encoded levels in
@@ -142,9 +148,9 @@ impl DeformableEncoder {
     pub fn forward(&self, srcs: Vec<Tensor>, pos: &[Tensor], last_only: Option<&[usize]>) -> Result<Vec<Tensor>> {
         let shapes = srcs.iter().map(|s| Ok((s.dim(2)?, s.dim(3)?))).collect::<Result<Vec<_>>>()?;
         let layout = DeformableLayout { shapes: shapes.clone(), heads: self.heads, points: self.points };
-        let mut src = tokens_of_levels(&srcs, None)?;
+        let mut src = tokens_of_levels(self.compute, &srcs, None)?;
         drop(srcs);
-        let lvl_pos = tokens_of_levels(pos, Some(&self.level_embed))?;
+        let lvl_pos = tokens_of_levels(self.compute, pos, Some(&self.level_embed))?;
         for (i, layer) in self.layers.iter().enumerate() {
             let only = if i + 1 == self.layers.len() { last_only } else { None };
             src = layer.forward(src, &lvl_pos, &layout, only)?;
@@ -154,7 +160,7 @@ impl DeformableEncoder {
         shapes
             .iter()
             .map(|&(h, w)| {
-                let level = transposed(&src.narrow(0, start, h * w)?)?.reshape((1, d, h, w));
+                let level = transposed(self.compute, &src.narrow(0, start, h * w)?)?.reshape((1, d, h, w));
                 start += h * w;
                 level
             })

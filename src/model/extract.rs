@@ -11,6 +11,7 @@ use super::kernels::transpose::transpose;
 use super::kernels::{cpu_f32, with_cpu_slice};
 use super::layers::resize_bilinear;
 use super::rdd::{Rdd, RddMaps};
+use super::Compute;
 use crate::profile;
 
 /// What to extract.
@@ -59,7 +60,7 @@ pub struct Features {
 
 /// The reference's `preprocess_tensor`: bilinear (align_corners=False, no
 /// antialias) to `(H // 32 * 32, W // 32 * 32)`.
-pub fn resize_to_multiple_of_32(image: &Tensor) -> Result<Tensor> {
+pub fn resize_to_multiple_of_32(compute: Compute, image: &Tensor) -> Result<Tensor> {
     let (h, w) = (image.dim(2)?, image.dim(3)?);
     let (h32, w32) = (h / 32 * 32, w / 32 * 32);
     if h32 == 0 || w32 == 0 {
@@ -68,14 +69,20 @@ pub fn resize_to_multiple_of_32(image: &Tensor) -> Result<Tensor> {
     if (h32, w32) == (h, w) {
         return Ok(image.clone());
     }
-    resize_bilinear(image, h32, w32, false)
+    resize_bilinear(compute, image, h32, w32, false)
 }
 
 impl Rdd {
-    /// Features of an RGB image in [0, 1], `[1, 3, H, W]`; also returns the maps.
+    /// `image` on the model's device, resized to a multiple of 32.
+    fn prepared(&self, image: &Tensor) -> Result<Tensor> {
+        resize_to_multiple_of_32(self.compute(), &image.to_device(self.device())?)
+    }
+
+    /// Features of an RGB image in [0, 1], `[1, 3, H, W]` on any device;
+    /// also returns the maps.
     pub fn extract(&self, image: &Tensor, options: &ExtractOptions) -> Result<(Features, RddMaps)> {
         let (h, w) = (image.dim(2)?, image.dim(3)?);
-        let x = profile::stage("resize to /32", || resize_to_multiple_of_32(image))?;
+        let x = profile::stage("resize to /32", || self.prepared(image))?;
         let (h32, w32) = (x.dim(2)?, x.dim(3)?);
         let maps = self.forward(&x)?;
         profile::stage("DKD and descriptor sampling", || self.features_from_maps(maps, options, (w, h), (w32, h32)))
@@ -88,7 +95,7 @@ impl Rdd {
     /// encoder layer only at the tokens that their descriptors read.
     pub fn features(&self, image: &Tensor, options: &ExtractOptions) -> Result<Features> {
         let (h, w) = (image.dim(2)?, image.dim(3)?);
-        let x = profile::stage("resize to /32", || resize_to_multiple_of_32(image))?;
+        let x = profile::stage("resize to /32", || self.prepared(image))?;
         let frame = (x.dim(3)?, x.dim(2)?);
         let scoremap = if options.dense.is_none() { self.own_score_map(&x)? } else { None };
         let Some(scoremap) = scoremap else {

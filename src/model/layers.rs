@@ -1,4 +1,5 @@
 //! Small layers the reference takes from PyTorch, in its eval-mode form.
+//! Each carries the model's [`Compute`], which picks the code of its forward.
 use candle_core::{DType, Module, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
@@ -7,8 +8,9 @@ use super::kernels::convolution::conv2d_nchw;
 use super::kernels::group_norm::group_norm_cpu;
 use super::kernels::layer_norm::{layer_norm_cpu, NormWeights};
 use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
-use super::kernels::{autograd, cpu_f32, cpu_kernels_on, use_cpu_kernels, with_cpu_slice};
-use crate::gemm::{self, LinearWeights};
+use super::kernels::{autograd, cpu_f32, with_cpu_slice};
+use super::Compute;
+use crate::gemm::LinearWeights;
 
 /// `nn.Conv2d`: weight `[out, in/groups, k, k]`, optional bias.
 #[derive(Debug, Clone)]
@@ -17,13 +19,24 @@ pub struct Conv2d {
     pub bias: Option<Tensor>,
     pub stride: usize,
     pub padding: usize,
+    pub compute: Compute,
 }
 
 impl Conv2d {
-    pub fn new(vb: VarBuilder, c_in: usize, c_out: usize, k: usize, stride: usize, padding: usize, bias: bool) -> Result<Self> {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        vb: VarBuilder,
+        compute: Compute,
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+        bias: bool,
+    ) -> Result<Self> {
         let weight = vb.get((c_out, c_in, k, k), "weight")?;
         let bias = if bias { Some(vb.get(c_out, "bias")?) } else { None };
-        Ok(Self { weight, bias, stride, padding })
+        Ok(Self { weight, bias, stride, padding, compute })
     }
 
     /// A convolution without bias followed by an eval-mode BatchNorm
@@ -32,13 +45,14 @@ impl Conv2d {
     pub fn with_batch_norm(
         vb: VarBuilder,
         vb_bn: VarBuilder,
+        compute: Compute,
         c_in: usize,
         c_out: usize,
         k: usize,
         stride: usize,
         bn: BatchNormKind,
     ) -> Result<Self> {
-        let conv = Conv2d::new(vb, c_in, c_out, k, stride, k / 2, false)?;
+        let conv = Conv2d::new(vb, compute, c_in, c_out, k, stride, k / 2, false)?;
         let (scale, shift) = batch_norm_scale_shift(vb_bn, c_out, bn)?;
         Ok(Self { weight: conv.weight.broadcast_mul(&scale.reshape((c_out, 1, 1, 1))?)?, bias: Some(shift), ..conv })
     }
@@ -56,13 +70,13 @@ impl Conv2d {
     /// neither applies (no bias, another device).
     fn cpu_kernel(&self, x: &Tensor, relu: bool) -> Result<Option<Tensor>> {
         let Some(bias) = &self.bias else { return Ok(None) };
-        if let Some(y) = conv2d_nchw(x, &self.weight, bias, self.stride, self.padding, relu)? {
+        if let Some(y) = conv2d_nchw(self.compute, x, &self.weight, bias, self.stride, self.padding, relu)? {
             return Ok(Some(y));
         }
-        if !cpu_kernels_on(x.device()) || self.weight.dim(2)? != self.weight.dim(3)? {
+        if !self.compute.kernels_on(x.device()) || self.weight.dim(2)? != self.weight.dim(3)? {
             return Ok(None);
         }
-        let y = autograd::convolution::conv2d(x, &self.weight, bias, self.stride, self.padding)?;
+        let y = autograd::convolution::conv2d(self.compute.gemm, x, &self.weight, bias, self.stride, self.padding)?;
         Ok(Some(if relu { y.relu()? } else { y }))
     }
 }
@@ -126,17 +140,18 @@ pub struct GroupNorm {
     groups: usize,
     weight: Tensor,
     bias: Tensor,
+    compute: Compute,
 }
 
 impl GroupNorm {
-    pub fn new(vb: VarBuilder, groups: usize, c: usize) -> Result<Self> {
-        Ok(Self { groups, weight: vb.get(c, "weight")?, bias: vb.get(c, "bias")? })
+    pub fn new(vb: VarBuilder, compute: Compute, groups: usize, c: usize) -> Result<Self> {
+        Ok(Self { groups, weight: vb.get(c, "weight")?, bias: vb.get(c, "bias")?, compute })
     }
 }
 
 impl Module for GroupNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if use_cpu_kernels(&[x, &self.weight, &self.bias]) {
+        if self.compute.forward_kernels(&[x, &self.weight, &self.bias]) {
             return group_norm_cpu(x, self.groups, &self.weight, &self.bias, 1e-5);
         }
         let (n, c, h, w) = x.dims4()?;
@@ -155,16 +170,17 @@ pub struct LayerNorm {
     weight: Tensor,
     bias: Tensor,
     eps: f32,
+    compute: Compute,
 }
 
 impl LayerNorm {
-    pub fn new(vb: VarBuilder, c: usize, eps: f32) -> Result<Self> {
-        Ok(Self { weight: vb.get(c, "weight")?, bias: vb.get(c, "bias")?, eps })
+    pub fn new(vb: VarBuilder, compute: Compute, c: usize, eps: f32) -> Result<Self> {
+        Ok(Self { weight: vb.get(c, "weight")?, bias: vb.get(c, "bias")?, eps, compute })
     }
 
     /// `LayerNorm(x + residual)` (fused on CPU).
     pub fn forward_sum(&self, x: &Tensor, residual: &Tensor) -> Result<Tensor> {
-        if use_cpu_kernels(&[x, residual, &self.weight, &self.bias]) {
+        if self.compute.forward_kernels(&[x, residual, &self.weight, &self.bias]) {
             layer_norm_cpu(x, Some(residual), &self.weight, &self.bias, self.eps)
         } else {
             self.forward(&(x + residual)?)
@@ -202,9 +218,9 @@ impl NormParams {
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if use_cpu_kernels(&[x, &self.weight, &self.bias]) {
+        if self.compute.forward_kernels(&[x, &self.weight, &self.bias]) {
             layer_norm_cpu(x, None, &self.weight, &self.bias, self.eps)
-        } else if cpu_kernels_on(x.device()) {
+        } else if self.compute.kernels_on(x.device()) {
             autograd::layer_norm::layer_norm(x, &self.weight, &self.bias, self.eps)
         } else {
             // The fused op has no backward pass in candle 0.11 (it silently
@@ -217,8 +233,8 @@ impl Module for LayerNorm {
 /// Bilinear resize of NCHW to `(h, w)`, as `upsample_bilinear2d`. candle 0.11
 /// has no backward pass for that op, so off the CPU kernels (training) it is
 /// two matrix products with the interpolation weights, which are differentiable.
-pub fn resize_bilinear(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
-    if use_cpu_kernels(&[x]) {
+pub fn resize_bilinear(compute: Compute, x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
+    if compute.forward_kernels(&[x]) {
         return resize_bilinear_cpu(x, h, w, align_corners);
     }
     let (_, _, h_in, w_in) = x.dims4()?;
@@ -256,11 +272,11 @@ impl Epilogue {
         }
     }
 
-    fn on_tensor(self, y: Tensor) -> Result<Tensor> {
+    fn on_tensor(self, y: Tensor, compute: Compute) -> Result<Tensor> {
         match self {
             Epilogue::None => Ok(y),
             Epilogue::Relu => y.relu(),
-            Epilogue::Gelu if cpu_kernels_on(y.device()) => autograd::gelu::gelu_erf(&y),
+            Epilogue::Gelu if compute.kernels_on(y.device()) => autograd::gelu::gelu_erf(&y),
             Epilogue::Gelu => y.gelu_erf(),
         }
     }
@@ -268,9 +284,10 @@ impl Epilogue {
 
 /// A transformer's feed-forward network, `second(activation(first(x)))`
 /// over the last dimension. On CPU the two layers run block by block
-/// ([`gemm::feed_forward`]), so the wide hidden layer is never stored whole.
+/// ([`Gemm::feed_forward`](crate::gemm::Gemm::feed_forward)), so the wide hidden layer is never stored whole.
+/// Both layers run with `first`'s [`Compute`].
 pub fn feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &Linear) -> Result<Tensor> {
-    if !use_cpu_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias]) {
+    if !first.compute.forward_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias]) {
         return second.forward(&first.forward_then(x, activation)?);
     }
     second.with_weights(|w2| cpu_feed_forward(x, first, activation, w2, None))?
@@ -278,9 +295,10 @@ pub fn feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: &L
 
 /// ConvNeXt's inverted bottleneck with its layer scale and residual
 /// connection, `residual + scale * second(activation(first(x)))`. On CPU
-/// one [`gemm::feed_forward`], `scale` folded into `second`'s rows and the
+/// one [`Gemm::feed_forward`](crate::gemm::Gemm::feed_forward), `scale` folded into `second`'s rows and the
 /// residual added to each block of output rows while it is in cache: the
 /// 4x-wide hidden layer never reaches memory, and no pass adds the residual.
+/// Both layers run with `first`'s [`Compute`].
 pub fn scaled_residual_feed_forward(
     x: &Tensor,
     first: &Linear,
@@ -289,7 +307,7 @@ pub fn scaled_residual_feed_forward(
     scale: &Tensor,
     residual: &Tensor,
 ) -> Result<Tensor> {
-    if !use_cpu_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias, scale, residual]) {
+    if !first.compute.forward_kernels(&[x, &first.weight, &first.bias, &second.weight, &second.bias, scale, residual]) {
         return residual + second.forward(&first.forward_then(x, activation)?)?.broadcast_mul(scale)?;
     }
     let c_in = second.weight.dim(1)?;
@@ -300,28 +318,30 @@ pub fn scaled_residual_feed_forward(
     with_cpu_slice(residual, |r| cpu_feed_forward(x, first, activation, LinearWeights { weight: &weight, bias: &bias }, Some(r)))?
 }
 
-/// [`gemm::feed_forward`] on CPU tensors: `x`'s last dimension replaced by
+/// [`Gemm::feed_forward`](crate::gemm::Gemm::feed_forward) on CPU tensors: `x`'s last dimension replaced by
 /// `second`'s outputs.
 fn cpu_feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: LinearWeights, residual: Option<&[f32]>) -> Result<Tensor> {
     let mut dims = x.dims().to_vec();
     *dims.last_mut().expect("non-empty") = second.bias.len();
-    let out =
-        with_cpu_slice(x, |xs| first.with_weights(|w1| gemm::feed_forward(xs, w1, &|block| activation.apply(block), second, residual)))??;
+    let out = with_cpu_slice(x, |xs| {
+        first.with_weights(|w1| first.compute.gemm.feed_forward(xs, w1, &|block| activation.apply(block), second, residual))
+    })??;
     Tensor::from_vec(out, dims, x.device())
 }
 
 /// `nn.Linear`: `x @ W^T + b` over the last dimension. On CPU one
-/// [`gemm::linear`]: the product starts from the bias, and the activation
+/// [`Gemm::linear`](crate::gemm::Gemm::linear): the product starts from the bias, and the activation
 /// runs on each block of output rows while it is in cache.
 #[derive(Debug, Clone)]
 pub struct Linear {
     weight: Tensor,
     bias: Tensor,
+    compute: Compute,
 }
 
 impl Linear {
-    pub fn new(vb: VarBuilder, c_in: usize, c_out: usize) -> Result<Self> {
-        Ok(Self { weight: vb.get((c_out, c_in), "weight")?, bias: vb.get(c_out, "bias")? })
+    pub fn new(vb: VarBuilder, compute: Compute, c_in: usize, c_out: usize) -> Result<Self> {
+        Ok(Self { weight: vb.get((c_out, c_in), "weight")?, bias: vb.get(c_out, "bias")?, compute })
     }
 
     /// The layer followed by `epilogue`.
@@ -331,16 +351,17 @@ impl Linear {
         let rows = x.elem_count() / c_in;
         let mut out_dims = dims;
         *out_dims.last_mut().expect("non-empty") = c_out;
-        if !use_cpu_kernels(&[x, &self.weight, &self.bias]) {
+        if !self.compute.forward_kernels(&[x, &self.weight, &self.bias]) {
             let x = x.reshape((rows, c_in))?;
-            let y = if cpu_kernels_on(x.device()) {
-                autograd::linear::linear(&x, &self.weight, &self.bias)?
+            let y = if self.compute.kernels_on(x.device()) {
+                autograd::linear::linear(self.compute.gemm, &x, &self.weight, &self.bias)?
             } else {
                 x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?
             };
-            return epilogue.on_tensor(y)?.reshape(out_dims);
+            return epilogue.on_tensor(y, self.compute)?.reshape(out_dims);
         }
-        let out = with_cpu_slice(x, |xs| self.with_weights(|layer| gemm::linear(xs, layer, &|block| epilogue.apply(block))))??;
+        let gemm = self.compute.gemm;
+        let out = with_cpu_slice(x, |xs| self.with_weights(|layer| gemm.linear(xs, layer, &|block| epilogue.apply(block))))??;
         Tensor::from_vec(out, out_dims, x.device())
     }
 

@@ -8,10 +8,12 @@
 //!
 //! Loading: [`checkpoint`] (`.pth`, `.safetensors`), [`config`] (yacs YAML,
 //! embedded, defaults), [`architecture`] (sizes from the tensors' shapes),
-//! [`weights`] (strict tensor serving).
+//! [`weights`] (strict tensor serving). [`compute`]: the kernel path and the
+//! arithmetic a model runs with.
 pub mod architecture;
 pub mod backbone;
 pub mod checkpoint;
+pub mod compute;
 pub mod config;
 pub mod deformable_attention;
 pub mod descriptor_branch;
@@ -28,5 +30,6 @@ pub mod position_encoding;
 pub mod rdd;
 pub mod weights;
 
+pub use compute::{Compute, KernelPath};
 pub use extract::{ExtractOptions, Features, PointFeatures};
 pub use rdd::{Rdd, RddMaps};

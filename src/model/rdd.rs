@@ -8,6 +8,7 @@ use super::architecture::Architecture;
 use super::config::ConfigSource;
 use super::descriptor_branch::{DescriptorBranch, DescriptorOutput};
 use super::keypoint_branch::KeypointBranch;
+use super::Compute;
 use crate::profile;
 
 /// All dense outputs for one (multiple-of-32) image.
@@ -22,6 +23,7 @@ pub struct Rdd {
     descriptor: DescriptorBranch,
     keypoint: KeypointBranch,
     device: Device,
+    compute: Compute,
 }
 
 /// What `Rdd::load` found, for `model-info`.
@@ -33,15 +35,20 @@ pub struct LoadReport {
 }
 
 impl Rdd {
-    /// Build with weights from `vb` (names as the reference's state_dict).
-    pub fn new(vb: &VarBuilder, arch: Architecture) -> CResult<Self> {
-        let descriptor = DescriptorBranch::new(vb, &arch)?;
-        let keypoint = KeypointBranch::new(vb.pp("detector"), &arch.keypoint)?;
-        Ok(Self { arch, descriptor, keypoint, device: vb.device().clone() })
+    /// Build with weights from `vb` (names as the reference's state_dict),
+    /// computing as `compute` says.
+    pub fn new(vb: &VarBuilder, arch: Architecture, compute: Compute) -> CResult<Self> {
+        let descriptor = DescriptorBranch::new(vb, compute, &arch)?;
+        let keypoint = KeypointBranch::new(vb.pp("detector"), compute, &arch.keypoint)?;
+        Ok(Self { arch, descriptor, keypoint, device: vb.device().clone(), compute })
     }
 
     pub fn device(&self) -> &Device {
         &self.device
+    }
+
+    pub fn compute(&self) -> Compute {
+        self.compute
     }
 
     /// The descriptor branch alone (descriptor map and matchability): what

@@ -36,7 +36,7 @@ use crate::model::architecture::{Architecture, BackboneArch};
 use crate::model::checkpoint::{save_safetensors, Checkpoint, CONFIG_METADATA_KEY};
 use crate::model::config::{self, RddConfig};
 use crate::model::weights::{RandomWeights, TrackedWeights};
-use crate::model::Rdd;
+use crate::model::{Compute, Rdd};
 
 /// Metadata key of the training step in checkpoints and optimizer states.
 pub const STEP_METADATA_KEY: &str = "rdd_train_step";
@@ -91,6 +91,11 @@ pub struct TrainOptions {
     pub checkpoint_every: usize,
     pub schedule: StepDecay,
     pub weight_decay: f64,
+    /// Where the network trains.
+    pub device: Device,
+    /// How the network computes: its CPU kernels with their backward
+    /// passes, or candle's autograd of the tensor-ops twins.
+    pub compute: Compute,
 }
 
 /// Which stage a run trains and where a fresh run starts from.
@@ -156,8 +161,8 @@ impl Parameters {
     /// The network on the current values. Rebuilt every step: some layers
     /// fold tensors at construction (BatchNorm into the convolution), so a
     /// network built once would not see the updates.
-    pub fn network(&self, arch: &Architecture, device: &Device) -> Result<Rdd, TrainError> {
-        Ok(Rdd::new(&TrackedWeights::new(self.tensors()).var_builder(device), arch.clone())?)
+    pub fn network(&self, arch: &Architecture, device: &Device, compute: Compute) -> Result<Rdd, TrainError> {
+        Ok(Rdd::new(&TrackedWeights::new(self.tensors()).var_builder(device), arch.clone(), compute)?)
     }
 }
 
@@ -228,7 +233,7 @@ impl Trainer {
     /// state) when `options.resume` and it exists, else start from
     /// `stages.init` or seeded random weights (stage 2 needs a model to start from).
     pub fn with_stage(options: TrainOptions, stages: StageOptions) -> Result<Self, TrainError> {
-        let device = Device::Cpu;
+        let device = options.device.clone();
         let files = collect_images(&options.images)?;
         let generator = Arc::new(PairGenerator::from_files(&files, options.resolution)?);
         let prefetcher = Prefetcher::new(Arc::clone(&generator), options.seed, options.batch);
@@ -271,7 +276,7 @@ impl Trainer {
 
     /// The stage's losses of `pairs`, the batch of step `index`.
     fn loss_on(&self, pairs: &[TrainingPair], index: usize) -> Result<StepLoss, TrainError> {
-        let network = self.params.network(&self.arch, &self.device)?;
+        let network = self.params.network(&self.arch, &self.device, self.options.compute)?;
         let mut rng = ChaCha8Rng::seed_from_u64(self.options.seed.wrapping_add(RANDOM_POINTS_SEED_OFFSET));
         rng.set_stream(index as u64);
         let (mut descriptor, mut keypoint) = (Vec::new(), Vec::new());
@@ -427,7 +432,7 @@ fn random_model(options: &TrainOptions, device: &Device) -> Result<(Architecture
         None => small_model()?,
     };
     let random = RandomWeights::new(options.seed);
-    Rdd::new(&random.var_builder(device), arch.clone())?;
+    Rdd::new(&random.var_builder(device), arch.clone(), options.compute)?;
     Ok((arch, config, random.tensors()))
 }
 

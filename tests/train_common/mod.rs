@@ -3,6 +3,8 @@
 #![allow(dead_code)]
 use std::path::{Path, PathBuf};
 
+use candle_core::Device;
+use rdd_colmap::model::Compute;
 use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
 
 /// One step, batch 1, 64 px, on `../shared/images/sacre_coeur`, writing into `dir`.
@@ -21,6 +23,8 @@ pub fn tiny_run(dir: &Path) -> TrainOptions {
         checkpoint_every: 1,
         schedule: StepDecay::default(),
         weight_decay: 0.01,
+        device: Device::Cpu,
+        compute: Compute::default(),
     }
 }
 

@@ -8,6 +8,7 @@ use candle_nn::VarBuilder;
 
 use super::architecture::{BackboneArch, CONVNEXT_PREFIX, RESNET_PREFIX};
 use super::layers::normalize_rgb;
+use super::Compute;
 
 const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
@@ -20,11 +21,13 @@ pub enum Backbone {
 impl Backbone {
     /// `vb` is the model's root; the backbone's tensors live under the
     /// reference's `descriptor.backbone.0.encoder` names.
-    pub fn new(vb: &VarBuilder, arch: &BackboneArch) -> Result<Self> {
+    pub fn new(vb: &VarBuilder, compute: Compute, arch: &BackboneArch) -> Result<Self> {
         Ok(match arch {
-            BackboneArch::ConvNeXt { dims, depths } => Backbone::ConvNeXt(convnext::ConvNeXt::new(vb.pp(CONVNEXT_PREFIX), dims, depths)?),
+            BackboneArch::ConvNeXt { dims, depths } => {
+                Backbone::ConvNeXt(convnext::ConvNeXt::new(vb.pp(CONVNEXT_PREFIX), compute, dims, depths)?)
+            }
             BackboneArch::ResNet { depths, widths, outputs } => {
-                Backbone::ResNet(resnet::ResNet::new(vb.pp(RESNET_PREFIX), depths, widths, outputs)?)
+                Backbone::ResNet(resnet::ResNet::new(vb.pp(RESNET_PREFIX), compute, depths, widths, outputs)?)
             }
         })
     }

@@ -4,10 +4,19 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::model::layers::{BatchNormKind, Conv2d};
+use crate::model::Compute;
 
-/// Conv (no bias) followed by FrozenBatchNorm, folded.
-fn conv_bn(vb: &VarBuilder, conv: &str, bn: &str, c_in: usize, c_out: usize, k: usize, stride: usize) -> Result<Conv2d> {
-    Conv2d::with_batch_norm(vb.pp(conv), vb.pp(bn), c_in, c_out, k, stride, BatchNormKind::Affine)
+/// The convolutions of a ResNet: `vb` and `compute` of the whole network.
+struct Convolutions<'a> {
+    vb: &'a VarBuilder<'a>,
+    compute: Compute,
+}
+
+impl Convolutions<'_> {
+    /// Conv (no bias) followed by FrozenBatchNorm, folded.
+    fn conv_bn(&self, conv: &str, bn: &str, c_in: usize, c_out: usize, k: usize, stride: usize) -> Result<Conv2d> {
+        Conv2d::with_batch_norm(self.vb.pp(conv), self.vb.pp(bn), self.compute, c_in, c_out, k, stride, BatchNormKind::Affine)
+    }
 }
 
 /// 1x1 -> 3x3 (stride) -> 1x1, with a projected skip on the first block.
@@ -19,13 +28,13 @@ struct Bottleneck {
 }
 
 impl Bottleneck {
-    fn new(vb: VarBuilder, c_in: usize, width: usize, c_out: usize, stride: usize) -> Result<Self> {
+    fn new(convs: &Convolutions, c_in: usize, width: usize, c_out: usize, stride: usize) -> Result<Self> {
         let skip =
-            if c_in != c_out || stride != 1 { Some(conv_bn(&vb, "downsample.0", "downsample.1", c_in, c_out, 1, stride)?) } else { None };
+            if c_in != c_out || stride != 1 { Some(convs.conv_bn("downsample.0", "downsample.1", c_in, c_out, 1, stride)?) } else { None };
         Ok(Self {
-            reduce: conv_bn(&vb, "conv1", "bn1", c_in, width, 1, 1)?,
-            spatial: conv_bn(&vb, "conv2", "bn2", width, width, 3, stride)?,
-            expand: conv_bn(&vb, "conv3", "bn3", width, c_out, 1, 1)?,
+            reduce: convs.conv_bn("conv1", "bn1", c_in, width, 1, 1)?,
+            spatial: convs.conv_bn("conv2", "bn2", width, width, 3, stride)?,
+            expand: convs.conv_bn("conv3", "bn3", width, c_out, 1, 1)?,
             skip,
         })
     }
@@ -48,16 +57,17 @@ pub struct ResNet {
 }
 
 impl ResNet {
-    pub fn new(vb: VarBuilder, depths: &[usize; 4], widths: &[usize; 4], outputs: &[usize; 4]) -> Result<Self> {
-        let stem = conv_bn(&vb, "conv1", "bn1", 3, 64, 7, 2)?;
+    pub fn new(vb: VarBuilder, compute: Compute, depths: &[usize; 4], widths: &[usize; 4], outputs: &[usize; 4]) -> Result<Self> {
+        let stem = Convolutions { vb: &vb, compute }.conv_bn("conv1", "bn1", 3, 64, 7, 2)?;
         let mut c_in = 64;
         let mut layers = Vec::with_capacity(4);
         for s in 0..4 {
             let stride = if s == 0 { 1 } else { 2 };
             let blocks = (0..depths[s])
                 .map(|b| {
+                    let vb = vb.pp(format!("layer{}.{b}", s + 1));
                     let block =
-                        Bottleneck::new(vb.pp(format!("layer{}.{b}", s + 1)), c_in, widths[s], outputs[s], if b == 0 { stride } else { 1 });
+                        Bottleneck::new(&Convolutions { vb: &vb, compute }, c_in, widths[s], outputs[s], if b == 0 { stride } else { 1 });
                     c_in = outputs[s];
                     block
                 })

@@ -5,17 +5,18 @@
 //! over contiguous channel vectors.
 use candle_core::{Result, Tensor};
 
-use super::{autograd, cpu_kernels_on, par_overwrite, use_cpu_kernels, with_cpu_slice};
-use crate::gemm::{linear, LinearWeights};
+use super::{autograd, par_overwrite, with_cpu_slice};
+use crate::gemm::{Gemm, LinearWeights};
+use crate::model::Compute;
 use crate::simd::multiversion;
 
 /// `x`: `[1, H, W, C]`; `weight`: `[O, C, k, k]`, `bias`: `[O]`; stride `k`,
 /// no padding. Returns `[1, H/k, W/k, O]`.
-pub fn patch_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
-    if use_cpu_kernels(&[x, weight, bias]) {
-        patch_conv_nhwc_cpu(x, weight, bias, k)
-    } else if cpu_kernels_on(x.device()) {
-        patch_conv_nhwc_trainable(x, weight, bias, k)
+pub fn patch_conv_nhwc(compute: Compute, x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+    if compute.forward_kernels(&[x, weight, bias]) {
+        patch_conv_nhwc_cpu(compute.gemm, x, weight, bias, k)
+    } else if compute.kernels_on(x.device()) {
+        patch_conv_nhwc_trainable(compute.gemm, x, weight, bias, k)
     } else {
         patch_conv_nhwc_ops(x, weight, bias, k)
     }
@@ -23,7 +24,7 @@ pub fn patch_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> 
 
 /// The same as a patch gather (candle's copy, whose backward is the
 /// scatter) and the differentiable [`linear`](autograd::linear::linear).
-fn patch_conv_nhwc_trainable(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+fn patch_conv_nhwc_trainable(gemm: Gemm, x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
     let (n, h, w, c) = x.dims4()?;
     let (o, (oh, ow)) = (weight.dim(0)?, (h / k, w / k));
     // Patch order (c, ky, kx), as the weight's [O, C, k, k] layout.
@@ -33,7 +34,7 @@ fn patch_conv_nhwc_trainable(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usiz
         .reshape((n * oh, k, ow, k, c))?
         .permute((0, 2, 4, 1, 3))?
         .reshape((n * oh * ow, c * k * k))?;
-    autograd::linear::linear(&patches, &weight.reshape((o, c * k * k))?, bias)?.reshape((n, oh, ow, o))
+    autograd::linear::linear(gemm, &patches, &weight.reshape((o, c * k * k))?, bias)?.reshape((n, oh, ow, o))
 }
 
 /// The same from candle ops (any device, differentiable).
@@ -42,13 +43,14 @@ pub fn patch_conv_nhwc_ops(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize)
     y.broadcast_add(&bias.reshape((1, (), 1, 1))?)?.permute((0, 2, 3, 1))?.contiguous()
 }
 
-fn patch_conv_nhwc_cpu(x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+fn patch_conv_nhwc_cpu(gemm: Gemm, x: &Tensor, weight: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
     let (_, h, w, c) = x.dims4()?;
     let o = weight.dim(0)?;
     let (oh, ow) = (h / k, w / k);
     let patches = with_cpu_slice(x, |xs| gather_patches(xs, (h, w, c), k))?;
     // Patch order (c, ky, kx) matches the weight's [O, C, k, k] layout.
-    let out = with_cpu_slice(weight, |weight| with_cpu_slice(bias, |bias| linear(&patches, LinearWeights { weight, bias }, &|_| {})))??;
+    let out =
+        with_cpu_slice(weight, |weight| with_cpu_slice(bias, |bias| gemm.linear(&patches, LinearWeights { weight, bias }, &|_| {})))??;
     Tensor::from_vec(out, (1, oh, ow, o), x.device())
 }
 
@@ -77,8 +79,8 @@ fn gather_patches(xs: &[f32], (h, w, c): (usize, usize, usize), k: usize) -> Vec
 /// Candle lowers a grouped convolution to one small GEMM per group, which
 /// leaves the vector units idle; on CPU each output pixel sums 49 scaled
 /// channel vectors instead, in one op that training differentiates too.
-pub fn depthwise_conv_nhwc(x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
-    if cpu_kernels_on(x.device()) {
+pub fn depthwise_conv_nhwc(compute: Compute, x: &Tensor, weight: &Tensor, bias: &Tensor, pad: usize) -> Result<Tensor> {
+    if compute.kernels_on(x.device()) {
         autograd::depthwise::depthwise_conv(x, weight, bias, pad)
     } else {
         depthwise_conv_nhwc_ops(x, weight, bias, pad)
@@ -158,7 +160,9 @@ mod tests {
         let b = seeded_normal(0.0, 1.0, 7, 103)?;
         let dw = seeded_normal(0.0, 1.0, (5, 1, 7, 7), 104)?;
         let db = seeded_normal(0.0, 1.0, 5, 105)?;
-        let fast = (patch_conv_nhwc_cpu(&x, &w, &b, 2)?, autograd::depthwise::depthwise_conv(&x, &dw, &db, 3)?);
+        // 20 products into 7 outputs: the patch convolution is one linear
+        // layer, whose products may run on AMX (n = 7 keeps it fp32 here).
+        let fast = (patch_conv_nhwc_cpu(Gemm::default(), &x, &w, &b, 2)?, autograd::depthwise::depthwise_conv(&x, &dw, &db, 3)?);
         let slow = (patch_conv_nhwc_ops(&x, &w, &b, 2)?, depthwise_conv_nhwc_ops(&x, &dw, &db, 3)?);
         assert!(max_diff(&fast.0, &slow.0) < 1e-4);
         assert!(max_diff(&fast.1, &slow.1) < 1e-4);

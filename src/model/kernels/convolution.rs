@@ -10,8 +10,9 @@ use candle_core::{Device, Result, Tensor};
 use rayon::prelude::*;
 
 use super::activation::relu_serial;
-use super::{par_init, par_overwrite, par_zeros, use_cpu_kernels, with_cpu_slice};
-use crate::gemm::sgemm;
+use super::{par_init, par_overwrite, par_zeros, with_cpu_slice};
+use crate::gemm::Gemm;
+use crate::model::Compute;
 use crate::simd::multiversion;
 
 /// Geometry of one convolution.
@@ -61,23 +62,35 @@ const TILE_FLOATS: usize = 1 << 20;
 /// square kernel, one group, no dilation; with `relu`, the ReLU applied to
 /// each row of the output while it is in cache (a pass of its own over the
 /// map, on one thread, in candle). `None` when the CPU kernel does not
-/// apply (another device, or an input that needs a gradient).
-pub fn conv2d_nchw(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize, relu: bool) -> Result<Option<Tensor>> {
-    if !use_cpu_kernels(&[x, weight, bias]) || weight.dim(2)? != weight.dim(3)? {
+/// apply (another device or kernel path, or an input that needs a gradient).
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_nchw(
+    compute: Compute,
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    stride: usize,
+    padding: usize,
+    relu: bool,
+) -> Result<Option<Tensor>> {
+    if !compute.forward_kernels(&[x, weight, bias]) || weight.dim(2)? != weight.dim(3)? {
         return Ok(None);
     }
     let s = Geometry::of(x.shape(), weight.shape(), stride, padding)?;
     let (n, c_out) = (x.dim(0)?, weight.dim(0)?);
-    let out = with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(bias, |bs| convolve(xs, ws, bs, n, c_out, &s, relu))))???;
+    let out = with_cpu_slice(x, |xs| {
+        with_cpu_slice(weight, |ws| with_cpu_slice(bias, |bs| convolve(compute.gemm, xs, ws, bs, n, c_out, &s, relu)))
+    })???;
     Ok(Some(Tensor::from_vec(out, (n, c_out, s.h_out, s.w_out), &Device::Cpu)?))
 }
 
 /// The convolution of the `n` images `x` onto `bias`, through a ReLU with `relu`.
-pub(crate) fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Geometry, relu: bool) -> Vec<f32> {
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn convolve(gemm: Gemm, x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Geometry, relu: bool) -> Vec<f32> {
     let taps = s.taps();
     let plane = s.h_out * s.w_out;
     if s.k == 1 && s.stride == 1 && s.padding == 0 {
-        return pointwise(x, weight, bias, n, c_out, s.c_in, plane, relu);
+        return pointwise(gemm, x, weight, bias, n, c_out, s.c_in, plane, relu);
     }
     if s.stride == 1 && c_out <= DIRECT_MAX_OUTPUTS {
         return direct(x, weight, bias, n, c_out, s, relu);
@@ -94,7 +107,7 @@ pub(crate) fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out:
             for (c, row) in tile[..c_out * cols].chunks_exact_mut(cols).enumerate() {
                 row.fill(bias[c]);
             }
-            sgemm(c_out, cols, taps, weight, &patches[..taps * cols], false, &mut tile[..c_out * cols], 1.0, 1.0);
+            gemm.sgemm(c_out, cols, taps, weight, &patches[..taps * cols], false, &mut tile[..c_out * cols], 1.0, 1.0);
             for (c, row) in tile[..c_out * cols].chunks_exact(cols).enumerate() {
                 let out = &mut out[c * plane + y0 * s.w_out..][..cols];
                 out.copy_from_slice(row);
@@ -110,14 +123,24 @@ pub(crate) fn convolve(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out:
 /// A 1x1 convolution: its patches are the image itself, so each image is
 /// one GEMM `[c_out, c_in] . [c_in, H * W]` onto the bias, with no copy.
 #[allow(clippy::too_many_arguments)]
-fn pointwise(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, c_in: usize, plane: usize, relu: bool) -> Vec<f32> {
+fn pointwise(
+    gemm: Gemm,
+    x: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    n: usize,
+    c_out: usize,
+    c_in: usize,
+    plane: usize,
+    relu: bool,
+) -> Vec<f32> {
     let mut out = par_init(n * c_out * plane, plane, |i, row| {
         row.iter_mut().for_each(|v| {
             v.write(bias[i % c_out]);
         })
     });
     for (image, out) in x.chunks_exact(c_in * plane).zip(out.chunks_exact_mut(c_out * plane)) {
-        sgemm(c_out, plane, c_in, weight, image, false, out, 1.0, 1.0);
+        gemm.sgemm(c_out, plane, c_in, weight, image, false, out, 1.0, 1.0);
     }
     if relu {
         out.par_chunks_mut(plane).for_each(relu_serial);
@@ -186,8 +209,8 @@ const SCORE_CHUNK: usize = 1024;
 /// The `c_mid`-channel map between the two exists a chunk at a time: at
 /// full resolution it is 44 MB, and the three passes over it (candle's
 /// matmul, ReLU, the head) took 0.08 s.
-pub fn reduce_relu_score(x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<Option<Tensor>> {
-    if !use_cpu_kernels(&[x, reducer, head]) {
+pub fn reduce_relu_score(compute: Compute, x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<Option<Tensor>> {
+    if !compute.forward_kernels(&[x, reducer, head]) {
         return Ok(None);
     }
     let (n, c_in, h, w) = x.dims4()?;
@@ -273,7 +296,7 @@ mod tests {
         let x = seeded_normal(0.0, 1.0, (n, c_in, h, w), 101)?;
         let reducer = seeded_normal(0.0, 1.0, (c_mid, c_in, 1, 1), 102)?;
         let head = seeded_normal(0.0, 1.0, (1, c_mid, 1, 1), 103)?;
-        let ours = reduce_relu_score(&x, &reducer, &head)?.expect("the CPU kernel applies");
+        let ours = reduce_relu_score(Compute::default(), &x, &reducer, &head)?.expect("the CPU kernel applies");
         let candle = x.conv2d(&reducer, 0, 1, 1, 1)?.relu()?.conv2d(&head, 0, 1, 1, 1)?;
         assert_eq!(ours.dims(), candle.dims());
         let diff = (ours - candle)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
@@ -301,7 +324,7 @@ mod tests {
             let bias = seeded_normal(0.0, 1.0, c_out, 106)?;
             let candle = x.conv2d(&weight, padding, stride, 1, 1)?.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
             for (relu, candle) in [(false, candle.clone()), (true, candle.relu()?)] {
-                let ours = conv2d_nchw(&x, &weight, &bias, stride, padding, relu)?.expect("the CPU kernel applies");
+                let ours = conv2d_nchw(Compute::default(), &x, &weight, &bias, stride, padding, relu)?.expect("the CPU kernel applies");
                 assert_eq!(ours.dims(), candle.dims());
                 let diff = (ours - candle)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
                 assert!(diff < 1e-4, "k {k} stride {stride} relu {relu}: max difference {diff}");

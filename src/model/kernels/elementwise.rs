@@ -3,15 +3,16 @@
 //! `main` sets so that its spinning workers leave the cores to ours).
 use candle_core::{Result, Tensor};
 
-use super::{par_init, use_cpu_kernels, with_cpu_slice};
+use super::{par_init, with_cpu_slice};
+use crate::model::Compute;
 
 /// Values a parallel task sums.
 const CHUNK: usize = 1 << 14;
 
 /// `a + b`; same-shape CPU tensors are summed in parallel, anything else
 /// (broadcasts, other devices, training) by candle.
-pub fn add(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    if !use_cpu_kernels(&[a, b]) || a.shape() != b.shape() {
+pub fn add(compute: Compute, a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    if !compute.forward_kernels(&[a, b]) || a.shape() != b.shape() {
         return a + b;
     }
     let out = with_cpu_slice(a, |xs| {
@@ -35,7 +36,7 @@ mod tests {
     #[test]
     fn sums_like_candle() -> Result<()> {
         let (a, b) = (seeded_normal(0.0, 1.0, (3, 50_000), 101)?, seeded_normal(0.0, 1.0, (3, 50_000), 102)?);
-        let diff = (add(&a, &b)? - (&a + &b)?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+        let diff = (add(Compute::default(), &a, &b)? - (&a + &b)?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
         assert_eq!(diff, 0.0);
         Ok(())
     }

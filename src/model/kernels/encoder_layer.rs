@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use super::deformable_sampling::{Attention, AttentionLayers, DeformableLayout};
 use super::layer_norm::NormWeights;
 use super::with_scratch;
-use crate::gemm::{Epilogue, FeedForward, LinearWeights};
+use crate::gemm::{Epilogue, FeedForward, Gemm, LinearWeights};
 use crate::profile;
 
 /// A layer's weights: `norm1(src + attention(src + pos, src))`, then
@@ -43,13 +43,21 @@ thread_local! {
 /// the layer's input. The value planes always cover every token, since any
 /// query may sample any of them; once they exist a query needs only its
 /// own row, so each chunk overwrites its rows with its output (a layer's
-/// output of 58 MB at 1024 px no longer sits beside its input).
-pub fn encoder_layer(tokens: &mut [f32], pos: &[f32], weights: &EncoderLayerWeights, layout: &DeformableLayout, only: Option<&[usize]>) {
+/// output of 58 MB at 1024 px no longer sits beside its input). Every
+/// product runs on `gemm`.
+pub fn encoder_layer(
+    gemm: Gemm,
+    tokens: &mut [f32],
+    pos: &[f32],
+    weights: &EncoderLayerWeights,
+    layout: &DeformableLayout,
+    only: Option<&[usize]>,
+) {
     let n = layout.tokens();
     let d = tokens.len() / n;
     assert!(tokens.len() == n * d && pos.len() == tokens.len(), "encoder layer: tokens or pos size");
-    let attention = profile::stage("encoder > value projection", || Attention::new(tokens, &weights.attention, layout));
-    let network = FeedForward::new(weights.linear1, weights.activation, weights.linear2, n);
+    let attention = profile::stage("encoder > value projection", || Attention::new(gemm, tokens, &weights.attention, layout));
+    let network = FeedForward::new(weights.linear1, weights.activation, weights.linear2, n, gemm);
     let rows = network.task_rows(n);
     // The rest of the layer for the queries whose rows `x` holds (and then
     // their outputs), with their `pos` rows and reference points.

@@ -1,6 +1,7 @@
 //! CPU kernels for the operations where candle's generic op is the
 //! bottleneck. Each has a twin made of candle tensor ops (used on CUDA/Metal
-//! and for training), and a test that the two agree.
+//! and on [`KernelPath::CandleOps`](super::KernelPath)), and a test that the
+//! two agree. Each entry point takes the model's [`Compute`](super::Compute).
 pub mod activation;
 pub mod autograd;
 pub mod channels_last;
@@ -17,32 +18,9 @@ pub mod transpose;
 
 use std::cell::Cell;
 use std::mem::MaybeUninit;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::LocalKey;
 
-use candle_core::{CpuStorage, Device, Layout, Result, Storage, Tensor};
-
-static CANDLE_OPS_ONLY: AtomicBool = AtomicBool::new(false);
-
-/// Run the candle-ops twins even on CPU (tests and benchmarks compare the
-/// two paths; this is process-wide).
-pub fn use_candle_ops_on_cpu(on: bool) {
-    CANDLE_OPS_ONLY.store(on, Ordering::SeqCst);
-}
-
-/// Whether kernels with a backward pass of their own (deformable sampling)
-/// run on `device`.
-pub(crate) fn cpu_kernels_on(device: &Device) -> bool {
-    device.is_cpu() && !CANDLE_OPS_ONLY.load(Ordering::SeqCst)
-}
-
-/// Whether an operation on `inputs` (activations and weights) gets its
-/// forward-only CPU kernel: on CPU, and only when no input needs a gradient,
-/// since those kernels are opaque to candle's autograd (training then takes
-/// the differentiable candle ops).
-pub(crate) fn use_cpu_kernels(inputs: &[&Tensor]) -> bool {
-    inputs.first().is_some_and(|t| cpu_kernels_on(t.device())) && !inputs.iter().any(|t| t.track_op())
-}
+use candle_core::{CpuStorage, Layout, Result, Storage, Tensor};
 
 /// Bytes of a cache line.
 pub(crate) const LINE_BYTES: usize = 64;

@@ -3,12 +3,13 @@
 //! calling thread alone.
 use candle_core::{Result, Tensor};
 
-use super::{par_overwrite, use_cpu_kernels, with_cpu_slice};
+use super::{par_overwrite, with_cpu_slice};
+use crate::model::Compute;
 
 /// `x.max_pool2d(k)`: windows of `k x k`, stride `k`, no padding, the last
 /// rows and columns that do not fill a window dropped.
-pub fn max_pool2d(x: &Tensor, k: usize) -> Result<Tensor> {
-    if !use_cpu_kernels(&[x]) || k == 0 {
+pub fn max_pool2d(compute: Compute, x: &Tensor, k: usize) -> Result<Tensor> {
+    if !compute.forward_kernels(&[x]) || k == 0 {
         return x.max_pool2d(k);
     }
     let (n, c, h, w) = x.dims4()?;
@@ -37,7 +38,7 @@ mod tests {
         // Sizes that leave rows and columns out of the last windows.
         let x = seeded_normal(0.0, 1.0, (2, 3, 17, 22), 101)?;
         for k in [2, 4] {
-            let (ours, candle) = (max_pool2d(&x, k)?, x.max_pool2d(k)?);
+            let (ours, candle) = (max_pool2d(Compute::default(), &x, k)?, x.max_pool2d(k)?);
             assert_eq!(ours.dims(), candle.dims());
             let diff = (ours - candle)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
             assert_eq!(diff, 0.0, "k {k}");

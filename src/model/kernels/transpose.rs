@@ -6,14 +6,15 @@ use rayon::prelude::*;
 
 use std::mem::MaybeUninit;
 
-use super::{use_cpu_kernels, with_cpu_slice};
+use super::with_cpu_slice;
+use crate::model::Compute;
 
 /// Columns of the input each parallel task writes as rows of the output.
 const STRIP: usize = 16;
 
 /// A 2-D tensor's transpose, contiguous.
-pub fn transposed(x: &Tensor) -> Result<Tensor> {
-    if !use_cpu_kernels(&[x]) {
+pub fn transposed(compute: Compute, x: &Tensor) -> Result<Tensor> {
+    if !compute.forward_kernels(&[x]) {
         return x.t()?.contiguous();
     }
     let (rows, cols) = x.dims2()?;
@@ -152,10 +153,10 @@ mod avx {
 ///
 /// Written in place, level by level: transposing each, adding, and
 /// concatenating with candle ran two of the three passes on one thread.
-pub fn tokens_of_levels(levels: &[Tensor], level_rows: Option<&Tensor>) -> Result<Tensor> {
+pub fn tokens_of_levels(compute: Compute, levels: &[Tensor], level_rows: Option<&Tensor>) -> Result<Tensor> {
     let mut inputs: Vec<&Tensor> = levels.iter().collect();
     inputs.extend(level_rows);
-    if !use_cpu_kernels(&inputs) {
+    if !compute.forward_kernels(&inputs) {
         return tokens_of_levels_ops(levels, level_rows);
     }
     let d = levels.first().map_or(Ok(0), |l| l.dim(1))?;
@@ -208,7 +209,7 @@ mod tests {
         let levels = [seeded_normal(0.0, 1.0, (1, 13, 7, 9), 101)?, seeded_normal(0.0, 1.0, (1, 13, 3, 2), 102)?];
         let rows = seeded_normal(0.0, 1.0, (2, 13), 103)?;
         for add in [None, Some(&rows)] {
-            let (fast, slow) = (tokens_of_levels(&levels, add)?, tokens_of_levels_ops(&levels, add)?);
+            let (fast, slow) = (tokens_of_levels(Compute::default(), &levels, add)?, tokens_of_levels_ops(&levels, add)?);
             assert_eq!(fast.dims(), &[69, 13]);
             let diff = (fast - slow)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
             assert_eq!(diff, 0.0);
@@ -220,7 +221,7 @@ mod tests {
     fn matches_candles_transpose() -> Result<()> {
         for (r, c) in [(37, 50), (1, 5), (64, 16), (5, 1), (8, 8), (17, 9)] {
             let x = seeded_normal(0.0, 1.0, (r, c), 104)?;
-            let diff = (transposed(&x)? - x.t()?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+            let diff = (transposed(Compute::default(), &x)? - x.t()?)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
             assert_eq!(diff, 0.0, "{r}x{c}");
         }
         Ok(())

@@ -6,17 +6,19 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::{like_inputs, sum_in_order, ThreeGradients};
-use crate::gemm::{sgemm, sgemm_a_transposed};
+use crate::gemm::{sgemm_a_transposed, Gemm};
 use crate::model::kernels::convolution::{convolve, im2col, Geometry};
 use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
 
 /// `x` `[n, c_in, h, w]`, `weight` `[c_out, c_in, k, k]`, `bias` `[c_out]`;
 /// returns `[n, c_out, h_out, w_out]`, differentiable in all three.
-pub fn conv2d(x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
-    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Convolution { stride, padding })
+/// The forward's products run on `gemm`.
+pub fn conv2d(gemm: Gemm, x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Convolution { gemm, stride, padding })
 }
 
 struct Convolution {
+    gemm: Gemm,
     stride: usize,
     padding: usize,
 }
@@ -40,14 +42,15 @@ impl CustomOp3 for Convolution {
         if l3.shape().dims1()? != c_out {
             candle_core::bail!("conv2d: bias {:?} does not fit weight {:?}", l3.shape(), l2.shape());
         }
-        let out = convolve(contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?, n, c_out, &s, false);
+        let out = convolve(self.gemm, contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?, n, c_out, &s, false);
         Ok((CpuStorage::F32(out), Shape::from((n, c_out, s.h_out, s.w_out))))
     }
 
     fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
         let s = Geometry::of(x.shape(), weight.shape(), self.stride, self.padding)?;
         let c_out = weight.dim(0)?;
-        let grads = with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(grad_out, |g| backward(xs, ws, g, c_out, &s))))???;
+        let grads =
+            with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(grad_out, |g| backward(self.gemm, xs, ws, g, c_out, &s))))???;
         like_inputs([(grads.x, x), (grads.weight, weight), (grads.bias, bias)])
     }
 }
@@ -59,7 +62,7 @@ struct Gradients {
     bias: Vec<f32>,
 }
 
-fn backward(xs: &[f32], weight: &[f32], g: &[f32], c_out: usize, s: &Geometry) -> Gradients {
+fn backward(gemm: Gemm, xs: &[f32], weight: &[f32], g: &[f32], c_out: usize, s: &Geometry) -> Gradients {
     let (taps, plane, image_len) = (s.taps(), s.h_out * s.w_out, s.c_in * s.h * s.w);
     let rows_per_tile = s.rows_per_tile();
     let mut grad_x = par_zeros(xs.len());
@@ -76,7 +79,7 @@ fn backward(xs: &[f32], weight: &[f32], g: &[f32], c_out: usize, s: &Geometry) -
                 row.copy_from_slice(&g_image[c * plane + y0 * s.w_out..][..cols]);
             }
             im2col(image, s, y0, cols / s.w_out, patches);
-            sgemm(c_out, taps, cols, grad_tile, patches, true, &mut grad_weight, 1.0, 1.0);
+            gemm.sgemm(c_out, taps, cols, grad_tile, patches, true, &mut grad_weight, 1.0, 1.0);
             sgemm_a_transposed(taps, cols, c_out, weight, grad_tile, patches, 0.0);
             col2im(patches, s, y0, cols / s.w_out, grad_image);
         }
@@ -134,7 +137,7 @@ mod tests {
             let x = Var::from_tensor(&seeded_normal(0.0, 1.0, (2, c_in, h, w), 21)?)?;
             let weight = Var::from_tensor(&seeded_normal(0.0, 0.3, (c_out, c_in, k, k), 22)?)?;
             let bias = Var::from_tensor(&seeded_normal(0.0, 1.0, c_out, 23)?)?;
-            let fast = conv2d(&x, &weight, &bias, stride, padding)?;
+            let fast = conv2d(Gemm::default(), &x, &weight, &bias, stride, padding)?;
             let reference = x.conv2d(&weight, padding, stride, 1, 1)?.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
             assert_eq!(fast.dims(), reference.dims());
             assert_same_gradients(&weighted_sum(&fast, 24)?, &weighted_sum(&reference, 24)?, &[&x, &weight, &bias], 1e-4)?;

@@ -133,7 +133,7 @@ mod tests {
     use candle_core::Var;
 
     use super::*;
-    use crate::gemm;
+    use crate::gemm::Gemm;
     use crate::model::kernels::autograd::gradient_check::{assert_same_gradients, weighted_sum};
     use crate::model::kernels::channels_last::depthwise_conv_nhwc_ops;
     use crate::model::weights::seeded_normal;
@@ -150,7 +150,7 @@ mod tests {
         // Both sum 49 products and the bias in fp32, in different orders.
         let magnitude = depthwise_conv_nhwc_ops(&x.abs()?, &w.abs()?, &b.abs()?, 3)?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
         let diff = (&fast - &reference)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
-        assert!(diff <= 2.0 * gemm::dot_error_bound(50) * magnitude, "forward differs by {diff}");
+        assert!(diff <= 2.0 * Gemm::fp32().dot_error_bound(50) * magnitude, "forward differs by {diff}");
         assert_same_gradients(&weighted_sum(&fast, 14)?, &weighted_sum(&reference, 14)?, &[&x, &w, &b], 1e-4)
     }
 }

@@ -4,16 +4,18 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
 use super::{column_sums, like_inputs, ThreeGradients};
-use crate::gemm::{self, sgemm, sgemm_a_transposed, LinearWeights};
+use crate::gemm::{sgemm_a_transposed, Gemm, LinearWeights};
 use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
 
 /// `x` `[rows, c_in]`, `weight` `[c_out, c_in]`, `bias` `[c_out]`; returns
-/// `[rows, c_out]`, differentiable in all three.
-pub fn linear(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
-    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Linear)
+/// `[rows, c_out]`, differentiable in all three; the products run on `gemm`.
+pub fn linear(gemm: Gemm, x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Linear { gemm })
 }
 
-struct Linear;
+struct Linear {
+    gemm: Gemm,
+}
 
 impl CustomOp3 for Linear {
     fn name(&self) -> &'static str {
@@ -35,7 +37,7 @@ impl CustomOp3 for Linear {
             candle_core::bail!("linear: input {:?} does not fit weight {:?} and bias {:?}", l1.shape(), l2.shape(), l3.shape());
         }
         let layer = LinearWeights { weight: contiguous_f32(s2, l2)?, bias: contiguous_f32(s3, l3)? };
-        let out = gemm::linear(contiguous_f32(s1, l1)?, layer, &|_| {});
+        let out = self.gemm.linear(contiguous_f32(s1, l1)?, layer, &|_| {});
         Ok((CpuStorage::F32(out), Shape::from((rows, c_out))))
     }
 
@@ -45,7 +47,7 @@ impl CustomOp3 for Linear {
         let (grad_x, grad_weight, grad_bias) = with_cpu_slice(grad_out, |g| {
             let grad_x = with_cpu_slice(weight, |w| {
                 let mut grad_x = par_zeros(rows * c_in);
-                sgemm(rows, c_in, c_out, g, w, false, &mut grad_x, 1.0, 0.0);
+                self.gemm.sgemm(rows, c_in, c_out, g, w, false, &mut grad_x, 1.0, 0.0);
                 grad_x
             })?;
             let grad_weight = with_cpu_slice(x, |xs| {
@@ -73,12 +75,13 @@ mod tests {
         let x = Var::from_tensor(&seeded_normal(0.0, 1.0, (700, 24), 1)?)?;
         let w = Var::from_tensor(&seeded_normal(0.0, 0.2, (40, 24), 2)?)?;
         let b = Var::from_tensor(&seeded_normal(0.0, 1.0, 40, 3)?)?;
-        let fast = linear(&x, &w, &b)?;
+        let gemm = Gemm::default();
+        let fast = linear(gemm, &x, &w, &b)?;
         let reference = x.matmul(&w.t()?)?.broadcast_add(&b)?;
         // The forward product may run on AMX (bf16x3): its error bound.
         let magnitude = x.abs()?.matmul(&w.abs()?.t()?)?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
         let diff = (&fast - &reference)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
-        assert!(diff <= 2.0 * gemm::dot_error_bound(24) * magnitude, "forward differs by {diff}");
+        assert!(diff <= 2.0 * gemm.dot_error_bound(24) * magnitude, "forward differs by {diff}");
         assert_same_gradients(&weighted_sum(&fast, 4)?, &weighted_sum(&reference, 4)?, &[&x, &w, &b], 1e-4)
     }
 }

@@ -13,7 +13,7 @@ use std::cell::Cell;
 
 use super::forward::{head_planes, sample_rows, HeadPlanes, HeadSampler};
 use super::DeformableLayout;
-use crate::gemm::{LinearWeights, Prepared};
+use crate::gemm::{Gemm, LinearWeights, Prepared};
 use crate::model::kernels::with_scratch;
 
 /// The four linear layers of the attention: `value` (`d` to `d`),
@@ -47,12 +47,13 @@ pub struct Attention<'a> {
 }
 
 impl<'a> Attention<'a> {
-    /// The value projection of `input` (`[tokens, d]`) into head planes.
-    pub fn new(input: &[f32], layers: &AttentionLayers<'a>, layout: &'a DeformableLayout) -> Self {
+    /// The value projection of `input` (`[tokens, d]`) into head planes;
+    /// every product on `gemm`.
+    pub fn new(gemm: Gemm, input: &[f32], layers: &AttentionLayers<'a>, layout: &'a DeformableLayout) -> Self {
         let tokens = layout.tokens();
         let d = input.len() / tokens;
         assert!(d * tokens == input.len() && d.is_multiple_of(layout.heads), "deformable attention: input size");
-        let value = Prepared::new(layers.value, tokens);
+        let value = Prepared::new(layers.value, tokens, gemm);
         let planes = head_planes(tokens, layout.heads, d / layout.heads, |first, rows| value.rows(&input[first * d..][..rows.len()], rows));
         Self {
             layout,
@@ -60,9 +61,9 @@ impl<'a> Attention<'a> {
             planes,
             refs: layout.reference_points(),
             starts: layout.level_starts(),
-            offsets: Prepared::new(layers.offsets, tokens),
-            logits: Prepared::new(layers.logits, tokens),
-            output: Prepared::new(layers.output, tokens),
+            offsets: Prepared::new(layers.offsets, tokens, gemm),
+            logits: Prepared::new(layers.logits, tokens, gemm),
+            output: Prepared::new(layers.output, tokens, gemm),
         }
     }
 

@@ -11,7 +11,8 @@
 //! `loc * (W_l, H_l) - 0.5` with zero outside the map.
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::{contiguous_f32, cpu_kernels_on, with_cpu_slice};
+use super::{contiguous_f32, with_cpu_slice};
+use crate::model::Compute;
 
 mod backward;
 mod forward;
@@ -62,8 +63,14 @@ impl DeformableLayout {
 /// `value`: `[tokens, d]` (heads x head_dim), `offsets`: `[tokens, heads *
 /// levels * points * 2]`, `logits`: `[tokens, heads * levels * points]`
 /// (before the softmax). Returns `[tokens, d]`.
-pub fn deformable_sampling(value: &Tensor, offsets: &Tensor, logits: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
-    if cpu_kernels_on(value.device()) {
+pub fn deformable_sampling(
+    compute: Compute,
+    value: &Tensor,
+    offsets: &Tensor,
+    logits: &Tensor,
+    layout: &DeformableLayout,
+) -> Result<Tensor> {
+    if compute.kernels_on(value.device()) {
         deformable_sampling_cpu(value, offsets, logits, layout)
     } else {
         deformable_sampling_ops(value, offsets, logits, layout)
@@ -137,6 +144,7 @@ impl CustomOp3 for FusedSampling {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gemm::{Gemm, GemmArithmetic, LinearWeights};
     use crate::model::weights::seeded_normal;
     use candle_core::{Device, Var};
 
@@ -151,8 +159,8 @@ mod tests {
         Ok((layout, value, offsets, logits))
     }
 
-    fn borrowed((weight, bias): &(Vec<f32>, Vec<f32>)) -> crate::gemm::LinearWeights<'_> {
-        crate::gemm::LinearWeights { weight, bias }
+    fn borrowed((weight, bias): &(Vec<f32>, Vec<f32>)) -> LinearWeights<'_> {
+        LinearWeights { weight, bias }
     }
 
     fn max_abs(x: &Tensor) -> Result<f32> {
@@ -183,7 +191,13 @@ mod tests {
 
     #[test]
     fn fused_attention_matches_linear_layers_and_sampling() -> Result<()> {
-        use crate::gemm::dot_error_bound;
+        for gemm in [Gemm::fp32(), Gemm::new(GemmArithmetic::Fastest)] {
+            fused_attention_matches_on(gemm)?;
+        }
+        Ok(())
+    }
+
+    fn fused_attention_matches_on(gemm: Gemm) -> Result<()> {
         // Chunks of 100 queries (the value projection's are 256), two heads
         // of 32 channels.
         let dev = Device::Cpu;
@@ -202,19 +216,19 @@ mod tests {
         let weights = |(w, b): &(Tensor, Tensor)| -> Result<(Vec<f32>, Vec<f32>)> { Ok((values(w)?, values(b)?)) };
         let (v, o, l, p) = (weights(&value)?, weights(&offsets)?, weights(&logits)?, weights(&output)?);
         let layers = AttentionLayers { value: borrowed(&v), offsets: borrowed(&o), logits: borrowed(&l), output: borrowed(&p) };
-        let attention = Attention::new(&values(&input)?, &layers, &layout);
+        let attention = Attention::new(gemm, &values(&input)?, &layers, &layout);
         let mut got = vec![f32::NAN; t * d];
         for (i, (q, out)) in values(&query)?.chunks(100 * d).zip(got.chunks_mut(100 * d)).enumerate() {
             attention.chunk(&attention.reference_points()[i * 100..], q, out);
         }
         let got = Tensor::from_vec(got, (t, d), &dev)?;
-        // First-order worst case of the products' error (fp32 or bf16x3, as
-        // this CPU runs them): a value error passes the sampling's convex
+        // First-order worst case of the products' error (fp32, or bf16x3
+        // where `gemm` runs on AMX): a value error passes the sampling's convex
         // weights unchanged; a logit error e moves the softmax weights by at
         // most 2e in sum, and an offset error e (pixels) a bilinear sample by
         // at most 2e max|v|; each sample's summation order adds 2^-24 a term;
         // the output projection sums what reaches it.
-        let error = |x: &Tensor, (w, _): &(Tensor, Tensor)| -> Result<f32> { Ok(dot_error_bound(d) * largest_abs_dot(x, w)?) };
+        let error = |x: &Tensor, (w, _): &(Tensor, Tensor)| -> Result<f32> { Ok(gemm.dot_error_bound(d) * largest_abs_dot(x, w)?) };
         let value_scale = max_abs(&projected)?;
         let sampled_error = error(&input, &value)?
             + 2.0 * value_scale * (error(&query, &logits)? + error(&query, &offsets)?)
@@ -222,7 +236,7 @@ mod tests {
         let output_gain = output.0.abs()?.sum(1)?.max(0)?.to_scalar::<f32>()?;
         let bound = sampled_error * output_gain + error(&sampled, &output)?;
         let diff = max_abs_diff(&got, &want)?;
-        assert!(diff <= bound, "max difference {diff}, bound {bound} (output scale {})", max_abs(&want)?);
+        assert!(diff <= bound, "{gemm:?}: max difference {diff}, bound {bound} (output scale {})", max_abs(&want)?);
         Ok(())
     }
 
