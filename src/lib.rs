@@ -5,6 +5,7 @@
 //! - [`geometry`]: COLMAP's two-view geometry estimators.
 //! - [`matching`]: dual-softmax mutual nearest neighbour matching.
 //! - [`pairs`]: image pair selection, as hloc's `pairs_from_*`.
+pub mod buffers;
 pub mod colmap;
 pub mod demo;
 pub mod error;

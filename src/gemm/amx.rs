@@ -20,8 +20,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use super::TASK_ROWS;
-use crate::model::kernels::with_scratch;
-use crate::model::kernels::{line_slack, line_start};
+use crate::buffers::{line_slack, line_start, with_scratch};
 
 /// Rows of a tile; a tile row is 64 bytes: 16 f32 or 32 bf16.
 const ROWS: usize = 16;

@@ -13,7 +13,7 @@ pub mod amx;
 
 use std::cell::Cell;
 
-use crate::model::kernels::{par_overwrite, with_scratch};
+use crate::buffers::{par_overwrite, with_scratch};
 
 /// The arithmetic of the CPU matrix products: a choice a model's options
 /// carry, resolved against what the CPU has by [`Gemm::new`].

@@ -4,8 +4,8 @@
 //! peak for sub-pixel positions.
 use rayon::prelude::*;
 
-use super::kernels::par_overwrite;
 use super::kernels::point_sampling::bilinear;
+use crate::buffers::par_overwrite;
 
 /// DKD parameters (the reference's values by default).
 #[derive(Debug, Clone, Copy)]

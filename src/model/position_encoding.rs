@@ -3,7 +3,7 @@
 //! features, temperature 10000, coordinates scaled to (0, 2 pi].
 use candle_core::{Device, Result, Tensor};
 
-use super::kernels::par_init;
+use crate::buffers::par_init;
 
 const TEMPERATURE: f32 = 10000.0;
 const EPS: f32 = 1e-6;

@@ -5,7 +5,8 @@
 //! over contiguous channel vectors.
 use candle_core::{Result, Tensor};
 
-use super::{autograd, par_overwrite, with_cpu_slice};
+use super::{autograd, with_cpu_slice};
+use crate::buffers::par_overwrite;
 use crate::gemm::{Gemm, LinearWeights};
 use crate::model::Compute;
 use crate::simd::multiversion;

@@ -10,7 +10,8 @@ use candle_core::{Device, Result, Tensor};
 use rayon::prelude::*;
 
 use super::activation::relu_serial;
-use super::{par_init, par_overwrite, par_zeros, with_cpu_slice};
+use super::with_cpu_slice;
+use crate::buffers::{par_init, par_overwrite, par_zeros};
 use crate::gemm::Gemm;
 use crate::model::Compute;
 use crate::simd::multiversion;

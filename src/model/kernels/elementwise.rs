@@ -3,7 +3,8 @@
 //! `main` sets so that its spinning workers leave the cores to ours).
 use candle_core::{Result, Tensor};
 
-use super::{par_init, with_cpu_slice};
+use super::with_cpu_slice;
+use crate::buffers::par_init;
 use crate::model::Compute;
 
 /// Values a parallel task sums.

@@ -15,7 +15,7 @@ use rayon::prelude::*;
 
 use super::deformable_sampling::{Attention, AttentionLayers, DeformableLayout};
 use super::layer_norm::NormWeights;
-use super::with_scratch;
+use crate::buffers::with_scratch;
 use crate::gemm::{Epilogue, FeedForward, Gemm, LinearWeights};
 use crate::profile;
 

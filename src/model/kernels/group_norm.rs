@@ -2,7 +2,8 @@
 //! two passes over it, instead of candle's seven single-threaded passes.
 use candle_core::{Result, Tensor};
 
-use super::{cpu_f32, par_overwrite, with_cpu_slice};
+use super::{cpu_f32, with_cpu_slice};
+use crate::buffers::par_overwrite;
 use crate::simd::{lane_sum, multiversion};
 
 /// `nn.GroupNorm(groups, C)` with PyTorch's conventions: biased variance,

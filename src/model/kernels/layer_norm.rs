@@ -4,7 +4,8 @@
 //! the calling thread only.
 use candle_core::{Result, Tensor};
 
-use super::{cpu_f32, par_overwrite, with_cpu_slice};
+use super::{cpu_f32, with_cpu_slice};
+use crate::buffers::par_overwrite;
 use crate::simd::{lane_sum, multiversion};
 
 /// `LayerNorm(x [+ residual])` with PyTorch's conventions: biased variance,

@@ -3,7 +3,8 @@
 //! calling thread alone.
 use candle_core::{Result, Tensor};
 
-use super::{par_overwrite, with_cpu_slice};
+use super::with_cpu_slice;
+use crate::buffers::par_overwrite;
 use crate::model::Compute;
 
 /// `x.max_pool2d(k)`: windows of `k x k`, stride `k`, no padding, the last

@@ -3,7 +3,8 @@
 //! calling thread: 0.6 s of a full-size extraction, while the workers idle).
 use candle_core::{Result, Tensor};
 
-use super::{par_overwrite, with_cpu_slice};
+use super::with_cpu_slice;
+use crate::buffers::par_overwrite;
 use crate::simd::multiversion;
 
 /// One output cell's interpolation along an axis: the two source cells and

@@ -6,9 +6,10 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::{like_inputs, sum_in_order, ThreeGradients};
+use crate::buffers::par_zeros;
 use crate::gemm::{sgemm_a_transposed, Gemm};
 use crate::model::kernels::convolution::{convolve, im2col, Geometry};
-use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
+use crate::model::kernels::{contiguous_f32, with_cpu_slice};
 
 /// `x` `[n, c_in, h, w]`, `weight` `[c_out, c_in, k, k]`, `bias` `[c_out]`;
 /// returns `[n, c_out, h_out, w_out]`, differentiable in all three.

@@ -4,8 +4,9 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
 use super::{column_sums, like_inputs, ThreeGradients};
+use crate::buffers::par_zeros;
 use crate::gemm::{sgemm_a_transposed, Gemm, LinearWeights};
-use crate::model::kernels::{contiguous_f32, par_zeros, with_cpu_slice};
+use crate::model::kernels::{contiguous_f32, with_cpu_slice};
 
 /// `x` `[rows, c_in]`, `weight` `[c_out, c_in]`, `bias` `[c_out]`; returns
 /// `[rows, c_out]`, differentiable in all three; the products run on `gemm`.

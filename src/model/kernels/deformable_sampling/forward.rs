@@ -6,8 +6,8 @@ use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
-use super::super::{line_slack, line_start, par_zeros, with_scratch};
 use super::DeformableLayout;
+use crate::buffers::{line_slack, line_start, par_zeros, with_scratch};
 use crate::simd::{exp, lane_max, lane_sum, multiversion, prefetch};
 
 /// Slices of one call, row-major: `value` `[tokens, heads * head_dim]`,

@@ -13,8 +13,8 @@ use std::cell::Cell;
 
 use super::forward::{head_planes, sample_rows, HeadPlanes, HeadSampler};
 use super::DeformableLayout;
+use crate::buffers::with_scratch;
 use crate::gemm::{Gemm, LinearWeights, Prepared};
-use crate::model::kernels::with_scratch;
 
 /// The four linear layers of the attention: `value` (`d` to `d`),
 /// `offsets` (`d` to `heads * levels * points * 2`), `logits` (`d` to
