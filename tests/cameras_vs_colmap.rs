@@ -4,7 +4,7 @@
 //! `../shared/images/sceaux_castle`, and our projection against pycolmap's.
 //! Needs the tools of `.ci/install-colmap.sh`; skipped without them
 //! (failed under `.ci/run`, see `tests/requirements`).
-mod requirements;
+use crate::support::requirements;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

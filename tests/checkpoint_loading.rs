@@ -2,7 +2,7 @@
 //! bare state_dict `.pth`, `.safetensors`) from `../shared/parity`, checked
 //! against what the files themselves say (zip entries, safetensors header,
 //! `manifest.json`), plus bad files that must give errors, not panics.
-mod requirements;
+use crate::support::requirements;
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::{Read, Write};

@@ -1,7 +1,7 @@
 //! The model commands as a user runs them: `features` writes what it
 //! promises, `model-info` tells what was loaded, and bad inputs give one
 //! clear error line and a non-zero exit code, never a panic.
-mod requirements;
+use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,7 +1,7 @@
 //! The COLMAP database layer against the real COLMAP: COLMAP 3.8 (Debian's
 //! `colmap`) and pycolmap 4.2.1 (in `.venv-colmap`), both installed by
 //! `.ci/install-colmap.sh`. Without them these tests fail, saying so.
-mod requirements;
+use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -590,8 +590,10 @@ fn kill_9_leaves_only_complete_images() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.db");
     for round in 0..3 {
+        // The test's name in the harness: its module path without the crate's name.
+        let writer = format!("{}::kill_9_child_writer", module_path!().split_once("::").map_or("", |(_, module)| module));
         let mut child = Command::new(std::env::current_exe().unwrap())
-            .args(["--exact", "kill_9_child_writer", "--ignored", "--nocapture"])
+            .args(["--exact", writer.as_str(), "--ignored", "--nocapture"])
             .env(KILL_DB_ENV, &path)
             .stdout(std::process::Stdio::null())
             .spawn()

@@ -9,14 +9,13 @@
 //! `../shared/images/strecha/fountain-P11` (the built-in model registers
 //! sacre_coeur's ten photos of ten cameras only in some of COLMAP 3.8's
 //! mapper runs, which would make this test a coin toss).
-mod match_common;
-mod requirements;
+use crate::support::requirements;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use match_common::{colmap_3_8_largest_model, pycolmap_json};
+use crate::support::matching::{colmap_3_8_largest_model, pycolmap_json};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use requirements::Need;
 

@@ -3,7 +3,7 @@
 //! reduced resolution (to keep CI short), then COLMAP 3.8's `colmap mapper`
 //! must register at least 90% of the images in one model. The set is one of
 //! the evaluation sets: the model was never trained on it.
-mod requirements;
+use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

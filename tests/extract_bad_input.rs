@@ -2,15 +2,14 @@
 //! handled or skipped with exactly one line naming it and the reason, the
 //! batch goes on and the summary counts it; bad databases and folders give
 //! one clear error, never a panic.
-mod extract_support;
-mod requirements;
+use crate::support::requirements;
 
 use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::time::{Duration, Instant};
 
-use extract_support::*;
+use crate::support::extract::*;
 use image::{GrayImage, ImageBuffer, Luma, Rgb, RgbaImage};
 use requirements::Need;
 

@@ -4,13 +4,12 @@
 //! descriptor, rig and frame of the modern one. Needs the tools of
 //! `.ci/install-colmap.sh`; skipped without them (failed under `.ci/run`,
 //! see `tests/requirements`).
-mod extract_support;
-mod requirements;
+use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use extract_support::*;
+use crate::support::extract::*;
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use requirements::Need;
 use serde_json::Value;

@@ -3,13 +3,12 @@
 //! black mask pixel, images without a mask unaffected, and COLMAP 3.8's own
 //! feature extractor reads the same masks the same way (NAME.png beside the
 //! image's name, black = ignore).
-mod extract_support;
-mod requirements;
+use crate::support::requirements;
 
 use std::path::Path;
 use std::process::Command;
 
-use extract_support::{bin, open, write_noise_image};
+use crate::support::extract::{bin, open, write_noise_image};
 use image::{GrayImage, Luma};
 use rdd_colmap::colmap::Database;
 use requirements::Need;

@@ -1,11 +1,10 @@
 //! The `extract` command line: COLMAP's option spellings, the image walk,
 //! camera options, `--quiet`, `--help`.
-mod extract_support;
-mod requirements;
+use crate::support::requirements;
 
 use std::path::Path;
 
-use extract_support::*;
+use crate::support::extract::*;
 use rdd_colmap::colmap::{CameraModel, Database};
 use requirements::Need;
 

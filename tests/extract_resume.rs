@@ -1,13 +1,12 @@
 //! Resume, idempotence, `--overwrite`, SIFT databases and `kill -9` in the
 //! middle of a batch.
-mod extract_support;
-mod requirements;
+use crate::support::requirements;
 
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use extract_support::*;
+use crate::support::extract::*;
 use rdd_colmap::colmap::{Camera, CameraModel, DescriptorFormat, SchemaGeneration};
 use requirements::Need;
 

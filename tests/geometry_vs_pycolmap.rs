@@ -4,12 +4,11 @@
 //!
 //! Needs the virtual environment `.venv-colmap` (created by `.ci/install-colmap.sh`,
 //! or `python3 -m venv .venv-colmap && .venv-colmap/bin/pip install pycolmap==4.2.1 numpy`).
-mod common;
-mod requirements;
+use crate::support::requirements;
 
 use std::process::Command;
 
-use common::median;
+use crate::support::compare::median;
 use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec, TwoViewScene};
 use rdd_colmap::geometry::{estimate_two_view_geometry, TwoViewConfig, TwoViewGeometryOptions};
 use requirements::Need;

@@ -1,12 +1,10 @@
 //! The command line of `rdd-colmap match`: pair strategies and pairs
 //! files, the errors a user meets (missing database, SIFT database, no
 //! features, bad pairs file, bad options) and their exit codes.
-mod match_common;
-mod requirements;
 
 use std::path::Path;
 
-use match_common::*;
+use crate::support::matching::*;
 use rdd_colmap::colmap::{Camera, CameraModel, CameraRef, Database, SchemaGeneration};
 use rdd_colmap::match_pipeline::synthetic::SceneSpec;
 

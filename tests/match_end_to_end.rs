@@ -4,12 +4,11 @@
 //! on a legacy database and pycolmap 4.2.1's `incremental_mapping` on a
 //! modern one must each register every camera in one model, with relative
 //! rotations within 0.1 degree of the truth.
-mod match_common;
-mod requirements;
+use crate::support::requirements;
 
 use std::path::Path;
 
-use match_common::*;
+use crate::support::matching::*;
 use nalgebra::{Quaternion, UnitQuaternion};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use rdd_colmap::geometry::TwoViewConfig;

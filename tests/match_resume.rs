@@ -2,13 +2,11 @@
 //! in which every pair present has both its matches and its geometry, and
 //! the next run completes the rest; `--overwrite` redoes pairs;
 //! `--no-verify` writes matches only.
-mod match_common;
-mod requirements;
 
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use match_common::*;
+use crate::support::matching::*;
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use rdd_colmap::match_pipeline::synthetic::SceneSpec;
 

@@ -5,14 +5,12 @@
 //! configuration on >= 90 % of the pairs and a median inlier-count
 //! difference within 5 %, over calibrated, uncalibrated and planar scenes,
 //! some with wrong matches from repeated texture and 2 px noise.
-mod common;
-mod match_common;
-mod requirements;
+use crate::support::requirements;
 
 use std::collections::BTreeMap;
 
-use common::median;
-use match_common::*;
+use crate::support::compare::median;
+use crate::support::matching::*;
 use rdd_colmap::colmap::SchemaGeneration;
 use rdd_colmap::match_pipeline::synthetic::SceneSpec;
 use requirements::Need;

@@ -1,7 +1,7 @@
 //! The matcher against the reference `DualSoftmaxMatcher`'s own outputs
 //! (`../shared/parity/<case>.expected.safetensors`): identical index sets,
 //! confidences within 1e-5, on the single-GEMM path and on the blocked one.
-mod requirements;
+use crate::support::requirements;
 
 use std::path::PathBuf;
 

@@ -3,6 +3,7 @@
 //! code and reloaded: the reloaded model computes exactly the same features,
 //! and the dedicated CPU kernels agree with the candle-ops path (what CUDA
 //! and Metal run) within the parity tolerances, on a real photo.
+use crate::support::requirements;
 use std::path::Path;
 
 use candle_core::Device;
@@ -13,9 +14,7 @@ use rdd_colmap::model::config::{self, RddConfig};
 use rdd_colmap::model::weights::RandomWeights;
 use rdd_colmap::model::{Compute, ExtractOptions, Rdd};
 
-mod common;
-mod requirements;
-use common::{assert_map_close, assert_points_close, Reference};
+use crate::support::compare::{assert_map_close, assert_points_close, Reference};
 use requirements::Need;
 
 fn full_size_config(backbone: &str) -> RddConfig {

@@ -8,6 +8,7 @@
 //! (the built-in model and an f16 CVPR-family checkpoint on a photo whose
 //! size is not a multiple of 32; made by `scripts/make_parity_fixtures.py`,
 //! see `fixtures/parity/README.md`).
+use crate::support::requirements;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -17,9 +18,7 @@ use rdd_colmap::images::load_image;
 use rdd_colmap::model::extract::resize_to_multiple_of_32;
 use rdd_colmap::model::{Compute, ExtractOptions, KernelPath, PointFeatures, Rdd};
 
-mod common;
-mod requirements;
-use common::{assert_map_close, assert_points_close, pairs, values, Reference};
+use crate::support::compare::{assert_map_close, assert_points_close, pairs, values, Reference};
 use requirements::Need;
 
 fn repo() -> &'static Path {

@@ -5,14 +5,13 @@
 //! pycolmap 4.2.1 read the database and build more points from it, on six
 //! fountain-P11 photos; and the dense matching against the reference's own
 //! on the fixture of `fixtures/semi_dense` (needs nothing outside the repository).
-mod match_common;
-mod requirements;
+use crate::support::requirements;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use match_common::{colmap_3_8_largest_model, pycolmap_json};
+use crate::support::matching::{colmap_3_8_largest_model, pycolmap_json};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use requirements::Need;
 

@@ -6,15 +6,15 @@
 //! `examples/slurm/submit.sh` (job arrays and dependencies) writes the same
 //! database. A killed shard, a missing one and two inputs that disagree are
 //! clear errors of `merge`.
-mod extract_support;
-mod requirements;
+use crate::support;
+use crate::support::requirements;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use extract_support::{bin, shared, write_noise_image};
+use crate::support::extract::{bin, shared, write_noise_image};
 use rdd_colmap::colmap::{Camera, CameraModel, CameraRef, Database, DescriptorFormat, DescriptorStorage, Descriptors, SchemaGeneration};
 use rdd_colmap::demo::mapper::models;
 use requirements::Need;
@@ -167,7 +167,7 @@ fn one_camera_for_all_shards_as_in_one_run() {
     let whole = unsharded_run(dir.path(), &images, &args);
     let merged = sharded_run(dir.path(), &images, 3, &args);
     assert_same_database(&whole, &merged, "single camera, 3 shards");
-    assert_eq!(extract_support::count(&merged, "cameras"), 1, "every shard's first image made a camera; one run makes one");
+    assert_eq!(support::extract::count(&merged, "cameras"), 1, "every shard's first image made a camera; one run makes one");
 }
 
 #[test]
@@ -310,7 +310,7 @@ fn one_name_with_two_sets_of_features_is_a_conflict() {
     }
     // The same features twice are one image.
     merge_ok(&dir.path().join("out.db"), &[small.clone(), small]);
-    assert_eq!(extract_support::count(&dir.path().join("out.db"), "images"), 1);
+    assert_eq!(support::extract::count(&dir.path().join("out.db"), "images"), 1);
 }
 
 /// A database of two images whose 128-d descriptors (stored as `storage`)

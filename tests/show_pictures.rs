@@ -3,11 +3,10 @@
 //! the pair picture has both images at the expected size, and green match
 //! lines where the verified matches are; the keypoint picture and the
 //! match matrix are written.
-mod extract_support;
 
 use std::path::Path;
 
-use extract_support::{bin, noise_image};
+use crate::support::extract::{bin, noise_image};
 use rdd_colmap::colmap::Database;
 use rdd_colmap::show::pair::{draw_pair, PairOptions};
 

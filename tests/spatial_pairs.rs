@@ -6,17 +6,16 @@
 //! must be COLMAP's to the bit (3.8) or to the rounding of one 32-bit float
 //! (4.x), and our spatial pairs COLMAP 3.8's `spatial_matcher`'s and
 //! pycolmap's `SpatialPairGenerator`'s.
-mod extract_support;
-mod requirements;
+use crate::support::requirements;
 
 use std::collections::{BTreeSet, HashMap};
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use crate::support::extract::{bin, open};
 use exif::experimental::Writer;
 use exif::{Field, In, Rational, Tag, Value};
-use extract_support::{bin, open};
 use image::ImageFormat;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

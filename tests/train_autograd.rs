@@ -3,8 +3,8 @@
 //! same values, and on either path every trainable tensor of the descriptor
 //! branch receives a gradient from the stage-1 loss (a silently cut graph, as the
 //! fused layer norm and softmax cause, would leave some at none or zero).
-mod requirements;
-mod train_common;
+use crate::support;
+use crate::support::requirements;
 
 use candle_core::{Device, Module, Tensor};
 use rdd_colmap::model::layers::{resize_bilinear, LayerNorm};
@@ -50,9 +50,9 @@ fn every_trainable_tensor_gets_a_gradient_on_both_kernel_paths() {
     }
     for compute in [Compute::default(), Compute::candle_ops()] {
         let dir = tempfile::tempdir().unwrap();
-        let options = TrainOptions { compute, ..train_common::tiny_run(dir.path()) };
+        let options = TrainOptions { compute, ..support::training::tiny_run(dir.path()) };
         let trainer = Trainer::new(options).unwrap();
-        let missing = train_common::tensors_without_gradient(&trainer);
+        let missing = support::training::tensors_without_gradient(&trainer);
         assert!(missing.is_empty(), "{:?}: no gradient for {} tensors: {missing:?}", compute.kernels, missing.len());
     }
 }

@@ -4,8 +4,8 @@
 //! twins, on the built-in model, both stages' losses; and a trained
 //! checkpoint's dense outputs through the CPU kernels (inference) and the
 //! candle-ops path.
-mod requirements;
-mod train_common;
+use crate::support;
+use crate::support::requirements;
 
 use std::path::PathBuf;
 
@@ -33,7 +33,7 @@ fn cpu_kernel_gradients_match_candle_autograd_on_the_built_in_model() {
     // at 256 the keypoint branch's max-pools meet near-ties in flat regions
     // of the photo, and the paths route some pixels' gradients differently
     // (up to 19% of blocks 1-2's gradients, measured).
-    let options = TrainOptions { resolution: 128, ..train_common::tiny_run(dir.path()) };
+    let options = TrainOptions { resolution: 128, ..support::training::tiny_run(dir.path()) };
     let mut trainer = Trainer::with_stage(options, stages).unwrap();
     let mut losses_and_grads = Vec::new();
     for compute in [Compute::default(), Compute::candle_ops()] {

@@ -2,7 +2,7 @@
 //! real photos (`../shared/images/sacre_coeur`) with the small default model
 //! bring the loss down clearly, and the checkpoint written loads with
 //! `Rdd::load` with its config embedded.
-mod requirements;
+use crate::support::requirements;
 
 use std::path::PathBuf;
 

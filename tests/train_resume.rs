@@ -1,7 +1,7 @@
 //! A run stopped after a checkpoint and resumed with `--resume` ends with
 //! exactly the weights of an uninterrupted run (weights, AdamW moments, step
 //! and data order are all restored), and its loss log has one row per step.
-mod requirements;
+use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 

@@ -5,7 +5,7 @@
 //!   keypoint branch (`detector.*`) and lowers `L_K`, leaves the descriptor
 //!   branch bit for bit as it was, records its stage so that `--resume`
 //!   continues it, and refuses to start without a model.
-mod requirements;
+use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 

@@ -5,7 +5,7 @@
 //! anything. Under `.ci/run`, which provides them all, [`REQUIRE_ALL`] is
 //! set and a missing requirement fails the test instead, so CI never
 //! passes by skipping.
-#![allow(dead_code)]
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,5 +1,5 @@
 //! Comparisons shared by the model tests, with the parity README's tolerances.
-#![allow(dead_code)]
+
 use candle_core::Tensor;
 use rdd_colmap::model::PointFeatures;
 

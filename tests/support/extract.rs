@@ -1,6 +1,5 @@
 //! Helpers shared by the `extract_*` tests: the binary, test weights, test
 //! images and database inspection.
-#![allow(dead_code)] // each test file uses its own subset
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,6 +1,6 @@
 //! Shared by the training tests: a one-step run on 64 px crops of a real
 //! photo set, and the check that the loss's gradient reaches every trainable tensor.
-#![allow(dead_code)]
+
 use std::path::{Path, PathBuf};
 
 use candle_core::Device;

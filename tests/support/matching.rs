@@ -2,7 +2,6 @@
 //! real COLMAP clients (COLMAP 3.8's `colmap`, pycolmap 4.2.1 in
 //! `.venv-colmap`, from `.ci/install-colmap.sh`); the tests that use them
 //! check `tests/requirements` first.
-#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -91,7 +90,12 @@ pub fn colmap_3_8_largest_model(db: &Path, images: &Path, dir: &Path) -> (usize,
 /// Runs a python script with pycolmap and the given arguments; returns its
 /// stdout parsed as JSON.
 pub fn pycolmap_json(script: &str, args: &[&Path]) -> serde_json::Value {
-    let out = Command::new(crate::requirements::pycolmap_python()).arg("-c").arg(script).args(args).output().expect("run pycolmap python");
+    let out = Command::new(crate::support::requirements::pycolmap_python())
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run pycolmap python");
     assert!(out.status.success(), "pycolmap script failed:\n{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).expect("the pycolmap script prints JSON")
 }
