@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use rdd_colmap::colmap::CameraSharing;
 use rdd_colmap::demo::mapper::{self, Model};
-use rdd_colmap::demo::{image_folder, write_views, ViewOptions};
+use rdd_colmap::demo::{image_folder, write_views, DemoError, ViewOptions};
 use rdd_colmap::extract::{self as batch, BatchOptions};
 use rdd_colmap::match_pipeline::{match_database, MatchOptions};
 use rdd_colmap::model::Rdd;
@@ -60,10 +60,25 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The library's error, with a refused option named by its flag.
+fn in_flag_spelling(e: DemoError) -> anyhow::Error {
+    match e {
+        DemoError::InvalidOption { option, reason } => {
+            let flag = match option {
+                "views" => "--views",
+                "width" => "--size",
+                other => other,
+            };
+            anyhow::anyhow!("invalid option {flag}: {reason}")
+        }
+        other => anyhow::Error::new(other),
+    }
+}
+
 fn render(args: &Args) -> anyhow::Result<()> {
     let start = Instant::now();
     let options = ViewOptions { views: args.views as usize, width: args.size as usize, seed: args.seed };
-    let views = write_views(&args.output, &options).context("rendering the demo scene")?;
+    let views = write_views(&args.output, &options).map_err(in_flag_spelling).context("rendering the demo scene")?;
     let camera = &views[0].camera;
     println!(
         "rendered {} views of {} x {} px into {} (ground-truth cameras in {}) in {:.1} s",

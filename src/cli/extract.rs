@@ -144,6 +144,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let options = args.batch_options()?;
     let (model, _) = args.weights.load()?;
     let mut db = batch::open_database(&args.database, args.schema)
+        .map_err(in_flag_spelling)
         .with_context(|| format!("opening the COLMAP database {}", args.database.display()))?;
     let mut report = Report::new(args.quiet);
     let summary = batch::extract_batch(&mut db, &model, &options, &mut report)
@@ -159,9 +160,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     Ok(if summary.extracted + summary.already_done > 0 || empty_shard { ExitCode::SUCCESS } else { ExitCode::from(NO_IMAGE_EXTRACTED) })
 }
 
-/// The library's error, with a refused option named by its flag.
+/// The library's error, with the options it names spelled as flags.
 fn in_flag_spelling(e: ExtractError) -> anyhow::Error {
     match e {
+        ExtractError::ForeignFeatures { path, found, ours } => anyhow::anyhow!(
+            "{} already holds {found}; RDD features ({ours}) must not be mixed with them: pass --overwrite to replace all features of the database, or use a new database",
+            path.display()
+        ),
+        ExtractError::SchemaMismatch { path, have, asked } => anyhow::anyhow!(
+            "{} is an existing {} COLMAP database; --schema {} applies to new databases only",
+            path.display(),
+            batch::schema_name(have),
+            batch::schema_name(asked)
+        ),
         ExtractError::InvalidOption { option, reason } => {
             let flag = match option {
                 BatchOption::MaxKeypoints => "--max-keypoints",

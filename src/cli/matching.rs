@@ -6,7 +6,9 @@ use std::process::ExitCode;
 
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rdd_colmap::match_pipeline::{match_database, MatchOptions, MatcherSettings, Progress, DEFAULT_CACHE_BUDGET_BYTES};
+use rdd_colmap::match_pipeline::{
+    match_database, MatchOption, MatchOptions, MatchPipelineError, MatcherSettings, Progress, DEFAULT_CACHE_BUDGET_BYTES,
+};
 use rdd_colmap::matching::SemiDenseOptions;
 use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
 use rdd_colmap::sharding::ShardSpec;
@@ -121,13 +123,36 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         Err(e) if e.is_unsuitable_database() => {
             bar.0.finish_and_clear();
-            eprintln!("error: {e}");
+            eprintln!("error: {}", in_flag_spelling(e));
             Ok(ExitCode::from(EXIT_UNSUITABLE_DATABASE))
         }
         Err(e) => {
             bar.0.finish_and_clear();
-            Err(anyhow::Error::new(e).context(format!("matching {}", args.database.display())))
+            Err(in_flag_spelling(e).context(format!("matching {}", args.database.display())))
         }
+    }
+}
+
+/// The library's error, with the options it names spelled as flags.
+fn in_flag_spelling(e: MatchPipelineError) -> anyhow::Error {
+    match e {
+        MatchPipelineError::NoDensePoints(path) => anyhow::anyhow!(
+            "COLMAP database {} has no RDD* dense points: extract with `rdd-colmap extract --dense N` for semi-dense matching",
+            path.display()
+        ),
+        MatchPipelineError::OutputOfAnotherJob { output, held } => {
+            anyhow::anyhow!("{} holds {held}: give a new --output (or remove it) to match this job", output.display())
+        }
+        MatchPipelineError::InvalidOption { option, reason } => {
+            let flag = match option {
+                MatchOption::Threshold => "--min-confidence",
+                MatchOption::InvTemperature => "--inv-temperature",
+                MatchOption::Shard => "--shard",
+                MatchOption::Verification => "of the two-view verification",
+            };
+            anyhow::anyhow!("invalid option {flag}: {reason}")
+        }
+        other => anyhow::Error::new(other),
     }
 }
 

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use rdd_colmap::train::stage::Stage;
 use rdd_colmap::train::trainer::{LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
+use rdd_colmap::train::TrainError;
 
 use super::compute::ComputeArgs;
 
@@ -86,7 +87,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         device: args.compute.device()?,
         compute: args.compute.compute(),
     };
-    let mut trainer = Trainer::with_stage(options, StageOptions { stage: args.stage, init: args.init })?;
+    let mut trainer = Trainer::with_stage(options, StageOptions { stage: args.stage, init: args.init }).map_err(in_flag_spelling)?;
     let bar = progress_bar(args.quiet, trainer.options.steps as u64, trainer.step_count() as u64);
     eprintln!("stage {}: training on {} photos from step {}", trainer.stage, trainer.photos(), trainer.step_count());
     let stage = trainer.stage;
@@ -97,6 +98,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     bar.finish();
     eprintln!("{}: {} steps", trainer.options.output.display(), trainer.step_count());
     Ok(ExitCode::SUCCESS)
+}
+
+/// The library's error, with the options it names spelled as flags.
+fn in_flag_spelling(e: TrainError) -> anyhow::Error {
+    match e {
+        TrainError::Resolution(r) => anyhow::anyhow!("--resolution {r} must be a positive multiple of 32"),
+        TrainError::KeypointStageWithoutModel => anyhow::anyhow!(
+            "stage 2 trains the keypoint branch on a trained descriptor branch: start it with --init (a stage-1 checkpoint) or --resume a stage-2 run"
+        ),
+        other => anyhow::Error::new(other),
+    }
 }
 
 /// The progress bar's message: the total and the stage's terms.

@@ -8,8 +8,8 @@ pub enum DemoError {
     /// The output folder exists and holds files (the demo never overwrites).
     #[error("output folder {0} is not empty: choose a new folder or remove it")]
     OutputNotEmpty(PathBuf),
-    /// An option value that cannot work.
-    #[error("invalid option --{option}: {reason}")]
+    /// An option value that cannot work (`option`: the [`crate::demo::ViewOptions`] field).
+    #[error("invalid option {option}: {reason}")]
     InvalidOption { option: &'static str, reason: String },
     /// An embedded texture photo did not decode (a broken build).
     #[error("embedded texture {name}: {reason}")]

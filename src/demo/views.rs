@@ -77,7 +77,7 @@ fn check(options: &ViewOptions) -> Result<()> {
     }
     if options.width < MIN_WIDTH {
         return Err(DemoError::InvalidOption {
-            option: "size",
+            option: "width",
             reason: format!("{} px is too small: at least {MIN_WIDTH}", options.width),
         });
     }

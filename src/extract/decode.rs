@@ -108,7 +108,7 @@ fn decode(path: &Path, max_image_size: usize) -> Result<NetworkImage, String> {
     let (w, h) = image.size;
     if w.min(h) < MIN_NETWORK_SIZE {
         let (ow, oh) = image.original_size;
-        let resized = if (w, h) != (ow, oh) { format!(" ({w}x{h} after --max-image-size)") } else { String::new() };
+        let resized = if (w, h) != (ow, oh) { format!(" ({w}x{h} after resizing to the maximum image size)") } else { String::new() };
         return Err(format!("too small: {ow}x{oh} px{resized}; RDD needs at least {MIN_NETWORK_SIZE} px on each side"));
     }
     Ok(image)

@@ -8,10 +8,10 @@ use crate::colmap::{ColmapError, SchemaGeneration};
 /// Why an extraction batch could not run (or had to stop).
 #[derive(Debug, thiserror::Error)]
 pub enum ExtractError {
-    /// `--image-path` is missing or not a folder.
+    /// The image folder is missing or not a folder.
     #[error("image folder {path}: {reason}")]
     ImageFolder { path: PathBuf, reason: String },
-    /// `--image-list` cannot be read.
+    /// The list of images to extract cannot be read.
     #[error("image list {path}: {source}")]
     ImageList {
         path: PathBuf,
@@ -21,10 +21,10 @@ pub enum ExtractError {
     /// The database holds descriptors that RDD's must not be mixed with
     /// (COLMAP's SIFT, another extractor's, RDD's of another dimension or
     /// of another model).
-    #[error("{path} already holds {found}; RDD features ({ours}) must not be mixed with them: pass --overwrite to replace all features of the database, or use a new database")]
+    #[error("{path} already holds {found}; RDD features ({ours}) must not be mixed with them: overwrite all features of the database, or use a new database")]
     ForeignFeatures { path: PathBuf, found: String, ours: String },
-    /// `--schema` asks for another generation than the existing database has.
-    #[error("{path} is an existing {} COLMAP database; --schema {} applies to new databases only", schema_name(*have), schema_name(*asked))]
+    /// The options ask for another schema generation than the existing database has.
+    #[error("{path} is an existing {} COLMAP database; the {} schema applies to new databases only", schema_name(*have), schema_name(*asked))]
     SchemaMismatch { path: PathBuf, have: SchemaGeneration, asked: SchemaGeneration },
     /// An option value that cannot work.
     #[error("invalid option {}: {reason}", option.name())]
@@ -40,8 +40,8 @@ pub enum ExtractError {
 /// Result with [`ExtractError`].
 pub type Result<T> = std::result::Result<T, ExtractError>;
 
-/// The `--schema` spelling of a generation.
-fn schema_name(schema: SchemaGeneration) -> &'static str {
+/// The name of a generation (the CLI's `--schema` values).
+pub fn schema_name(schema: SchemaGeneration) -> &'static str {
     match schema {
         SchemaGeneration::Legacy => "legacy",
         SchemaGeneration::Modern => "modern",

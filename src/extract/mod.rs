@@ -20,6 +20,6 @@ pub mod plan;
 pub mod writer;
 
 pub use collection::{check_folder, collect_images, Collection, ImageFile, IMAGE_EXTENSIONS};
-pub use error::{BatchOption, ExtractError, Result};
+pub use error::{schema_name, BatchOption, ExtractError, Result};
 pub use outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
 pub use pipeline::{extract_batch, open_database, BatchOptions};

@@ -63,7 +63,7 @@ pub fn check_descriptors(
         return Err(ExtractError::ForeignFeatures { path: db.path().to_path_buf(), found, ours: describe(ours) });
     }
     db.clear_features()?;
-    progress.notice(&format!("--overwrite: removed all keypoints, descriptors and matches of {} (it held {found})", db.path().display()));
+    progress.notice(&format!("overwriting: removed all keypoints, descriptors and matches of {} (it held {found})", db.path().display()));
     Ok(())
 }
 

@@ -9,7 +9,7 @@ use crate::pairs::PairsError;
 /// Why a database could not be matched.
 #[derive(Debug, thiserror::Error)]
 pub enum MatchPipelineError {
-    /// `--database` names no file (matching never creates a database).
+    /// The database does not exist (matching never creates one).
     #[error("COLMAP database {0} does not exist (run `rdd-colmap extract` first)")]
     DatabaseMissing(PathBuf),
     /// Reading or writing the database failed.
@@ -21,8 +21,8 @@ pub enum MatchPipelineError {
     /// No image has descriptors.
     #[error("COLMAP database {0} has no images with keypoints and descriptors (run `rdd-colmap extract` first)")]
     NoFeatures(PathBuf),
-    /// `--semi-dense` on a database without RDD* dense points.
-    #[error("COLMAP database {0} has no RDD* dense points: extract with `rdd-colmap extract --dense N` for semi-dense matching")]
+    /// Semi-dense matching of a database without RDD* dense points.
+    #[error("COLMAP database {0} has no RDD* dense points: extract them too for semi-dense matching")]
     NoDensePoints(PathBuf),
     /// Images were extracted with different descriptor dimensions.
     #[error("COLMAP database {path} mixes descriptor dimensions {dims:?}; re-extract all images with one model")]
@@ -30,8 +30,8 @@ pub enum MatchPipelineError {
     /// Images were extracted by different models, whose descriptors do not compare.
     #[error("COLMAP database {path} holds features of several models ({}); re-extract all images with one model", models.join(", "))]
     MixedFeatureModels { path: PathBuf, models: Vec<String> },
-    /// `--output` names a database that another job's matches went into.
-    #[error("{output} holds {held}: give a new --output (or remove it) to match this job")]
+    /// The output database holds another job's matches.
+    #[error("{output} holds {held}: choose a new output database (or remove it) to match this job")]
     OutputOfAnotherJob { output: PathBuf, held: String },
     /// An image points to a camera row that does not exist.
     #[error("image {image} refers to camera {camera_id}, which the database does not have")]
@@ -49,8 +49,30 @@ pub enum MatchPipelineError {
     #[error("verifying {image1} with {image2}: {source}")]
     Geometry { image1: String, image2: String, source: GeometryError },
     /// An option out of its range.
-    #[error("option {name}: {reason}")]
-    InvalidOption { name: &'static str, reason: String },
+    #[error("option {}: {reason}", option.name())]
+    InvalidOption { option: MatchOption, reason: String },
+}
+
+/// The options of [`crate::match_pipeline::MatchOptions`] that can be
+/// refused, named by their fields (the CLI names them by its flags).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MatchOption {
+    Threshold,
+    InvTemperature,
+    Shard,
+    Verification,
+}
+
+impl MatchOption {
+    /// The field's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Threshold => "matcher.threshold",
+            Self::InvTemperature => "matcher.inv_temperature",
+            Self::Shard => "shard",
+            Self::Verification => "verification",
+        }
+    }
 }
 
 impl MatchPipelineError {

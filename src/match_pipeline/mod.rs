@@ -24,7 +24,7 @@ pub mod schedule;
 pub mod summary;
 pub mod synthetic;
 
-pub use error::MatchPipelineError;
+pub use error::{MatchOption, MatchPipelineError};
 pub use run::{match_database, Progress};
 pub use summary::{config_name, MatchSummary};
 
@@ -105,21 +105,26 @@ impl MatchOptions {
     pub fn check(&self) -> Result<(), MatchPipelineError> {
         if let Some(threshold) = self.matcher.threshold.filter(|t| !(0.0..=1.0).contains(t)) {
             return Err(MatchPipelineError::InvalidOption {
-                name: "min-confidence",
+                option: MatchOption::Threshold,
                 reason: format!("{threshold} is not a probability in [0, 1]"),
             });
         }
         if let Some(t) = self.matcher.inv_temperature.filter(|t| !(t.is_finite() && *t > 0.0)) {
-            return Err(MatchPipelineError::InvalidOption { name: "inv-temperature", reason: format!("{t} is not a positive number") });
+            return Err(MatchPipelineError::InvalidOption {
+                option: MatchOption::InvTemperature,
+                reason: format!("{t} is not a positive number"),
+            });
         }
         if self.shard.is_some() && self.output.is_none() {
             return Err(MatchPipelineError::InvalidOption {
-                name: "shard",
-                reason: "a shard writes its pairs into a database of its own: give --output".into(),
+                option: MatchOption::Shard,
+                reason: "a shard writes its pairs into a database of its own: give it an output database".into(),
             });
         }
         if let Some(verification) = &self.verification {
-            verification.check().map_err(|e| MatchPipelineError::InvalidOption { name: "verification", reason: e.to_string() })?;
+            verification
+                .check()
+                .map_err(|e| MatchPipelineError::InvalidOption { option: MatchOption::Verification, reason: e.to_string() })?;
         }
         Ok(())
     }

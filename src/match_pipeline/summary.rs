@@ -110,7 +110,7 @@ impl fmt::Display for MatchSummary {
                 .collect();
             writeln!(f, "configurations:  {}", if histogram.is_empty() { "-".to_string() } else { histogram.join(", ") })?;
         } else {
-            writeln!(f, "verified:        not verified (--no-verify)")?;
+            writeln!(f, "verified:        not verified (matches only)")?;
         }
         writeln!(f, "feature reads:   {} (images loaded into the bounded cache)", self.feature_loads)?;
         write!(f, "time:            {:.2} s ({:.1} pairs/s)", self.seconds, self.pairs_per_second())

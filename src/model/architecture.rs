@@ -253,7 +253,7 @@ fn check_heads_and_points(shapes: &Shapes, arch: &Architecture) -> Result<()> {
     if rows != heads * levels * points * 2 || !arch.d_model.is_multiple_of(heads) {
         return Err(Error::Config(format!(
             "tensor `{offsets}` has {rows} rows, which {heads} heads x {levels} levels x {points} points x 2 \
-             (from the config) do not give: pass the checkpoint's --model-config"
+             (from the config) do not give: give the checkpoint's model config"
         )));
     }
     Ok(())

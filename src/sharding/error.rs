@@ -5,12 +5,12 @@ use crate::colmap::ColmapError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ShardError {
-    /// `--shard` that is neither `K/N` nor `auto[/N]`.
-    #[error("--shard {given}: {reason}")]
+    /// A shard that is neither `K/N` nor `auto[/N]`.
+    #[error("shard {given}: {reason}")]
     BadSpec { given: String, reason: String },
-    /// `--shard auto` outside a scheduler's job (or with a count that
-    /// disagrees with it).
-    #[error("--shard auto: {0}")]
+    /// `auto` outside a scheduler's job (or with a count that disagrees
+    /// with it).
+    #[error("shard auto: {0}")]
     NoScheduler(String),
     #[error(transparent)]
     Database(#[from] ColmapError),

@@ -9,7 +9,7 @@ pub enum TrainError {
     Folder { path: PathBuf, reason: String },
     #[error("training image {}: {reason}", .path.display())]
     Image { path: PathBuf, reason: String },
-    #[error("`--resolution` {0} must be a positive multiple of 32")]
+    #[error("training resolution {0} must be a positive multiple of 32")]
     Resolution(usize),
     #[error("no homography with enough overlap after {0} tries")]
     NoOverlap(usize),
@@ -17,7 +17,9 @@ pub enum TrainError {
     Checkpoint { path: PathBuf, reason: String },
     #[error("loss log {}: {reason}", .path.display())]
     LossLog { path: PathBuf, reason: String },
-    #[error("stage 2 trains the keypoint branch on a trained descriptor branch: start it with `--init` (a stage-1 checkpoint) or `--resume` a stage-2 run")]
+    #[error(
+        "stage 2 trains the keypoint branch on a trained descriptor branch: start it from a stage-1 checkpoint, or resume a stage-2 run"
+    )]
     KeypointStageWithoutModel,
     #[error("model config: {0}")]
     Config(String),

@@ -406,7 +406,7 @@ fn resumed_stage(path: &Path, requested: Option<Stage>) -> Result<Stage, TrainEr
     };
     match requested {
         Some(r) if r != stored => {
-            Err(failed(format!("a stage-{stored} run; `--stage {r}` cannot resume it (start a new output with `--init`)")))
+            Err(failed(format!("a stage-{stored} run; stage {r} cannot resume it (start a new output from it instead)")))
         }
         _ => Ok(stored),
     }
