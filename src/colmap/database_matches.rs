@@ -127,6 +127,18 @@ impl Database {
         tx.commit()
     }
 
+    /// Matches of one pair without a geometry, in one transaction: a
+    /// geometry a previous run stored for the pair (of other matches) goes.
+    pub fn write_unverified_pair(&self, id1: ImageId, id2: ImageId, matches: &[[u32; 2]]) -> Result<()> {
+        let tx = self.begin()?;
+        self.write_matches(id1, id2, matches)?;
+        let id = pair_id(id1, id2)? as i64;
+        self.conn
+            .execute("DELETE FROM two_view_geometries WHERE pair_id = ?1", [id])
+            .map_err(|e| self.error(&format!("delete stale two-view geometry of images {id1}, {id2}"), e))?;
+        tx.commit()
+    }
+
     /// The pairs (smaller id first) that have a matches row.
     pub fn matched_pairs(&self) -> Result<Vec<(ImageId, ImageId)>> {
         self.pairs_of("matches")

@@ -158,7 +158,7 @@ mod tests {
         let again = tempfile::tempdir().unwrap();
         let (db, ids) = scene_database(again.path());
         db.delete_features(ids[0]).unwrap();
-        let left: i64 = db.conn.query_row("SELECT COUNT(*) FROM rdd_feature_models", [], |r| r.get(0)).unwrap();
-        assert_eq!(left as usize, ids.len() - 1);
+        assert_eq!(db.feature_model_of(ids[0]).unwrap(), None);
+        assert!(ids[1..].iter().all(|&id| db.feature_model_of(id).unwrap().as_deref() == Some(SYNTHETIC_FEATURE_MODEL)));
     }
 }

@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::colmap::{pair_id, Database, SchemaGeneration, ShardRecord, ShardRole};
+use crate::colmap::{Database, SchemaGeneration, ShardRecord, ShardRole};
 use crate::matching::SemiDenseMatcher;
 use crate::pairs::{ImagePair, PairStrategy};
 use crate::sharding::fingerprint::fingerprint;
@@ -185,20 +185,12 @@ fn match_job(collection: &Collection, pairs: &[ImagePair]) -> String {
     fingerprint(parts.iter().map(Vec::as_slice))
 }
 
-/// One pair in one transaction: its matches and its geometry, or with
-/// `--no-verify` its matches and no (stale) geometry.
+/// One pair in one transaction: its matches and its geometry, or when not
+/// verified its matches and no (stale) geometry.
 fn write_pair(db: &Database, pair: &PairResult) -> Result<(), MatchPipelineError> {
     match &pair.geometry {
         Some(geometry) => db.write_pair(pair.id1, pair.id2, &pair.matches, geometry)?,
-        None => {
-            let tx = db.begin()?;
-            tx.write_matches(pair.id1, pair.id2, &pair.matches)?;
-            let id = pair_id(pair.id1, pair.id2)? as i64;
-            tx.conn
-                .execute("DELETE FROM two_view_geometries WHERE pair_id = ?1", [id])
-                .map_err(|e| tx.error(&format!("delete stale two-view geometry of images {}, {}", pair.id1, pair.id2), e))?;
-            tx.commit()?;
-        }
+        None => db.write_unverified_pair(pair.id1, pair.id2, &pair.matches)?,
     }
     Ok(())
 }
