@@ -29,7 +29,8 @@ pub fn shared(relative: &str) -> PathBuf {
     path
 }
 
-/// Random weights of the small v2_mini_shared architecture, made once per
+/// Random weights of the small v2_mini_shared architecture (its yaml, a
+/// copy of `../shared/parity`'s, in `fixtures/extract`), made once per
 /// test binary with `rdd-colmap init-weights` (the features are
 /// meaningless but real network outputs: fine for database tests).
 pub fn weights() -> &'static Path {
@@ -41,7 +42,7 @@ pub fn weights() -> &'static Path {
             let partial = dir.join(format!("extract_tests_weights.{}.partial", std::process::id()));
             let out = bin()
                 .args(["init-weights", "--model-config"])
-                .arg(shared("parity/v2_mini_shared.yaml"))
+                .arg(manifest().join("fixtures/extract/v2_mini_shared.yaml"))
                 .arg("-o")
                 .arg(&partial)
                 .output()
