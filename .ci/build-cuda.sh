@@ -3,12 +3,13 @@
 # cannot rot unseen on machines without a GPU or a CUDA toolkit.
 #
 # The toolkit comes from PyPI wheels in .venv-cuda, pinned to CUDA 13.4 (the
-# set of `cuda-toolkit==13.4.3`): the CUDA 12 wheels (`nvidia-cuda-nvcc-cu12`)
-# ship only ptxas, not the nvcc driver, cudafe++ and cicc that candle-kernels'
-# build script needs; the CUDA 13 wheels ship the whole compiler, all under one
-# tree (site-packages/nvidia/cu13: bin, include, lib, nvvm), laid out like a
-# toolkit. cudarc 0.19.10 (candle 0.11) knows CUDA up to 13.4 and reads the
-# version from `nvcc --version`.
+# set of `cuda-toolkit==13.4.3`): the CUDA 12 wheel `nvidia-cuda-nvcc-cu12`
+# (12.9.86) ships ptxas but not the nvcc driver, cudafe++, fatbinary and cicc
+# that candle-kernels' build script (cudaforge) runs; the CUDA 13 wheels
+# ship the whole compiler, all under one tree (site-packages/nvidia/cu13:
+# bin, include, lib, nvvm), laid out like a toolkit. cudarc 0.19.10
+# (candle 0.11) knows CUDA up to 13.4 and reads the version from
+# `nvcc --version`.
 #
 # candle-core builds cudarc with `dynamic-linking`: the binary links
 # libcuda (the driver), libcudart, libcublas, libcublasLt, libcurand and
@@ -16,21 +17,25 @@
 # driver, so this script adds the unversioned link names and a driver stub
 # lib/stubs/libcuda.so (soname libcuda.so.1; every entry point returns
 # CUDA_ERROR_STUB_LIBRARY), as a toolkit's own lib64/stubs does. The stub is
-# for linking only: the binary needs the real driver (libcuda.so.1) to start.
+# for linking: a machine without an NVIDIA driver cannot even start the CUDA
+# binary (no libcuda.so.1), for CPU work neither.
 #
 # Then the smoke check: the CUDA binary, with the wheels' libraries and the
 # stub driver on LD_LIBRARY_PATH, must still run `model-info` on the CPU and
-# must refuse `--device cuda` with an error, not a panic.
+# must refuse `--device cuda` with one error line, not a panic.
 #
 # Into its own target dir (target/cuda), so the CPU build is left alone.
+# Measured from scratch on a 2-core machine shared with other builds: 32 min
+# (29 the binary, 20 of them nvcc in candle-kernels' build script on its
+# kernels, 3 the tests), 1.2 GB in target/cuda and 1.2 GB in .venv-cuda.
 # Idempotent: the venv is reused while the pinned versions are installed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 VENV=.venv-cuda
 export CARGO_TARGET_DIR="${CUDA_TARGET_DIR:-target/cuda}"
-# The GPU generation the kernels are compiled for; nvidia-smi would be asked
-# otherwise. 80 (Ampere) PTX also JIT-compiles on later GPUs.
+# The GPU generation candle's kernels are compiled for (nvidia-smi is asked
+# when it is unset). A build for a real GPU sets its own: 90 for an H100.
 export CUDA_COMPUTE_CAP="${CUDA_COMPUTE_CAP:-80}"
 
 WHEELS=(
@@ -67,7 +72,10 @@ test -x "$CUDA_HOME/bin/nvcc" || { echo "build-cuda: no nvcc in $CUDA_HOME/bin" 
 
 # Unversioned link names for the libraries the build links.
 for lib in cudart cublas cublasLt curand nvrtc; do
-    so=$(cd "$CUDA_HOME/lib" && ls "lib$lib.so."* 2>/dev/null | grep -E "^lib$lib\.so\.[0-9]+$" | head -1)
+    so=
+    for f in "$CUDA_HOME/lib/lib$lib.so."*; do
+        [[ "${f##*/}" =~ ^lib$lib\.so\.[0-9]+$ ]] && so=${f##*/} && break
+    done
     test -n "$so" || { echo "build-cuda: lib$lib.so.N missing from $CUDA_HOME/lib" >&2; exit 1; }
     ln -sfn "$so" "$CUDA_HOME/lib/lib$lib.so"
 done
