@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use rdd_colmap::colmap::{CameraModel, CameraSharing, DescriptorStorage, SchemaGeneration};
-use rdd_colmap::extract::{self as batch, BatchOption, BatchOptions, ExtractError, Outcome, Progress, Summary};
+use rdd_colmap::extract::{self as batch, BatchOption, BatchOptions, ExtractError, ExtractProgress, Outcome, Summary};
 use rdd_colmap::sharding::ShardSpec;
 
 use super::weights::WeightsArgs;
@@ -227,7 +227,7 @@ impl Report {
     }
 }
 
-impl Progress for Report {
+impl ExtractProgress for Report {
     fn start(&mut self, total: usize) {
         self.bar.set_length(total as u64);
     }

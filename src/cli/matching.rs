@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use clap::ValueEnum;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rdd_colmap::match_pipeline::{
-    match_database, MatchOption, MatchOptions, MatchPipelineError, MatcherSettings, Progress, DEFAULT_CACHE_BUDGET_BYTES,
+    match_database, MatchOption, MatchOptions, MatchPipelineError, MatchProgress, MatcherSettings, DEFAULT_CACHE_BUDGET_BYTES,
 };
 use rdd_colmap::matching::SemiDenseOptions;
 use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
@@ -191,7 +191,7 @@ impl ProgressReport {
     }
 }
 
-impl Progress for ProgressReport {
+impl MatchProgress for ProgressReport {
     fn start(&self, pairs: usize) {
         self.0.set_length(pairs as u64);
     }

@@ -24,18 +24,18 @@ pub struct ImageFile {
 /// The images of a collection in name order, and the files that cannot be
 /// images of it (each with the reason).
 #[derive(Debug, Default)]
-pub struct Collection {
+pub struct FoundImages {
     pub images: Vec<ImageFile>,
     pub unusable: Vec<Unusable>,
 }
 
 /// Find the images under `root`, or only those named in `image_list` (a
 /// text file of image names, one a line, as COLMAP's `--image_list_path`).
-pub fn collect_images(root: &Path, image_list: Option<&Path>) -> Result<Collection> {
+pub fn collect_images(root: &Path, image_list: Option<&Path>) -> Result<FoundImages> {
     check_folder(root)?;
-    let mut collection = Collection::default();
+    let mut collection = FoundImages::default();
     let mut by_name = BTreeMap::new();
-    let mut add = |path: PathBuf, collection: &mut Collection| match image_name(root, &path) {
+    let mut add = |path: PathBuf, collection: &mut FoundImages| match image_name(root, &path) {
         Ok(name) => {
             by_name.insert(name.clone(), ImageFile { path, name });
         }
@@ -62,7 +62,7 @@ pub fn check_folder(root: &Path) -> Result<()> {
 }
 
 /// Every file with an image extension under `root`, following links.
-fn walk(root: &Path, collection: &mut Collection, add: &mut impl FnMut(PathBuf, &mut Collection)) {
+fn walk(root: &Path, collection: &mut FoundImages, add: &mut impl FnMut(PathBuf, &mut FoundImages)) {
     for entry in WalkDir::new(root).follow_links(true) {
         match entry {
             Ok(entry) if entry.file_type().is_file() && has_image_extension(entry.path()) => add(entry.into_path(), collection),
@@ -77,7 +77,7 @@ fn walk(root: &Path, collection: &mut Collection, add: &mut impl FnMut(PathBuf, 
 }
 
 /// The files named in the list (whatever their extension, as COLMAP).
-fn listed(root: &Path, list: &Path, collection: &mut Collection, add: &mut impl FnMut(PathBuf, &mut Collection)) -> Result<()> {
+fn listed(root: &Path, list: &Path, collection: &mut FoundImages, add: &mut impl FnMut(PathBuf, &mut FoundImages)) -> Result<()> {
     let text = std::fs::read_to_string(list).map_err(|source| ExtractError::ImageList { path: list.to_path_buf(), source })?;
     for name in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
         let path = root.join(name);

@@ -19,7 +19,7 @@ pub mod pipeline;
 pub mod plan;
 pub mod writer;
 
-pub use collection::{check_folder, collect_images, Collection, ImageFile, IMAGE_EXTENSIONS};
+pub use collection::{check_folder, collect_images, FoundImages, ImageFile, IMAGE_EXTENSIONS};
 pub use error::{schema_name, BatchOption, ExtractError, Result};
-pub use outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
+pub use outcome::{ExtractProgress, Outcome, StageTimes, Summary, Unusable};
 pub use pipeline::{extract_batch, open_database, BatchOptions};

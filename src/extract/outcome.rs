@@ -33,7 +33,7 @@ pub enum Outcome {
 
 /// Follows a batch as it runs (the CLI draws a progress bar). Called from
 /// the writer thread, in image name order.
-pub trait Progress: Send {
+pub trait ExtractProgress: Send {
     /// The batch is about to process `total` files.
     fn start(&mut self, _total: usize) {}
     /// A message about the batch as a whole (e.g. features removed by `--overwrite`).
@@ -43,7 +43,7 @@ pub trait Progress: Send {
 }
 
 /// A batch followed by no one.
-impl Progress for () {}
+impl ExtractProgress for () {}
 
 /// Wall time spent in each stage, summed over the images. Decoding runs on
 /// several threads at once, so the stages overlap and may add up to more

@@ -14,12 +14,12 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::thread;
 use std::time::{Duration, Instant};
 
-use super::collection::{collect_images, Collection, ImageFile};
+use super::collection::{collect_images, FoundImages, ImageFile};
 use super::decode::{decode_stage, DecodeOptions, Prepared};
 use super::error::{BatchOption, ExtractError, Result};
 use super::mask::{apply_masks, Mask};
 use super::network::{colmap_features, FeatureOptions};
-use super::outcome::{Outcome, Progress, StageTimes, Summary, Unusable};
+use super::outcome::{ExtractProgress, Outcome, StageTimes, Summary, Unusable};
 use super::plan::{check_descriptors, plan, Job};
 use super::writer::{ToWrite, Writer};
 use crate::colmap::{
@@ -106,7 +106,7 @@ pub fn open_database(path: &Path, schema: Option<SchemaGeneration>) -> Result<Da
 /// Extract RDD features of every image of `options.image_path` into `db`.
 /// Problems with single files are reported to `progress` and counted;
 /// an `Err` means the batch as a whole could not run or had to stop.
-pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, progress: &mut dyn Progress) -> Result<Summary> {
+pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, progress: &mut dyn ExtractProgress) -> Result<Summary> {
     let start = Instant::now();
     if options.max_keypoints == 0 {
         return Err(ExtractError::InvalidOption { option: BatchOption::MaxKeypoints, reason: "must be at least 1".into() });
@@ -147,7 +147,11 @@ pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, pro
 /// The images (and unusable files) this run takes: all, or a shard's
 /// share, whose record (unfinished until the run ends) goes into the
 /// database first. Files that are no image are reported by shard 0 alone.
-fn take_share(db: &Database, collection: Collection, shard: Option<Shard>) -> Result<(Vec<ImageFile>, Vec<Unusable>, Option<ShardRecord>)> {
+fn take_share(
+    db: &Database,
+    collection: FoundImages,
+    shard: Option<Shard>,
+) -> Result<(Vec<ImageFile>, Vec<Unusable>, Option<ShardRecord>)> {
     let Some(shard) = shard else { return Ok((collection.images, collection.unusable, None)) };
     let job = fingerprint(collection.images.iter().map(|i| i.name.as_bytes()));
     let record = ShardRecord { role: ShardRole::Extract, index: shard.index, count: shard.count, job, finished: false };
@@ -164,7 +168,7 @@ fn run_stages(
     cameras: CameraAssigner,
     jobs: &[Job],
     summary: &mut Summary,
-    progress: &mut dyn Progress,
+    progress: &mut dyn ExtractProgress,
 ) -> Result<StageTimes> {
     let (decoded_tx, decoded_rx) = sync_channel::<Prepared>(1);
     let (write_tx, write_rx) = sync_channel::<ToWrite>(WRITE_QUEUE);
@@ -232,7 +236,12 @@ fn network_stage(model: &Rdd, options: &NetworkOptions, input: Receiver<Prepared
 
 /// Write each item as it comes, count it and report it; returns the time
 /// spent writing. A database error stops the stage (and so the batch).
-fn write_stage(mut writer: Writer<'_>, input: Receiver<ToWrite>, summary: &mut Summary, progress: &mut dyn Progress) -> Result<Duration> {
+fn write_stage(
+    mut writer: Writer<'_>,
+    input: Receiver<ToWrite>,
+    summary: &mut Summary,
+    progress: &mut dyn ExtractProgress,
+) -> Result<Duration> {
     let mut busy = Duration::ZERO;
     for item in input {
         let started = Instant::now();

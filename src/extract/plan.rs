@@ -13,7 +13,7 @@
 //! `--overwrite` removes all features of the database first.
 use super::collection::ImageFile;
 use super::error::{ExtractError, Result};
-use super::outcome::Progress;
+use super::outcome::ExtractProgress;
 use crate::colmap::{Database, DescriptorFormat, DescriptorStorage, ImageRow};
 
 /// One image of the batch and what to do with it.
@@ -49,7 +49,7 @@ pub fn check_descriptors(
     (dim, storage): (usize, DescriptorStorage),
     model: &str,
     overwrite: bool,
-    progress: &mut dyn Progress,
+    progress: &mut dyn ExtractProgress,
 ) -> Result<()> {
     let ours = DescriptorFormat::of(dim, storage);
     let formats = db.descriptor_formats()?.into_iter().filter(|f| *f != ours).map(describe);

@@ -90,7 +90,7 @@ impl Gemm {
     /// Each task's products start from the bias (so the output is written
     /// once, never pre-filled) and the epilogue runs on the task's rows while
     /// they are in cache.
-    pub fn linear(self, x: &[f32], layer: LinearWeights, epilogue: Epilogue) -> Vec<f32> {
+    pub fn linear(self, x: &[f32], layer: LinearWeights, epilogue: RowsOp) -> Vec<f32> {
         let (n, k) = (layer.outputs(), layer.inputs());
         let m = x.len() / k.max(1);
         let prepared = Prepared::new(layer, m, self);
@@ -112,7 +112,7 @@ impl Gemm {
         self,
         x: &[f32],
         first: LinearWeights,
-        activation: Epilogue,
+        activation: RowsOp,
         second: LinearWeights,
         residual: Option<&[f32]>,
     ) -> Vec<f32> {
@@ -195,7 +195,7 @@ impl LinearWeights<'_> {
 
 /// An in-place operation on a block of a layer's output rows (an
 /// activation), applied while the block is in cache.
-pub type Epilogue<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
+pub type RowsOp<'a> = &'a (dyn Fn(&mut [f32]) + Sync);
 
 /// Output rows a task computes before its epilogue, on AMX: as many 32-row
 /// blocks as keep a layer's output of a few hundred values in L2.
@@ -222,13 +222,13 @@ fn task_rows(m: usize, on_amx: bool) -> usize {
 /// A feed-forward network's layers, ready for tasks of rows.
 pub(crate) struct FeedForward<'a> {
     first: Prepared<'a>,
-    activation: Epilogue<'a>,
+    activation: RowsOp<'a>,
     second: Prepared<'a>,
 }
 
 impl<'a> FeedForward<'a> {
     /// Ready for up to `m` rows.
-    pub(crate) fn new(first: LinearWeights<'a>, activation: Epilogue<'a>, second: LinearWeights<'a>, m: usize, gemm: Gemm) -> Self {
+    pub(crate) fn new(first: LinearWeights<'a>, activation: RowsOp<'a>, second: LinearWeights<'a>, m: usize, gemm: Gemm) -> Self {
         Self { first: Prepared::new(first, m, gemm), activation, second: Prepared::new(second, m, gemm) }
     }
 

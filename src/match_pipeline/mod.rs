@@ -25,7 +25,7 @@ pub mod summary;
 pub mod synthetic;
 
 pub use error::{MatchOption, MatchPipelineError};
-pub use run::{match_database, Progress};
+pub use run::{match_database, MatchProgress};
 pub use summary::{config_name, MatchSummary};
 
 use std::path::PathBuf;

@@ -29,7 +29,7 @@ use super::summary::MatchSummary;
 use super::MatchOptions;
 
 /// Hears of the run's progress (the CLI draws a progress bar).
-pub trait Progress: Sync {
+pub trait MatchProgress: Sync {
     /// Matching starts on `pairs` pairs.
     fn start(&self, pairs: usize);
     /// One more pair is committed.
@@ -37,13 +37,13 @@ pub trait Progress: Sync {
 }
 
 /// No progress reporting.
-impl Progress for () {
+impl MatchProgress for () {
     fn start(&self, _: usize) {}
     fn advance(&self) {}
 }
 
 /// Matches (and verifies) the database at `path` under `options`.
-pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn Progress) -> Result<MatchSummary, MatchPipelineError> {
+pub fn match_database(path: &Path, options: &MatchOptions, progress: &dyn MatchProgress) -> Result<MatchSummary, MatchPipelineError> {
     let start = Instant::now();
     options.check()?;
     if !path.is_file() {
@@ -137,7 +137,7 @@ fn process_all(processor: &PairProcessor, schedule: &Schedule, sender: SyncSende
 fn write_all(
     db: Database,
     results: Receiver<PairResult>,
-    progress: &dyn Progress,
+    progress: &dyn MatchProgress,
     summary: &mut MatchSummary,
 ) -> Result<Database, MatchPipelineError> {
     for result in results {

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use super::deformable_sampling::{Attention, AttentionLayers, DeformableLayout};
 use super::layer_norm::NormWeights;
 use crate::buffers::with_scratch;
-use crate::gemm::{Epilogue, FeedForward, Gemm, LinearWeights};
+use crate::gemm::{FeedForward, Gemm, LinearWeights, RowsOp};
 use crate::profile;
 
 /// A layer's weights: `norm1(src + attention(src + pos, src))`, then
@@ -25,7 +25,7 @@ pub struct EncoderLayerWeights<'a> {
     pub attention: AttentionLayers<'a>,
     pub norm1: NormWeights<'a>,
     pub linear1: LinearWeights<'a>,
-    pub activation: Epilogue<'a>,
+    pub activation: RowsOp<'a>,
     pub linear2: LinearWeights<'a>,
     pub norm2: NormWeights<'a>,
 }
