@@ -220,7 +220,6 @@ pub struct Trainer {
     optimizer: AdamW,
     generator: Arc<PairGenerator>,
     prefetcher: Prefetcher,
-    device: Device,
 }
 
 impl Trainer {
@@ -233,7 +232,6 @@ impl Trainer {
     /// state) when `options.resume` and it exists, else start from
     /// `stages.init` or seeded random weights (stage 2 needs a model to start from).
     pub fn with_stage(options: TrainOptions, stages: StageOptions) -> Result<Self, TrainError> {
-        let device = options.device.clone();
         let files = collect_images(&options.images)?;
         let generator = Arc::new(PairGenerator::from_files(&files, options.resolution)?);
         let prefetcher = Prefetcher::new(Arc::clone(&generator), options.seed, options.batch);
@@ -251,13 +249,13 @@ impl Trainer {
             let (arch, config, tensors) = match &stages.init {
                 Some(init) => load_model(init)?,
                 None if stage == Stage::Keypoint => return Err(TrainError::KeypointStageWithoutModel),
-                None => random_model(&options, &device)?,
+                None => random_model(&options)?,
             };
             let _ = std::fs::remove_file(sibling(&options.output, "loss.csv"));
             (stage, arch, config, tensors)
         };
         let params = Parameters::from_tensors(tensors, stage)?;
-        Ok(Self { options, stage, arch, config, params, optimizer, generator, prefetcher, device })
+        Ok(Self { options, stage, arch, config, params, optimizer, generator, prefetcher })
     }
 
     /// Updates done so far.
@@ -276,13 +274,13 @@ impl Trainer {
 
     /// The stage's losses of `pairs`, the batch of step `index`.
     fn loss_on(&self, pairs: &[TrainingPair], index: usize) -> Result<StepLoss, TrainError> {
-        let network = self.params.network(&self.arch, &self.device, self.options.compute)?;
+        let network = self.params.network(&self.arch, &self.options.device, self.options.compute)?;
         let mut rng = ChaCha8Rng::seed_from_u64(self.options.seed.wrapping_add(RANDOM_POINTS_SEED_OFFSET));
         rng.set_stream(index as u64);
         let (mut descriptor, mut keypoint) = (Vec::new(), Vec::new());
         for pair in pairs {
-            let image_a = pair.image_a.to_tensor(&self.device)?;
-            let image_b = pair.image_b.to_tensor(&self.device)?;
+            let image_a = pair.image_a.to_tensor(&self.options.device)?;
+            let image_b = pair.image_b.to_tensor(&self.options.device)?;
             if self.stage.has_keypoint_loss() {
                 // The descriptor outputs enter L_K detached (keypoint_loss),
                 // so that the descriptor branch only ever sees L_D.
@@ -422,7 +420,7 @@ fn load_model(path: &Path) -> Result<(Architecture, RddConfig, BTreeMap<String, 
 }
 
 /// Seeded random weights of `options.model_config`'s architecture (default: [`small_model`]).
-fn random_model(options: &TrainOptions, device: &Device) -> Result<(Architecture, RddConfig, BTreeMap<String, Tensor>), TrainError> {
+fn random_model(options: &TrainOptions) -> Result<(Architecture, RddConfig, BTreeMap<String, Tensor>), TrainError> {
     let (arch, config) = match &options.model_config {
         Some(path) => {
             let resolved = config::resolve(Some(path), None).map_err(|e| TrainError::Config(e.to_string()))?;
@@ -432,7 +430,7 @@ fn random_model(options: &TrainOptions, device: &Device) -> Result<(Architecture
         None => small_model()?,
     };
     let random = RandomWeights::new(options.seed);
-    Rdd::new(&random.var_builder(device), arch.clone(), options.compute)?;
+    Rdd::new(&random.var_builder(&options.device), arch.clone(), options.compute)?;
     Ok((arch, config, random.tensors()))
 }
 
