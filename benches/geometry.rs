@@ -14,9 +14,8 @@
 use std::time::Instant;
 
 use nalgebra::Vector2;
-use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec};
 use rdd_colmap::geometry::{estimate_two_view_geometry, FeatureMatch, ImageToCamera, TwoViewGeometry, TwoViewGeometryOptions};
-use rdd_colmap::match_pipeline::synthetic::{self as multi_view, SyntheticScene, SyntheticView};
+use rdd_colmap::synthetic::{MultiViewScene, MultiViewSpec, SceneKind, SceneView, TwoViewScene, TwoViewSpec};
 
 const THREADS: usize = 2;
 const KEYPOINTS: usize = 4096;
@@ -62,9 +61,8 @@ fn verify(
 }
 
 fn bench_pair(options: &TwoViewGeometryOptions) {
-    let spec =
-        multi_view::SceneSpec { num_cameras: 2, num_points: 3400, visibility: 1.0, arc_degrees: 20.0, seed: 1, ..Default::default() };
-    let scene = SyntheticScene::generate(&spec);
+    let spec = MultiViewSpec { num_cameras: 2, num_points: 3400, visibility: 1.0, arc_degrees: 20.0, seed: 1, ..Default::default() };
+    let scene = MultiViewScene::generate(&spec);
     let (view1, view2) = (&scene.views[0], &scene.views[1]);
     let (points1, points2) = (pixels(view1), pixels(view2));
     let matches = true_matches(view1, view2);
@@ -81,12 +79,12 @@ fn bench_pair(options: &TwoViewGeometryOptions) {
 }
 
 /// The first `KEYPOINTS` keypoints of a view (they are shuffled), as pixels.
-fn pixels(view: &SyntheticView) -> Vec<Vector2<f64>> {
+fn pixels(view: &SceneView) -> Vec<Vector2<f64>> {
     view.keypoints[..KEYPOINTS].iter().map(|&[x, y]| Vector2::new(x as f64, y as f64)).collect()
 }
 
 /// Pairs of keypoints (among the first `KEYPOINTS`) that see the same 3D point.
-fn true_matches(view1: &SyntheticView, view2: &SyntheticView) -> Vec<FeatureMatch> {
+fn true_matches(view1: &SceneView, view2: &SceneView) -> Vec<FeatureMatch> {
     let mut keypoint_of_point = std::collections::HashMap::new();
     for (j, id) in view2.point_ids[..KEYPOINTS].iter().enumerate() {
         if let Some(id) = id {
@@ -105,7 +103,7 @@ fn bench_two_thousand(options: &TwoViewGeometryOptions) {
         let mut times = Vec::new();
         let mut inliers = 0;
         for seed in 0..20 {
-            let scene = generate(&SceneSpec {
+            let scene = TwoViewScene::generate(&TwoViewSpec {
                 kind,
                 num_inliers: 1500,
                 num_outliers: 500,

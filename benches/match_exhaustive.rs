@@ -7,9 +7,9 @@
 use std::time::Instant;
 
 use rdd_colmap::colmap::{Database, SchemaGeneration};
-use rdd_colmap::match_pipeline::synthetic::{SceneSpec, SyntheticScene};
 use rdd_colmap::match_pipeline::{match_database, MatchOptions};
 use rdd_colmap::pairs::PairStrategy;
+use rdd_colmap::synthetic::{MultiViewScene, MultiViewSpec};
 
 const IMAGES: usize = 50;
 const THREADS: usize = 2;
@@ -20,9 +20,15 @@ fn main() {
     let dir = tempfile::tempdir().expect("temporary directory");
     let path = dir.path().join("bench.db");
     // 20 % outliers on top of the projected points: points = 0.8 keypoints.
-    let spec =
-        SceneSpec { num_cameras: IMAGES, num_points: keypoints * 4 / 5, visibility: 1.0, arc_degrees: 60.0, seed: 3, ..Default::default() };
-    let scene = SyntheticScene::generate(&spec);
+    let spec = MultiViewSpec {
+        num_cameras: IMAGES,
+        num_points: keypoints * 4 / 5,
+        visibility: 1.0,
+        arc_degrees: 60.0,
+        seed: 3,
+        ..Default::default()
+    };
+    let scene = MultiViewScene::generate(&spec);
     let db = Database::open(&path, SchemaGeneration::Legacy).expect("create database");
     scene.write(&db).expect("write scene");
     drop(db);

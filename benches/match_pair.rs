@@ -10,8 +10,8 @@
 use std::time::{Duration, Instant};
 
 use rdd_colmap::geometry::{estimate_two_view_geometry, TwoViewGeometryOptions};
-use rdd_colmap::match_pipeline::synthetic::{SceneSpec, SyntheticScene, SyntheticView};
 use rdd_colmap::matching::{DualSoftmaxMatcher, PointSet, SemiDenseMatcher, SemiDenseOptions};
+use rdd_colmap::synthetic::{MultiViewScene, MultiViewSpec, SceneView};
 
 const KEYPOINTS: usize = 4096;
 const DENSE: usize = 8192;
@@ -33,7 +33,7 @@ fn time<T>(mut f: impl FnMut() -> T) -> (Duration, Duration, T) {
 }
 
 /// The first `n` keypoints of a view (they are shuffled).
-fn truncated(view: &SyntheticView, n: usize) -> (Vec<nalgebra::Vector2<f64>>, Vec<f32>) {
+fn truncated(view: &SceneView, n: usize) -> (Vec<nalgebra::Vector2<f64>>, Vec<f32>) {
     assert!(view.keypoints.len() >= n, "{} keypoints", view.keypoints.len());
     let points = view.keypoints[..n].iter().map(|&[x, y]| nalgebra::Vector2::new(x as f64, y as f64)).collect();
     (points, view.descriptors[..n * DIM].to_vec())
@@ -41,8 +41,8 @@ fn truncated(view: &SyntheticView, n: usize) -> (Vec<nalgebra::Vector2<f64>>, Ve
 
 fn main() {
     let spec =
-        SceneSpec { num_cameras: 2, num_points: 10_300, visibility: 1.0, arc_degrees: 20.0, dim: DIM, seed: 1, ..Default::default() };
-    let scene = SyntheticScene::generate(&spec);
+        MultiViewSpec { num_cameras: 2, num_points: 10_300, visibility: 1.0, arc_degrees: 20.0, dim: DIM, seed: 1, ..Default::default() };
+    let scene = MultiViewScene::generate(&spec);
     let (all1, all_d1) = truncated(&scene.views[0], KEYPOINTS + DENSE);
     let (all2, all_d2) = truncated(&scene.views[1], KEYPOINTS + DENSE);
     let (points1, d1) = (all1[..KEYPOINTS].to_vec(), &all_d1[..KEYPOINTS * DIM]);

@@ -2,10 +2,10 @@
 //! outliers; planar scenes, pure rotations, watermarks and degenerate inputs.
 
 use nalgebra::Vector2;
-use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec, TwoViewScene};
 use rdd_colmap::geometry::{
     estimate_two_view_geometry, GeometryError, SimpleRadialCamera, TwoViewConfig, TwoViewGeometry, TwoViewGeometryOptions,
 };
+use rdd_colmap::synthetic::{SceneKind, TwoViewScene, TwoViewSpec};
 
 fn with_pose() -> TwoViewGeometryOptions {
     TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() }
@@ -35,7 +35,7 @@ fn pose_errors(scene: &TwoViewScene, geometry: &TwoViewGeometry) -> (f64, f64) {
 #[test]
 fn calibrated_scenes_recover_the_pose_within_a_tenth_of_a_degree() {
     for (seed, outliers) in [(1, 200), (2, 300), (3, 400), (4, 250)] {
-        let scene = generate(&SceneSpec { seed, num_inliers: 1500, num_outliers: outliers * 15 / 6, ..Default::default() });
+        let scene = TwoViewScene::generate(&TwoViewSpec { seed, num_inliers: 1500, num_outliers: outliers * 15 / 6, ..Default::default() });
         let geometry = verify(&scene, &with_pose());
         assert_eq!(geometry.config, TwoViewConfig::Calibrated, "seed {seed}");
         let (recall, precision) = inlier_quality(&scene, &geometry);
@@ -50,7 +50,7 @@ fn calibrated_scenes_recover_the_pose_within_a_tenth_of_a_degree() {
 #[test]
 fn uncalibrated_scenes_give_a_fundamental_matrix() {
     for seed in [5, 6] {
-        let scene = generate(&SceneSpec { seed, has_prior_focal_length: false, ..Default::default() });
+        let scene = TwoViewScene::generate(&TwoViewSpec { seed, has_prior_focal_length: false, ..Default::default() });
         let geometry = verify(&scene, &with_pose());
         assert_eq!(geometry.config, TwoViewConfig::Uncalibrated, "seed {seed}");
         let (recall, precision) = inlier_quality(&scene, &geometry);
@@ -72,7 +72,12 @@ fn uncalibrated_scenes_give_a_fundamental_matrix() {
 #[test]
 fn planar_scene_is_planar_with_its_pose() {
     for (seed, calibrated) in [(7, true), (8, false)] {
-        let scene = generate(&SceneSpec { seed, kind: SceneKind::Planar, has_prior_focal_length: calibrated, ..Default::default() });
+        let scene = TwoViewScene::generate(&TwoViewSpec {
+            seed,
+            kind: SceneKind::Planar,
+            has_prior_focal_length: calibrated,
+            ..Default::default()
+        });
         let geometry = verify(&scene, &with_pose());
         assert_eq!(geometry.config, TwoViewConfig::Planar, "seed {seed}");
         let (recall, precision) = inlier_quality(&scene, &geometry);
@@ -84,7 +89,7 @@ fn planar_scene_is_planar_with_its_pose() {
 
 #[test]
 fn planar_or_panoramic_without_the_pose() {
-    let scene = generate(&SceneSpec { seed: 9, kind: SceneKind::Planar, ..Default::default() });
+    let scene = TwoViewScene::generate(&TwoViewSpec { seed: 9, kind: SceneKind::Planar, ..Default::default() });
     let geometry = verify(&scene, &TwoViewGeometryOptions::default());
     assert_eq!(geometry.config, TwoViewConfig::PlanarOrPanoramic);
     assert!(geometry.cam2_from_cam1.is_none());
@@ -93,7 +98,7 @@ fn planar_or_panoramic_without_the_pose() {
 #[test]
 fn pure_rotation_is_panoramic() {
     for (seed, calibrated) in [(10, true), (11, false)] {
-        let scene = generate(&SceneSpec {
+        let scene = TwoViewScene::generate(&TwoViewSpec {
             seed,
             kind: SceneKind::Rotation,
             noise_px: 0.5,
@@ -124,12 +129,12 @@ fn identical_border_points_are_a_watermark() {
 
 #[test]
 fn too_few_or_random_matches_are_degenerate() {
-    let few = generate(&SceneSpec { seed: 12, num_inliers: 14, num_outliers: 0, ..Default::default() });
+    let few = TwoViewScene::generate(&TwoViewSpec { seed: 12, num_inliers: 14, num_outliers: 0, ..Default::default() });
     let geometry = verify(&few, &TwoViewGeometryOptions::default());
     assert_eq!(geometry.config, TwoViewConfig::Degenerate);
     assert!(geometry.inlier_matches.is_empty());
 
-    let random = generate(&SceneSpec { seed: 13, num_inliers: 0, num_outliers: 300, ..Default::default() });
+    let random = TwoViewScene::generate(&TwoViewSpec { seed: 13, num_inliers: 0, num_outliers: 300, ..Default::default() });
     for calibrated in [true, false] {
         let mut scene = random.clone();
         scene.camera1.has_prior_focal_length = calibrated;
@@ -148,7 +153,7 @@ fn too_few_or_random_matches_are_degenerate() {
 
 #[test]
 fn out_of_range_match_is_an_error() {
-    let scene = generate(&SceneSpec { seed: 14, num_inliers: 30, num_outliers: 0, ..Default::default() });
+    let scene = TwoViewScene::generate(&TwoViewSpec { seed: 14, num_inliers: 30, num_outliers: 0, ..Default::default() });
     let mut matches = scene.matches.clone();
     matches[3] = [3, 999];
     let result = estimate_two_view_geometry(&scene.camera1, &scene.points1, &scene.camera2, &scene.points2, &matches, &Default::default());
@@ -157,7 +162,7 @@ fn out_of_range_match_is_an_error() {
 
 #[test]
 fn seeded_estimation_is_reproducible() {
-    let scene = generate(&SceneSpec { seed: 15, ..Default::default() });
+    let scene = TwoViewScene::generate(&TwoViewSpec { seed: 15, ..Default::default() });
     let options = with_pose();
     assert_eq!(verify(&scene, &options), verify(&scene, &options));
 }
@@ -165,8 +170,8 @@ fn seeded_estimation_is_reproducible() {
 #[test]
 fn multiple_models_collect_two_motions() {
     // Two independent rigid motions in the same pair (say a car and the street).
-    let a = generate(&SceneSpec { seed: 16, num_inliers: 400, num_outliers: 0, ..Default::default() });
-    let b = generate(&SceneSpec { seed: 17, num_inliers: 300, num_outliers: 0, ..Default::default() });
+    let a = TwoViewScene::generate(&TwoViewSpec { seed: 16, num_inliers: 400, num_outliers: 0, ..Default::default() });
+    let b = TwoViewScene::generate(&TwoViewSpec { seed: 17, num_inliers: 300, num_outliers: 0, ..Default::default() });
     let mut scene = a.clone();
     scene.points1.extend(&b.points1);
     scene.points2.extend(&b.points2);

@@ -9,8 +9,8 @@ use crate::support::requirements;
 use std::process::Command;
 
 use crate::support::compare::median;
-use rdd_colmap::geometry::synthetic::{generate, SceneKind, SceneSpec, TwoViewScene};
 use rdd_colmap::geometry::{estimate_two_view_geometry, TwoViewConfig, TwoViewGeometryOptions};
+use rdd_colmap::synthetic::{SceneKind, TwoViewScene, TwoViewSpec};
 use requirements::Need;
 use serde_json::{json, Value};
 
@@ -57,7 +57,7 @@ fn scenes() -> Vec<TwoViewScene> {
     for (kind, calibrated) in kinds {
         for (i, &(num_inliers, num_outliers)) in sizes.iter().enumerate() {
             seed += 1;
-            scenes.push(generate(&SceneSpec {
+            scenes.push(TwoViewScene::generate(&TwoViewSpec {
                 kind,
                 num_inliers,
                 num_outliers,

@@ -6,18 +6,18 @@ use std::path::Path;
 
 use crate::support::matching::*;
 use rdd_colmap::colmap::{Camera, CameraModel, CameraRef, Database, SchemaGeneration};
-use rdd_colmap::match_pipeline::synthetic::SceneSpec;
+use rdd_colmap::synthetic::MultiViewSpec;
 
-fn scene() -> SceneSpec {
-    SceneSpec { num_cameras: 8, num_points: 500, seed: 21, ..Default::default() }
+fn scene() -> MultiViewSpec {
+    MultiViewSpec { num_cameras: 8, num_points: 500, seed: 21, ..Default::default() }
 }
 
 /// Points seen from within 20 degrees of their facing direction only: the
 /// neighbours on the arc overlap most, as retrieval expects of a real
 /// collection. (Where every image sees the same points, as in `scene`, the
 /// collection-trained VLADs all have negative mutual similarities.)
-fn retrieval_scene() -> SceneSpec {
-    SceneSpec { num_cameras: 8, num_points: 1000, visibility_window_degrees: 40.0, seed: 21, ..Default::default() }
+fn retrieval_scene() -> MultiViewSpec {
+    MultiViewSpec { num_cameras: 8, num_points: 1000, visibility_window_degrees: 40.0, seed: 21, ..Default::default() }
 }
 
 fn stderr(out: &std::process::Output) -> String {
@@ -166,7 +166,7 @@ fn inliers(db: &Path) -> (usize, usize) {
 #[test]
 fn colmap_verification_options_in_either_spelling_take_effect() {
     let dir = tempfile::tempdir().unwrap();
-    let (db, _) = synthetic_database(dir.path(), "scene.db", SchemaGeneration::Legacy, &SceneSpec { noise_px: 1.5, ..scene() });
+    let (db, _) = synthetic_database(dir.path(), "scene.db", SchemaGeneration::Legacy, &MultiViewSpec { noise_px: 1.5, ..scene() });
     run_match_ok(&db, &["--pairs", "exhaustive"]);
     let (pairs, default_inliers) = inliers(&db);
     assert_eq!(pairs, 28, "every pair verified at COLMAP's defaults");

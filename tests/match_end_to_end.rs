@@ -12,13 +12,13 @@ use crate::support::matching::*;
 use nalgebra::{Quaternion, UnitQuaternion};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use rdd_colmap::geometry::TwoViewConfig;
-use rdd_colmap::match_pipeline::synthetic::{SceneSpec, SyntheticScene};
+use rdd_colmap::synthetic::{MultiViewScene, MultiViewSpec};
 use requirements::Need;
 
 const MAX_ROTATION_ERROR_DEG: f64 = 0.1;
 
-fn spec(seed: u64) -> SceneSpec {
-    SceneSpec { num_cameras: 10, seed, ..Default::default() }
+fn spec(seed: u64) -> MultiViewSpec {
+    MultiViewSpec { num_cameras: 10, seed, ..Default::default() }
 }
 
 /// Matching must verify every pair of this scene as CALIBRATED.
@@ -152,7 +152,7 @@ fn pycolmap_4_2_1_incremental_mapping_registers_every_camera_from_a_modern_datab
 fn the_ground_truth_comparison_is_invariant_to_a_similarity_only() {
     // Guards the metric itself: the truth against itself under a global
     // rotation is 0; a perturbed camera is caught.
-    let scene = SyntheticScene::generate(&SceneSpec { num_cameras: 4, num_points: 50, ..Default::default() });
+    let scene = MultiViewScene::generate(&MultiViewSpec { num_cameras: 4, num_points: 50, ..Default::default() });
     let global = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.0);
     let mut estimated: Vec<(String, UnitQuaternion<f64>)> =
         scene.views.iter().map(|v| (v.name.clone(), v.cam_from_world.rotation * global)).collect();

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use crate::support::matching::*;
 use rdd_colmap::colmap::{Database, SchemaGeneration};
-use rdd_colmap::match_pipeline::synthetic::SceneSpec;
+use rdd_colmap::synthetic::MultiViewSpec;
 
 /// Rows of `table`, read without taking the write lock.
 fn count_rows(db: &Path, table: &str) -> usize {
@@ -17,8 +17,8 @@ fn count_rows(db: &Path, table: &str) -> usize {
     conn.query_row(&format!("SELECT COUNT(*) FROM {table}"), [], |r| r.get::<_, i64>(0)).unwrap() as usize
 }
 
-fn small_scene(seed: u64) -> SceneSpec {
-    SceneSpec { num_cameras: 8, num_points: 600, seed, ..Default::default() }
+fn small_scene(seed: u64) -> MultiViewSpec {
+    MultiViewSpec { num_cameras: 8, num_points: 600, seed, ..Default::default() }
 }
 
 /// (pair, matches, config, inliers) of every pair, for comparing runs.
@@ -39,7 +39,7 @@ fn pair_table(db: &Path) -> Vec<((u32, u32), usize, i64, usize)> {
 #[test]
 fn a_killed_run_leaves_whole_pairs_and_the_next_run_completes_it() {
     let dir = tempfile::tempdir().unwrap();
-    let spec = SceneSpec { num_cameras: 24, num_points: 2500, seed: 5, ..Default::default() };
+    let spec = MultiViewSpec { num_cameras: 24, num_points: 2500, seed: 5, ..Default::default() };
     let (db, _) = synthetic_database(dir.path(), "kill.db", SchemaGeneration::Legacy, &spec);
     let total = 24 * 23 / 2;
     let mut child = match_command(&db, &["--pairs", "exhaustive", "--quiet", "--threads", "1"]).spawn().unwrap();

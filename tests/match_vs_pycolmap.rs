@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use crate::support::compare::median;
 use crate::support::matching::*;
 use rdd_colmap::colmap::SchemaGeneration;
-use rdd_colmap::match_pipeline::synthetic::SceneSpec;
+use rdd_colmap::synthetic::MultiViewSpec;
 use requirements::Need;
 
 /// For every verified pair: our config and inliers (as pycolmap reads them
@@ -46,18 +46,21 @@ fn geometries_of_the_pipeline_agree_with_pycolmap() {
     }
     let dir = tempfile::tempdir().unwrap();
     let scenes = [
-        ("calibrated", SceneSpec { num_cameras: 8, seed: 11, ..Default::default() }),
+        ("calibrated", MultiViewSpec { num_cameras: 8, seed: 11, ..Default::default() }),
         (
             "uncalibrated",
-            SceneSpec { num_cameras: 8, prior_focal_length: false, outlier_ratio: 0.4, noise_px: 1.0, seed: 12, ..Default::default() },
+            MultiViewSpec { num_cameras: 8, prior_focal_length: false, outlier_ratio: 0.4, noise_px: 1.0, seed: 12, ..Default::default() },
         ),
-        ("planar", SceneSpec { num_cameras: 8, half_depth: 0.0, seed: 13, ..Default::default() }),
-        ("wide", SceneSpec { num_cameras: 8, arc_degrees: 150.0, visibility: 0.5, num_points: 800, seed: 14, ..Default::default() }),
+        ("planar", MultiViewSpec { num_cameras: 8, half_depth: 0.0, seed: 13, ..Default::default() }),
+        ("wide", MultiViewSpec { num_cameras: 8, arc_degrees: 150.0, visibility: 0.5, num_points: 800, seed: 14, ..Default::default() }),
         // Wrong matches from repeated texture, noise near the 4 px threshold.
-        ("repeated", SceneSpec { num_cameras: 8, outlier_ratio: 0.5, repeated_ratio: 0.8, noise_px: 2.0, seed: 15, ..Default::default() }),
+        (
+            "repeated",
+            MultiViewSpec { num_cameras: 8, outlier_ratio: 0.5, repeated_ratio: 0.8, noise_px: 2.0, seed: 15, ..Default::default() },
+        ),
         (
             "repeated, uncalibrated",
-            SceneSpec {
+            MultiViewSpec {
                 num_cameras: 8,
                 prior_focal_length: false,
                 outlier_ratio: 0.5,

@@ -14,7 +14,6 @@ mod linear;
 mod polynomial;
 pub mod pose;
 pub mod ransac;
-pub mod synthetic;
 pub mod two_view;
 pub mod watermark;
 

@@ -113,14 +113,14 @@ mod tests {
     use crate::colmap::{DescriptorStorage, SchemaGeneration};
     use crate::extract::plan::check_descriptors;
     use crate::extract::ExtractError;
-    use crate::match_pipeline::synthetic::{SceneSpec, SyntheticScene, SYNTHETIC_FEATURE_MODEL};
     use crate::model::feature_model::{builtin_model_id, BUILTIN_MATCHING};
+    use crate::synthetic::{MultiViewScene, MultiViewSpec, SYNTHETIC_FEATURE_MODEL};
 
     /// A database of a small synthetic scene and its image ids.
     fn scene_database(dir: &std::path::Path) -> (Database, Vec<crate::colmap::ImageId>) {
         let db = Database::open(dir.join("scene.db"), SchemaGeneration::Legacy).unwrap();
         let ids =
-            SyntheticScene::generate(&SceneSpec { num_cameras: 3, num_points: 50, seed: 4, ..Default::default() }).write(&db).unwrap();
+            MultiViewScene::generate(&MultiViewSpec { num_cameras: 3, num_points: 50, seed: 4, ..Default::default() }).write(&db).unwrap();
         (db, ids)
     }
 
@@ -148,7 +148,7 @@ mod tests {
     fn extract_refuses_another_models_features_unless_overwriting() {
         let dir = tempfile::tempdir().unwrap();
         let (db, _) = scene_database(dir.path());
-        let dim = SceneSpec::default().dim;
+        let dim = MultiViewSpec::default().dim;
         check_descriptors(&db, (dim, DescriptorStorage::Float32), SYNTHETIC_FEATURE_MODEL, false, &mut ()).unwrap();
         let refused = check_descriptors(&db, (dim, DescriptorStorage::Float32), builtin_model_id(), false, &mut ());
         assert!(matches!(refused, Err(ExtractError::ForeignFeatures { found, .. }) if found.contains(SYNTHETIC_FEATURE_MODEL)));

@@ -12,8 +12,6 @@
 //! - [`run`]: workers in parallel, one writer committing each pair's
 //!   matches and geometry together ([`match_database`]);
 //! - [`summary`]: the report of a run;
-//! - [`synthetic`]: a synthetic multi-view scene written into a database,
-//!   for tests and benchmarks that need no images;
 //! - [`error`]: the errors, [`MatchPipelineError`].
 pub mod cache;
 pub mod collection;
@@ -22,7 +20,6 @@ pub mod pair;
 pub mod run;
 pub mod schedule;
 pub mod summary;
-pub mod synthetic;
 
 pub use error::{MatchOption, MatchPipelineError};
 pub use run::{match_database, MatchProgress};

@@ -14,6 +14,8 @@ use candle_nn::{Init, VarBuilder};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::random::standard_normal;
+
 /// Buffers the reference keeps in a state_dict but never computes with.
 pub(crate) fn is_bookkeeping(name: &str) -> bool {
     name.ends_with("num_batches_tracked")
@@ -67,17 +69,12 @@ impl SimpleBackend for TrackedWeights {
     }
 }
 
-/// A tensor of seeded normal values (Box-Muller over ChaCha8), so that
+/// A tensor of seeded normal values (over ChaCha8), so that
 /// tests and benches see the same inputs on every run and every machine.
 pub fn seeded_normal(mean: f32, std: f32, shape: impl Into<Shape>, seed: u64) -> candle_core::Result<Tensor> {
     let shape = shape.into();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let values = (0..shape.elem_count())
-        .map(|_| {
-            let (u, v): (f32, f32) = (rng.random_range(f32::EPSILON..1.0), rng.random());
-            mean + std * (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
-        })
-        .collect();
+    let values = (0..shape.elem_count()).map(|_| mean + std * standard_normal(&mut rng) as f32).collect();
     Tensor::from_vec(values, shape, &Device::Cpu)
 }
 

@@ -2,6 +2,8 @@
 //! so that the two views of a pair also differ in appearance.
 use rand::Rng;
 
+use crate::random::standard_normal;
+
 use super::warp::PlanarImage;
 
 /// The distribution of the changes.
@@ -38,16 +40,9 @@ impl Photometric {
         }
         let noise = rng.random_range(0.0..=self.max_noise);
         for v in &mut image.data {
-            *v = (*v + noise * standard_normal(rng)).clamp(0.0, 1.0);
+            *v = (*v + noise * standard_normal(rng) as f32).clamp(0.0, 1.0);
         }
     }
-}
-
-/// A standard normal draw (Box-Muller).
-pub fn standard_normal(rng: &mut impl Rng) -> f32 {
-    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
-    let u2: f64 = rng.random();
-    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
 }
 
 /// Separable Gaussian blur, edges clamped.

@@ -8,14 +8,14 @@ use std::process::{Command, Output};
 
 use nalgebra::UnitQuaternion;
 use rdd_colmap::colmap::{Database, SchemaGeneration};
-use rdd_colmap::match_pipeline::synthetic::{SceneSpec, SyntheticScene};
+use rdd_colmap::synthetic::{MultiViewScene, MultiViewSpec};
 
 pub const INSTALL_HINT: &str = "run .ci/install-colmap.sh (Debian's colmap 3.8 and pycolmap 4.2.1 in .venv-colmap)";
 
 /// A new database at `dir/name` holding the synthetic scene of `spec`.
-pub fn synthetic_database(dir: &Path, name: &str, schema: SchemaGeneration, spec: &SceneSpec) -> (PathBuf, SyntheticScene) {
+pub fn synthetic_database(dir: &Path, name: &str, schema: SchemaGeneration, spec: &MultiViewSpec) -> (PathBuf, MultiViewScene) {
     let path = dir.join(name);
-    let scene = SyntheticScene::generate(spec);
+    let scene = MultiViewScene::generate(spec);
     let db = Database::open(&path, schema).expect("create database");
     scene.write(&db).expect("write the synthetic scene");
     (path, scene)
@@ -103,7 +103,7 @@ pub fn pycolmap_json(script: &str, args: &[&Path]) -> serde_json::Value {
 /// The largest angle (degrees) between the relative rotations
 /// `R_i R_j^T` of every two registered images and the ground truth's:
 /// free of the similarity that relates a reconstruction to the truth.
-pub fn max_relative_rotation_error(estimated: &[(String, UnitQuaternion<f64>)], scene: &SyntheticScene) -> f64 {
+pub fn max_relative_rotation_error(estimated: &[(String, UnitQuaternion<f64>)], scene: &MultiViewScene) -> f64 {
     let truth =
         |name: &str| scene.views.iter().find(|v| v.name == name).unwrap_or_else(|| panic!("unknown image {name}")).cam_from_world.rotation;
     let mut worst: f64 = 0.0;

@@ -5,9 +5,8 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::camera::SimpleRadialCamera;
-use super::pose::Rigid3;
-use super::two_view::FeatureMatch;
+use crate::geometry::{FeatureMatch, Rigid3, SimpleRadialCamera};
+use crate::random::standard_normal;
 
 /// What the inlier points look like.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -22,7 +21,7 @@ pub enum SceneKind {
 
 /// Parameters of a synthetic scene.
 #[derive(Debug, Clone)]
-pub struct SceneSpec {
+pub struct TwoViewSpec {
     /// Geometry of the inliers.
     pub kind: SceneKind,
     /// Number of inlier matches.
@@ -43,7 +42,7 @@ pub struct SceneSpec {
     pub seed: u64,
 }
 
-impl Default for SceneSpec {
+impl Default for TwoViewSpec {
     fn default() -> Self {
         Self {
             kind: SceneKind::General,
@@ -78,15 +77,8 @@ pub struct TwoViewScene {
     pub cam2_from_cam1: Rigid3,
 }
 
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    // Box-Muller.
-    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
-    let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-}
-
 fn random_pose(kind: SceneKind, rng: &mut ChaCha8Rng) -> (Matrix3<f64>, Vector3<f64>) {
-    let axis = Vector3::new(gaussian(rng), gaussian(rng), gaussian(rng)).normalize();
+    let axis = Vector3::new(standard_normal(rng), standard_normal(rng), standard_normal(rng)).normalize();
     let angle = rng.random_range(5f64..15.0).to_radians();
     let rotation = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle).into_inner();
     let translation = match kind {
@@ -99,54 +91,56 @@ fn random_pose(kind: SceneKind, rng: &mut ChaCha8Rng) -> (Matrix3<f64>, Vector3<
     (rotation, translation)
 }
 
-/// Generates the scene; inlier points are seen by both cameras.
-pub fn generate(spec: &SceneSpec) -> TwoViewScene {
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
-    let camera = SimpleRadialCamera::pinhole(spec.width, spec.height, spec.focal_length, spec.has_prior_focal_length);
-    let (rotation, translation) = random_pose(spec.kind, &mut rng);
-    let (w, h) = (spec.width as f64, spec.height as f64);
-    let k_inv = camera.calibration_matrix_inverse();
-    let plane_normal = Vector3::new(rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), 1.0).normalize();
-    let mut correspondences = Vec::with_capacity(spec.num_inliers + spec.num_outliers);
-    while correspondences.len() < spec.num_inliers {
-        let pixel = Vector2::new(rng.random_range(0.0..w), rng.random_range(0.0..h));
-        let ray = k_inv * pixel.push(1.0);
-        let depth = match spec.kind {
-            SceneKind::Planar => 6.0 / plane_normal.dot(&ray),
-            _ => rng.random_range(2.5..6.0),
-        };
-        let in_cam2 = rotation * (ray * depth) + translation;
-        if in_cam2.z <= 0.1 {
-            continue;
+impl TwoViewScene {
+    /// Generates the scene; inlier points are seen by both cameras.
+    pub fn generate(spec: &TwoViewSpec) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+        let camera = SimpleRadialCamera::pinhole(spec.width, spec.height, spec.focal_length, spec.has_prior_focal_length);
+        let (rotation, translation) = random_pose(spec.kind, &mut rng);
+        let (w, h) = (spec.width as f64, spec.height as f64);
+        let k_inv = camera.calibration_matrix_inverse();
+        let plane_normal = Vector3::new(rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), 1.0).normalize();
+        let mut correspondences = Vec::with_capacity(spec.num_inliers + spec.num_outliers);
+        while correspondences.len() < spec.num_inliers {
+            let pixel = Vector2::new(rng.random_range(0.0..w), rng.random_range(0.0..h));
+            let ray = k_inv * pixel.push(1.0);
+            let depth = match spec.kind {
+                SceneKind::Planar => 6.0 / plane_normal.dot(&ray),
+                _ => rng.random_range(2.5..6.0),
+            };
+            let in_cam2 = rotation * (ray * depth) + translation;
+            if in_cam2.z <= 0.1 {
+                continue;
+            }
+            let projected = camera.img_from_cam(in_cam2.xy() / in_cam2.z);
+            if !(0.0..w).contains(&projected.x) || !(0.0..h).contains(&projected.y) {
+                continue;
+            }
+            let noise = |rng: &mut ChaCha8Rng| Vector2::new(standard_normal(rng), standard_normal(rng)) * spec.noise_px;
+            let p1 = pixel + noise(&mut rng);
+            let p2 = projected + noise(&mut rng);
+            correspondences.push((p1, p2, true));
         }
-        let projected = camera.img_from_cam(in_cam2.xy() / in_cam2.z);
-        if !(0.0..w).contains(&projected.x) || !(0.0..h).contains(&projected.y) {
-            continue;
+        for _ in 0..spec.num_outliers {
+            let p1 = Vector2::new(rng.random_range(0.0..w), rng.random_range(0.0..h));
+            let p2 = Vector2::new(rng.random_range(0.0..w), rng.random_range(0.0..h));
+            correspondences.push((p1, p2, false));
         }
-        let noise = |rng: &mut ChaCha8Rng| Vector2::new(gaussian(rng), gaussian(rng)) * spec.noise_px;
-        let p1 = pixel + noise(&mut rng);
-        let p2 = projected + noise(&mut rng);
-        correspondences.push((p1, p2, true));
-    }
-    for _ in 0..spec.num_outliers {
-        let p1 = Vector2::new(rng.random_range(0.0..w), rng.random_range(0.0..h));
-        let p2 = Vector2::new(rng.random_range(0.0..w), rng.random_range(0.0..h));
-        correspondences.push((p1, p2, false));
-    }
-    // Shuffle so that estimators cannot profit from the order.
-    for i in (1..correspondences.len()).rev() {
-        correspondences.swap(i, rng.random_range(0..=i));
-    }
-    let cam2_from_cam1 =
-        Rigid3::from_parts(translation.into(), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation)));
-    TwoViewScene {
-        camera1: camera.clone(),
-        camera2: camera,
-        points1: correspondences.iter().map(|c| c.0).collect(),
-        points2: correspondences.iter().map(|c| c.1).collect(),
-        matches: (0..correspondences.len() as u32).map(|i| [i, i]).collect(),
-        is_inlier: correspondences.iter().map(|c| c.2).collect(),
-        cam2_from_cam1,
+        // Shuffle so that estimators cannot profit from the order.
+        for i in (1..correspondences.len()).rev() {
+            correspondences.swap(i, rng.random_range(0..=i));
+        }
+        let cam2_from_cam1 =
+            Rigid3::from_parts(translation.into(), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation)));
+        TwoViewScene {
+            camera1: camera.clone(),
+            camera2: camera,
+            points1: correspondences.iter().map(|c| c.0).collect(),
+            points2: correspondences.iter().map(|c| c.1).collect(),
+            matches: (0..correspondences.len() as u32).map(|i| [i, i]).collect(),
+            is_inlier: correspondences.iter().map(|c| c.2).collect(),
+            cam2_from_cam1,
+        }
     }
 }
 

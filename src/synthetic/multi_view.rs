@@ -17,13 +17,14 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::colmap::{self, Camera, CameraModel, CameraRef, Database, Descriptors, ImageId};
 use crate::geometry::Rigid3;
+use crate::random::standard_normal;
 
 /// The feature model recorded for synthetic scenes (no network made them).
 pub const SYNTHETIC_FEATURE_MODEL: &str = "synthetic";
 
 /// The shape of a synthetic scene.
 #[derive(Clone, Debug)]
-pub struct SceneSpec {
+pub struct MultiViewSpec {
     pub num_cameras: usize,
     pub num_points: usize,
     /// Probability that a camera sees a point (within its window).
@@ -57,9 +58,9 @@ pub struct SceneSpec {
     pub seed: u64,
 }
 
-impl Default for SceneSpec {
+impl Default for MultiViewSpec {
     fn default() -> Self {
-        SceneSpec {
+        MultiViewSpec {
             num_cameras: 10,
             num_points: 1500,
             visibility: 0.85,
@@ -82,7 +83,7 @@ impl Default for SceneSpec {
 
 /// One image of the scene.
 #[derive(Clone, Debug)]
-pub struct SyntheticView {
+pub struct SceneView {
     pub name: String,
     pub camera: Camera,
     /// The ground-truth pose, world to camera (COLMAP's `cam_from_world`).
@@ -97,14 +98,14 @@ pub struct SyntheticView {
 
 /// A generated scene.
 #[derive(Clone, Debug)]
-pub struct SyntheticScene {
-    pub views: Vec<SyntheticView>,
+pub struct MultiViewScene {
+    pub views: Vec<SceneView>,
     pub dim: usize,
 }
 
-impl SyntheticScene {
+impl MultiViewScene {
     /// Generates the scene of `spec` (deterministic for a seed).
-    pub fn generate(spec: &SceneSpec) -> Self {
+    pub fn generate(spec: &MultiViewSpec) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
         let points: Vec<Point3<f64>> = (0..spec.num_points)
             .map(|_| Point3::new(rng.random_range(-1.5..1.5), rng.random_range(-1.0..1.0), spec.half_depth * rng.random_range(-1.0..1.0)))
@@ -113,7 +114,7 @@ impl SyntheticScene {
         let half_arc = spec.arc_degrees / 2.0;
         let facing: Vec<f64> = (0..spec.num_points).map(|_| rng.random_range(-half_arc..=half_arc)).collect();
         let views = (0..spec.num_cameras).map(|k| view(spec, k, &points, &point_descriptors, &facing, &mut rng)).collect();
-        SyntheticScene { views, dim: spec.dim }
+        MultiViewScene { views, dim: spec.dim }
     }
 
     /// Writes every view (camera, image, keypoints, descriptors) into `db`;
@@ -134,13 +135,13 @@ impl SyntheticScene {
 /// Camera `k`: on the arc at distance 5 from the box centre, a little above
 /// or below it, looking at the centre.
 fn view(
-    spec: &SceneSpec,
+    spec: &MultiViewSpec,
     k: usize,
     points: &[Point3<f64>],
     point_descriptors: &[Vec<f32>],
     facing: &[f64],
     rng: &mut ChaCha8Rng,
-) -> SyntheticView {
+) -> SceneView {
     let fraction = if spec.num_cameras > 1 { k as f64 / (spec.num_cameras - 1) as f64 - 0.5 } else { 0.0 };
     let angle_degrees = fraction * spec.arc_degrees;
     let angle = angle_degrees.to_radians();
@@ -159,7 +160,7 @@ fn view(
         }
         let p = rotation * point.coords + cam_from_world.translation.vector;
         let Some([x, y]) = camera.img_from_cam([p.x, p.y, p.z]) else { continue };
-        let (x, y) = (x + spec.noise_px * gaussian(rng), y + spec.noise_px * gaussian(rng));
+        let (x, y) = (x + spec.noise_px * standard_normal(rng), y + spec.noise_px * standard_normal(rng));
         if !(0.0..spec.width as f64).contains(&x) || !(0.0..spec.height as f64).contains(&y) {
             continue;
         }
@@ -181,7 +182,7 @@ fn view(
     }
     let mut order: Vec<usize> = (0..keypoints.len()).collect();
     order.shuffle(rng);
-    SyntheticView {
+    SceneView {
         name: format!("view_{k:03}.png"),
         camera,
         cam_from_world,
@@ -193,7 +194,7 @@ fn view(
 
 /// SIMPLE_RADIAL (slight barrel distortion) for even views, PINHOLE (two
 /// slightly different focal lengths) for odd ones.
-fn camera(spec: &SceneSpec, k: usize) -> Camera {
+fn camera(spec: &MultiViewSpec, k: usize) -> Camera {
     let (w, h, f) = (spec.width, spec.height, spec.focal_length);
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
     let (model, params) = if k.is_multiple_of(2) {
@@ -206,22 +207,15 @@ fn camera(spec: &SceneSpec, k: usize) -> Camera {
     camera
 }
 
-/// A standard normal sample (Box-Muller).
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    let u: f64 = 1.0 - rng.random::<f64>();
-    let v: f64 = rng.random();
-    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
-}
-
 /// A random direction of `dim` values.
 fn unit_gaussian(rng: &mut ChaCha8Rng, dim: usize) -> Vec<f32> {
-    normalised((0..dim).map(|_| gaussian(rng) as f32).collect())
+    normalised((0..dim).map(|_| standard_normal(rng) as f32).collect())
 }
 
 /// `base` plus noise of expected norm `noise`, renormalised.
 fn noisy(rng: &mut ChaCha8Rng, base: &[f32], noise: f64) -> Vec<f32> {
     let sigma = (noise / (base.len() as f64).sqrt()) as f32;
-    normalised(base.iter().map(|&x| x + sigma * gaussian(rng) as f32).collect())
+    normalised(base.iter().map(|&x| x + sigma * standard_normal(rng) as f32).collect())
 }
 
 fn normalised(mut v: Vec<f32>) -> Vec<f32> {
@@ -236,8 +230,8 @@ mod tests {
 
     #[test]
     fn keypoints_are_noisy_projections_and_outliers_are_a_fifth() {
-        let spec = SceneSpec { num_cameras: 3, num_points: 400, ..Default::default() };
-        let scene = SyntheticScene::generate(&spec);
+        let spec = MultiViewSpec { num_cameras: 3, num_points: 400, ..Default::default() };
+        let scene = MultiViewScene::generate(&spec);
         for view in &scene.views {
             let outliers = view.point_ids.iter().filter(|p| p.is_none()).count() as f64;
             assert!((outliers / view.keypoints.len() as f64 - 0.2).abs() < 0.01);
@@ -247,7 +241,7 @@ mod tests {
             let [x, y] = view.camera.img_from_cam([c.x, c.y, c.z]).unwrap();
             assert!((x - 512.0).abs() < 1e-6 && (y - 384.0).abs() < 1e-6, "{x} {y}");
         }
-        let again = SyntheticScene::generate(&spec);
+        let again = MultiViewScene::generate(&spec);
         assert_eq!(again.views[2].keypoints, scene.views[2].keypoints);
     }
 }
