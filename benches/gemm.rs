@@ -41,7 +41,7 @@ fn main() {
             });
         println!("{name:<20} {ours:>14.1} {fp32:>14.1} {cand:>14.1}");
     }
-    feed_forward();
+    chained_linears();
     pack_weights();
 }
 
@@ -49,7 +49,7 @@ fn main() {
 /// rows at a time: one encoder layer's (256 -> 1024 -> 256 over 58k tokens,
 /// ReLU between) and a block of each ConvNeXt-tiny stage at 1024 px (the
 /// last one's 672 pixels must still be shared evenly between the threads).
-fn feed_forward() {
+fn chained_linears() {
     let stages = [
         (43_008, 96, 384, "ConvNeXt stage 1"),
         (10_752, 192, 768, "ConvNeXt stage 2"),
@@ -64,7 +64,7 @@ fn feed_forward() {
         let (first, second) = (gemm::LinearWeights { weight: &w1, bias: &b1 }, gemm::LinearWeights { weight: &w2, bias: &b2 });
         let runs = if m < 1000 { 50 } else { 5 };
         let s = best_of(runs, || {
-            std::hint::black_box(gemm::Gemm::default().feed_forward(&x, first, &relu, second, None));
+            std::hint::black_box(gemm::Gemm::default().chained_linears(&x, first, &relu, second, None));
         });
         println!("feed-forward, {name}, {m} x {k} -> {hidden} -> {k}: {:.4} s, {:.1} GFLOP/s", s, 4.0 * (m * k * hidden) as f64 / 1e9 / s);
     }

@@ -100,15 +100,16 @@ impl Gemm {
         })
     }
 
-    /// The transformer's feed-forward network, `second(activation(first(x)))`,
-    /// plus `residual` (`m x n`, ConvNeXt's skip connection) where given.
+    /// Two linear layers with an activation between, `second(activation(first(x)))`,
+    /// plus `residual` (`m x n`, ConvNeXt's skip connection) where given: the
+    /// kernel under the model's feed-forward layers (`model::layers::feed_forward`).
     ///
     /// Each task's rows go through both layers at once, so the wide hidden
     /// activations (`rows x ffn_dim`) only ever exist a task at a time, in
     /// L2: no pass over memory fills, activates or re-reads them, and no
     /// fresh pages are touched for them. On AMX a task's four 32-row blocks
     /// share each block of packed weights while it is in L1.
-    pub fn feed_forward(
+    pub fn chained_linears(
         self,
         x: &[f32],
         first: LinearWeights,
@@ -118,8 +119,8 @@ impl Gemm {
     ) -> Vec<f32> {
         let (k, n) = (first.inputs(), second.outputs());
         let m = x.len() / k.max(1);
-        assert!(residual.is_none_or(|r| r.len() == m * n), "feed_forward: residual size");
-        let network = FeedForward::new(first, activation, second, m, self);
+        assert!(residual.is_none_or(|r| r.len() == m * n), "chained_linears: residual size");
+        let network = ChainedLinears::new(first, activation, second, m, self);
         per_task(m, n, network.on_amx(), |first_row, out| {
             network.rows(&x[first_row * k..][..out.len() / n * k], out);
             if let Some(residual) = residual {
@@ -219,14 +220,14 @@ fn task_rows(m: usize, on_amx: bool) -> usize {
     m.div_ceil(rounds * threads).next_multiple_of(multiple).min(most)
 }
 
-/// A feed-forward network's layers, ready for tasks of rows.
-pub(crate) struct FeedForward<'a> {
+/// Two linear layers with an activation between, ready for tasks of rows.
+pub(crate) struct ChainedLinears<'a> {
     first: Prepared<'a>,
     activation: RowsOp<'a>,
     second: Prepared<'a>,
 }
 
-impl<'a> FeedForward<'a> {
+impl<'a> ChainedLinears<'a> {
     /// Ready for up to `m` rows.
     pub(crate) fn new(first: LinearWeights<'a>, activation: RowsOp<'a>, second: LinearWeights<'a>, m: usize, gemm: Gemm) -> Self {
         Self { first: Prepared::new(first, m, gemm), activation, second: Prepared::new(second, m, gemm) }
@@ -424,7 +425,7 @@ mod tests {
     /// output within [`Gemm::dot_error_bound`] of its `sum |x w| + |b|`;
     /// the second layer adds what the first's error becomes through it.
     #[test]
-    fn linear_and_feed_forward_agree_with_the_definition() {
+    fn linear_and_chained_linears_agree_with_the_definition() {
         // 1061 rows: whole tasks (128 rows on AMX; on the gemm crate as
         // many as share the rows evenly, at most 512), a partial task and,
         // on AMX, a partial 32-row block.
@@ -448,9 +449,9 @@ mod tests {
                 .map(|((v, t), r)| gemm.dot_error_bound(hidden + 1) * (v + r.abs()) + t)
                 .collect();
             assert!(within(&gemm.linear(&x, first, &relu), &want_hidden, &hidden_bound), "linear, {gemm:?}");
-            assert!(within(&gemm.feed_forward(&x, first, &relu, second, None), &want, &out_bound), "feed_forward, {gemm:?}");
-            let got = gemm.feed_forward(&x, first, &relu, second, Some(&residual));
-            assert!(within(&got, &with_residual, &out_bound), "feed_forward with residual, {gemm:?}");
+            assert!(within(&gemm.chained_linears(&x, first, &relu, second, None), &want, &out_bound), "chained_linears, {gemm:?}");
+            let got = gemm.chained_linears(&x, first, &relu, second, Some(&residual));
+            assert!(within(&got, &with_residual, &out_bound), "chained_linears with residual, {gemm:?}");
         }
     }
 

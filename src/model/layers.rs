@@ -324,7 +324,7 @@ fn cpu_feed_forward(x: &Tensor, first: &Linear, activation: Epilogue, second: Li
     let mut dims = x.dims().to_vec();
     *dims.last_mut().expect("non-empty") = second.bias.len();
     let out = with_cpu_slice(x, |xs| {
-        first.with_weights(|w1| first.compute.gemm.feed_forward(xs, w1, &|block| activation.apply(block), second, residual))
+        first.with_weights(|w1| first.compute.gemm.chained_linears(xs, w1, &|block| activation.apply(block), second, residual))
     })??;
     Tensor::from_vec(out, dims, x.device())
 }

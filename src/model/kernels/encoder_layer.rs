@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use super::deformable_sampling::{Attention, AttentionLayers, DeformableLayout};
 use super::layer_norm::NormWeights;
 use crate::buffers::with_scratch;
-use crate::gemm::{FeedForward, Gemm, LinearWeights, RowsOp};
+use crate::gemm::{ChainedLinears, Gemm, LinearWeights, RowsOp};
 use crate::profile;
 
 /// A layer's weights: `norm1(src + attention(src + pos, src))`, then
@@ -57,7 +57,7 @@ pub fn encoder_layer(
     let d = tokens.len() / n;
     assert!(tokens.len() == n * d && pos.len() == tokens.len(), "encoder layer: tokens or pos size");
     let attention = profile::stage("encoder > value projection", || Attention::new(gemm, tokens, &weights.attention, layout));
-    let network = FeedForward::new(weights.linear1, weights.activation, weights.linear2, n, gemm);
+    let network = ChainedLinears::new(weights.linear1, weights.activation, weights.linear2, n, gemm);
     let rows = network.task_rows(n);
     // The rest of the layer for the queries whose rows `x` holds (and then
     // their outputs), with their `pos` rows and reference points.
