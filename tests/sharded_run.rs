@@ -360,3 +360,37 @@ fn half_precision_merges_as_stored_matches_and_never_mixes() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.code() == Some(1) && stderr.contains("--descriptor-dtype") && stderr.contains("128 bytes a row"), "{stderr}");
 }
+
+/// `--shard auto` outside a scheduler's job, and a Slurm array that
+/// disagrees with `auto/N`: one line under the flag's spelling, nothing
+/// written.
+#[test]
+fn shard_auto_outside_a_scheduler_names_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("db.db");
+    let scheduler =
+        ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_STEP", "SLURM_ARRAY_TASK_COUNT", "JOB_COMPLETION_INDEX"];
+    let cases: [(&str, &[(&str, &str)], &str); 2] = [
+        ("auto", &[], "--shard auto: neither SLURM_ARRAY_TASK_ID"),
+        (
+            "auto/4",
+            &[("SLURM_ARRAY_TASK_ID", "1"), ("SLURM_ARRAY_TASK_COUNT", "3")],
+            "--shard auto/4: auto/4 but the Slurm array has 3 tasks",
+        ),
+    ];
+    let output = dir.path().join("shard.db");
+    for (subcommand, extra) in [("extract", vec!["--image-path", path_str(dir.path())]), ("match", vec!["--output", path_str(&output)])] {
+        for (spec, vars, expected) in cases {
+            let mut cmd = command(&[subcommand, "--database", path_str(&db), "--shard", spec], &[]);
+            cmd.args(&extra);
+            scheduler.iter().for_each(|name| {
+                cmd.env_remove(name);
+            });
+            let out = cmd.envs(vars.iter().copied()).output().expect("run rdd-colmap");
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{subcommand} --shard {spec}: {stderr}");
+            assert!(stderr.contains(expected), "{subcommand} --shard {spec}: `{expected}` not in:\n{stderr}");
+        }
+    }
+    assert!(!db.exists() && !output.exists(), "a shard that cannot be resolved writes nothing");
+}

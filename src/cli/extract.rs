@@ -119,7 +119,7 @@ impl Args {
     }
 
     fn batch_options(&self) -> anyhow::Result<BatchOptions> {
-        let shard = self.shard.map(|spec| spec.resolve(|name| std::env::var(name).ok())).transpose()?;
+        let shard = self.shard.map(super::shard::resolve).transpose()?;
         Ok(BatchOptions {
             image_list: self.image_list.clone(),
             camera_model: self.camera_model,

@@ -110,7 +110,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         overwrite: args.overwrite,
         cache_budget_bytes: args.cache_mb.max(1) << 20,
         output: args.output.clone(),
-        shard: args.shard.map(|spec| spec.resolve(|name| std::env::var(name).ok())).transpose()?,
+        shard: args.shard.map(super::shard::resolve).transpose()?,
     };
     let bar = ProgressReport::new(args.quiet);
     match match_database(&args.database, &options, &bar) {

@@ -7,6 +7,7 @@ mod init_weights;
 mod matching;
 mod merge;
 mod model_info;
+mod shard;
 mod show;
 mod spatial;
 mod train;

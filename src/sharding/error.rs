@@ -10,7 +10,7 @@ pub enum ShardError {
     BadSpec { given: String, reason: String },
     /// `auto` outside a scheduler's job (or with a count that disagrees
     /// with it).
-    #[error("shard auto: {0}")]
+    #[error("no shard from the scheduler: {0}")]
     NoScheduler(String),
     #[error(transparent)]
     Database(#[from] ColmapError),
