@@ -370,7 +370,8 @@ fn shard_auto_outside_a_scheduler_names_the_flag() {
     let db = dir.path().join("db.db");
     let scheduler =
         ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_STEP", "SLURM_ARRAY_TASK_COUNT", "JOB_COMPLETION_INDEX"];
-    let cases: [(&str, &[(&str, &str)], &str); 2] = [
+    type SchedulerVars = &'static [(&'static str, &'static str)];
+    let cases: [(&str, SchedulerVars, &str); 2] = [
         ("auto", &[], "--shard auto: neither SLURM_ARRAY_TASK_ID"),
         (
             "auto/4",
