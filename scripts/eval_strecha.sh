@@ -17,7 +17,9 @@
 #   instead of extracting; --sets: default all three Strecha sets; --dense N:
 #   RDD* (extract --dense N, match --semi-dense).
 #   WORK_DIR/<set>/ gets the database, the sparse models and one log per step;
-#   WORK_DIR/results.md the table. Exit status 1 when a step fails (named on stderr).
+#   WORK_DIR/results.md the table; WORK_DIR/results.tsv one row a set (set,
+#   registered, AUC@5, @10, @20, verified pairs, mean inliers) for scripts.
+#   Exit status 1 when a step fails (named on stderr).
 # Environment: RDD_COLMAP (binary; default target/release/rdd-colmap),
 #   COLMAP (default colmap), PYTHON (with pycolmap + numpy; default .venv-colmap/bin/python).
 set -euo pipefail
@@ -47,7 +49,7 @@ while [ $# -gt 0 ]; do
     --features-from) [ $# -ge 2 ] || usage; features_from=$(cd "$2" && pwd); shift 2 ;;
     --sets) [ $# -ge 2 ] || usage; read -r -a sets <<< "$2"; shift 2 ;;
     --dense) [ $# -ge 2 ] || usage; model_args+=(--dense "$2"); match_args+=(--semi-dense); shift 2 ;;
-    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) usage ;;
     *) [ -z "$work" ] || usage; work=$1; shift ;;
   esac
@@ -178,3 +180,11 @@ done
       "goal (every image registered, AUC@10 >= 90% of SIFT's): $goal"
   done
 } | tee "$work/results.md"
+
+{
+  printf 'set\tregistered\tauc5\tauc10\tauc20\tverified_pairs\tmean_inliers\n'
+  for set in "${sets[@]}"; do
+    read -r reg a5 a10 a20 _ _ _ _ pairs inliers <<< "${ours[$set]}"
+    printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$set" "$reg" "$a5" "$a10" "$a20" "$pairs" "$inliers"
+  done
+} > "$work/results.tsv"

@@ -1,14 +1,49 @@
 #!/usr/bin/env bash
 # The built-in model's training campaign (models/training/README.md): starts,
 # or resumes from models/training/campaign.safetensors, on one thread at low
-# priority. DATA is the folder scripts/prepare_training_data.sh filled.
-#   models/training/run.sh DATA [RDD_COLMAP_BINARY]
+# priority, and scores the checkpoint of every EVAL_EVERY-th step on the
+# measuring sets (models/training/evaluate.sh, where COLMAP is installed).
+# DATA is the folder scripts/prepare_training_data.sh filled.
+#   models/training/run.sh DATA [RDD_COLMAP_BINARY] [EVAL_EVERY]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 data=${1:?DATA folder}
 bin=${2:-target/release/rdd-colmap}
-exec nice -n 19 "$bin" --threads 1 train --stage both --init models/rdd-small.safetensors --resume \
+every=${3:-2500}
+checkpoint=models/training/campaign.safetensors
+last_step=100000
+
+# train_until STEP: trains (or resumes) up to STEP.
+train_until() {
+  nice -n 19 "$bin" --threads 1 train --stage both --init models/rdd-small.safetensors --resume \
     --images ../shared/images/sacre_coeur ../shared/images/sceaux_castle fixtures/training-photos \
              "$data/CUrban100" "$data/CSun_Hays80" \
-    --output models/training/campaign.safetensors --steps 100000 --batch 2 --resolution 256 \
+    --output "$checkpoint" --steps "$1" --batch 2 --resolution 256 \
     --lr 3e-4 --lr-decay-start 60000 --lr-decay-every 10000 --checkpoint-every 50 --seed 17 --quiet
+}
+
+# evaluated STEP: whether the evaluation log already holds STEP.
+evaluated() {
+  [ -f models/training/campaign.eval.csv ] && grep -q "^$1," models/training/campaign.eval.csv
+}
+
+# The step of the checkpoint on disk (0 before the first).
+step_on_disk() {
+  [ -f "$checkpoint" ] || { echo 0; return; }
+  python3 - "$checkpoint" << 'PY'
+import json, struct, sys
+with open(sys.argv[1], "rb") as f:
+    (n,) = struct.unpack("<Q", f.read(8))
+    print(json.loads(f.read(n))["__metadata__"]["rdd_train_step"])
+PY
+}
+
+step=$(step_on_disk)
+while [ "$step" -lt "$last_step" ]; do
+  next=$(( (step / every + 1) * every ))
+  train_until "$next"
+  step=$(step_on_disk)
+  if ! evaluated "$step"; then
+    models/training/evaluate.sh "$checkpoint" "$bin" || echo "run: step $step not evaluated" >&2
+  fi
+done
