@@ -138,15 +138,7 @@ baseline_row() {
 
 step_of() {
   [ -n "${weights:-}" ] || { echo "binary default"; return; }
-  "$python" - "$weights" << 'EOF'
-import json, struct, sys
-try:
-    with open(sys.argv[1], "rb") as f:
-        (n,) = struct.unpack("<Q", f.read(8))
-        print("rdd_train_step", json.loads(f.read(n)).get("__metadata__", {}).get("rdd_train_step", "?"))
-except Exception:
-    print("rdd_train_step ?")
-EOF
+  echo "rdd_train_step $(python3 "$repo/scripts/checkpoint_step.py" "$weights" 2> /dev/null || echo "?")"
 }
 
 declare -A ours

@@ -17,13 +17,7 @@ if ! command -v colmap > /dev/null || [ ! -x .venv-colmap/bin/python ] || [ ! -d
   echo "evaluate: COLMAP, .venv-colmap or ../shared/images/strecha missing (.ci/install-colmap.sh installs the first two): not evaluated" >&2
   exit 3
 fi
-step=$(.venv-colmap/bin/python - "$checkpoint" << 'PY'
-import json, struct, sys
-with open(sys.argv[1], "rb") as f:
-    (n,) = struct.unpack("<Q", f.read(8))
-    print(json.loads(f.read(n))["__metadata__"]["rdd_train_step"])
-PY
-)
+step=$(python3 scripts/checkpoint_step.py "$checkpoint")
 # A copy, so that the evaluation scores one step even if training writes
 # the next checkpoint meanwhile.
 work=$(mktemp -d)

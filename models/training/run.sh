@@ -30,12 +30,7 @@ evaluated() {
 # The step of the checkpoint on disk (0 before the first).
 step_on_disk() {
   [ -f "$checkpoint" ] || { echo 0; return; }
-  python3 - "$checkpoint" << 'PY'
-import json, struct, sys
-with open(sys.argv[1], "rb") as f:
-    (n,) = struct.unpack("<Q", f.read(8))
-    print(json.loads(f.read(n))["__metadata__"]["rdd_train_step"])
-PY
+  python3 scripts/checkpoint_step.py "$checkpoint"
 }
 
 step=$(step_on_disk)
