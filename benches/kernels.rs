@@ -3,7 +3,7 @@
 //! `RAYON_NUM_THREADS=2 cargo bench --bench kernels`
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
+use candle_core::{Device, Tensor, Var};
 use rdd_colmap::model::kernels::activation::gelu_erf_serial;
 use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
 use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
@@ -40,6 +40,8 @@ fn main() -> candle_core::Result<()> {
         deformable_sampling(Compute::default(), &value, &spread, &logits, &layout).unwrap();
     });
     println!("deformable sampling, {t} queries (one layer), offsets on Deformable DETR's initial grid: kernel {kernel:.3} s");
+
+    deformable_training_pass(&dev)?;
 
     let x = Tensor::randn(0f32, 1.0, (1, 168, 256, 96), &dev)?;
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
@@ -91,6 +93,23 @@ fn main() -> candle_core::Result<()> {
         })
     });
     println!("GELU (erf), 900 blocks of 32 x 1024 on one thread: kernel {fast:.4} s, candle {slow:.3} s");
+    Ok(())
+}
+
+/// The built-in model's encoder layer as training runs it on one 256 px
+/// view (five levels, strides 4..64; 8 heads of 8 channels, 4 points):
+/// the forward pass alone, then forward and backward.
+fn deformable_training_pass(dev: &Device) -> candle_core::Result<()> {
+    let layout = DeformableLayout { shapes: vec![(64, 64), (32, 32), (16, 16), (8, 8), (4, 4)], heads: 8, points: 4 };
+    let (t, samples) = (layout.tokens(), 8 * 5 * 4);
+    let value = Var::from_tensor(&Tensor::randn(0f32, 1.0, (t, 64), dev)?)?;
+    let offsets = Var::from_tensor(&(grid_offsets(&layout, t)? + Tensor::randn(0f32, 1.0, (t, samples * 2), dev)?)?)?;
+    let logits = Var::from_tensor(&Tensor::randn(0f32, 1.0, (t, samples), dev)?)?;
+    let weights = Tensor::randn(0f32, 1.0, (t, 64), dev)?;
+    let forward = || deformable_sampling(Compute::default(), &value, &offsets, &logits, &layout).unwrap();
+    let alone = best_of(5, || drop(forward()));
+    let both = best_of(5, || drop((forward() * &weights).unwrap().sum_all().unwrap().backward().unwrap()));
+    println!("deformable sampling, {t} queries (built-in model, 256 px view): forward {alone:.4} s, forward and backward {both:.4} s");
     Ok(())
 }
 

@@ -6,7 +6,7 @@
 //! logits, so its scatter into the value gradient needs no synchronisation.
 use rayon::prelude::*;
 
-use super::forward::{bilinear_corners, head_major, pixel, softmax_into, HeadSampler, Inputs};
+use super::forward::{head_major, softmax_into, HeadSampler, Inputs, SampleLevels};
 use crate::simd::{self, multiversion};
 
 /// Gradients of the three inputs, in their layouts.
@@ -43,47 +43,137 @@ pub(super) fn backward(inputs: &Inputs, grad_out: &[f32]) -> Gradients {
 
 multiversion! {
     fn head_backward(head: &HeadSampler, refs: &[[f32; 2]], inputs: &Inputs, grad_out: &[f32]) -> HeadGradients {
-        let (tokens, d, hd, lp) = (inputs.tokens(), inputs.d(), head.head_dim, inputs.samples());
-        let points = head.layout.points;
-        let mut grads = HeadGradients { value: vec![0f32; tokens * hd], offsets: vec![0f32; tokens * lp * 2], logits: vec![0f32; tokens * lp] };
-        let mut weights = vec![0f32; lp];
-        let mut d_weights = vec![0f32; lp];
-        for q in 0..tokens {
-            let at = (q * head.layout.heads + head.head) * lp;
-            softmax_into(&inputs.logits[at..at + lp], &mut weights);
-            let g = &grad_out[q * d + head.head * hd..][..hd];
-            let offsets = &inputs.offsets[at * 2..(at + lp) * 2];
-            let d_offsets = &mut grads.offsets[q * lp * 2..(q + 1) * lp * 2];
-            for (l, &shape) in head.layout.shapes.iter().enumerate() {
-                let level = head.level(l);
-                let level_grad = &mut grads.value[head.starts[l] * hd..];
-                for p in 0..points {
-                    let k = l * points + p;
-                    let (x, y) = pixel(refs[q], (shape.1 as f32, shape.0 as f32), offsets, k);
-                    let (mut dot, mut dx, mut dy) = (0f32, 0f32, 0f32);
-                    for c in bilinear_corners(shape, x, y).into_iter().flatten() {
-                        let v = &level[c.token * hd..(c.token + 1) * hd];
-                        let gv = simd::dot(g, v);
-                        dot += c.weight * gv;
-                        dx += c.d_dx * gv;
-                        dy += c.d_dy * gv;
-                        let w = weights[k] * c.weight;
-                        for (dv, gi) in level_grad[c.token * hd..(c.token + 1) * hd].iter_mut().zip(g) {
-                            *dv = w.mul_add(*gi, *dv);
-                        }
-                    }
-                    d_weights[k] = dot;
-                    d_offsets[2 * k] = weights[k] * dx;
-                    d_offsets[2 * k + 1] = weights[k] * dy;
+        match head.head_dim {
+            8 => head_backward_with::<8>(head, refs, inputs, grad_out),
+            16 => head_backward_with::<16>(head, refs, inputs, grad_out),
+            32 => head_backward_with::<32>(head, refs, inputs, grad_out),
+            hd if hd % 8 == 0 => head_backward_with::<8>(head, refs, inputs, grad_out),
+            _ => head_backward_with::<1>(head, refs, inputs, grad_out),
+        }
+    }
+}
+
+/// One head's gradients, `B` channels at a time (the whole head for the
+/// common head sizes, so that a sample's sums live in registers).
+#[inline(always)]
+fn head_backward_with<const B: usize>(head: &HeadSampler, refs: &[[f32; 2]], inputs: &Inputs, grad_out: &[f32]) -> HeadGradients {
+    let (tokens, d, hd, lp) = (inputs.tokens(), inputs.d(), head.head_dim, inputs.samples());
+    let mut grads = HeadGradients { value: vec![0f32; tokens * hd], offsets: vec![0f32; tokens * lp * 2], logits: vec![0f32; tokens * lp] };
+    let mut weights = vec![0f32; lp];
+    let mut taps = BackwardTaps::new(head);
+    for q in 0..tokens {
+        let at = (q * head.layout.heads + head.head) * lp;
+        softmax_into(&inputs.logits[at..at + lp], &mut weights);
+        taps.locate(refs[q], &inputs.offsets[at * 2..(at + lp) * 2]);
+        let g = &grad_out[q * d + head.head * hd..][..hd];
+        taps.sums.iter_mut().for_each(|s| *s = [0.0; 3]);
+        for (block, g) in g.chunks_exact(B).enumerate() {
+            taps.accumulate::<B>(head.plane, &mut grads.value, block * B, g, &weights);
+        }
+        let d_offsets = &mut grads.offsets[q * lp * 2..(q + 1) * lp * 2];
+        for ((d_xy, w), [_, dx, dy]) in d_offsets.chunks_exact_mut(2).zip(&weights).zip(&taps.sums) {
+            d_xy.copy_from_slice(&[w * dx, w * dy]);
+        }
+        // Softmax: dL/dz_k = w_k (dL/dw_k - sum_j w_j dL/dw_j).
+        let mean: f32 = weights.iter().zip(&taps.sums).map(|(w, s)| w * s[0]).sum();
+        for ((dz, w), s) in grads.logits[q * lp..(q + 1) * lp].iter_mut().zip(&weights).zip(&taps.sums) {
+            *dz = w * (s[0] - mean);
+        }
+    }
+    grads
+}
+
+/// The bilinear corners of one query's samples for the backward pass:
+/// located for all samples in one loop (which vectorises, as the forward
+/// pass's taps do), then read sample by sample.
+struct BackwardTaps {
+    levels: SampleLevels,
+    at: [Vec<u32>; 4],
+    /// Per corner: its bilinear weight and that weight's derivatives with
+    /// respect to the sample's x and y.
+    weight: [Vec<f32>; 4],
+    d_dx: [Vec<f32>; 4],
+    d_dy: [Vec<f32>; 4],
+    /// Per sample: `dL/d(attention weight)`, and `dL/dx`, `dL/dy` before
+    /// the attention weight's factor.
+    sums: Vec<[f32; 3]>,
+}
+
+impl BackwardTaps {
+    fn new(head: &HeadSampler) -> Self {
+        let levels = SampleLevels::new(head);
+        let n = levels.len();
+        let zeros = || std::array::from_fn(|_| vec![0f32; n]);
+        Self { at: std::array::from_fn(|_| vec![0; n]), weight: zeros(), d_dx: zeros(), d_dy: zeros(), sums: vec![[0.0; 3]; n], levels }
+    }
+
+    /// Two loops over the samples, each locating them afresh: with the
+    /// sixteen outputs in one loop it did not vectorise.
+    #[inline(always)]
+    fn locate(&mut self, reference: [f32; 2], offsets: &[f32]) {
+        let (n, levels) = (self.levels.len(), self.levels.view());
+        let offsets = &offsets[..2 * n];
+        let [a0, a1, a2, a3] = &mut self.at;
+        let (a0, a1, a2, a3) = (&mut a0[..n], &mut a1[..n], &mut a2[..n], &mut a3[..n]);
+        let [w0, w1, w2, w3] = &mut self.weight;
+        let (w0, w1, w2, w3) = (&mut w0[..n], &mut w1[..n], &mut w2[..n], &mut w3[..n]);
+        for k in 0..n {
+            let c = levels.corners(k, reference, offsets);
+            [a0[k], a1[k], a2[k], a3[k]] = c.at;
+            [w0[k], w1[k], w2[k], w3[k]] = c.weights();
+        }
+        let [x0, x1, x2, x3] = &mut self.d_dx;
+        let (x0, x1, x2, x3) = (&mut x0[..n], &mut x1[..n], &mut x2[..n], &mut x3[..n]);
+        let [y0, y1, y2, y3] = &mut self.d_dy;
+        let (y0, y1, y2, y3) = (&mut y0[..n], &mut y1[..n], &mut y2[..n], &mut y3[..n]);
+        for k in 0..n {
+            let c = levels.corners(k, reference, offsets);
+            let ([wx0, wx1], [wy0, wy1], [dx0, dx1], [dy0, dy1]) = (c.wx, c.wy, c.dwx, c.dwy);
+            [x0[k], x1[k], x2[k], x3[k]] = [dx0 * wy0, dx1 * wy0, dx0 * wy1, dx1 * wy1];
+            [y0[k], y1[k], y2[k], y3[k]] = [wx0 * dy0, wx1 * dy0, wx0 * dy1, wx1 * dy1];
+        }
+    }
+
+    /// Channels `from..from + B` of every sample: adds `g . v` weighted by
+    /// each corner's weight and derivatives to the sample's sums (as one dot
+    /// product each with the corners' weighted sum), and scatters `g` times
+    /// the attention-weighted bilinear weight into the value gradient.
+    #[inline(always)]
+    // k indexes the corner arrays at once; i the lanes of four rows.
+    #[allow(clippy::needless_range_loop)]
+    fn accumulate<const B: usize>(&mut self, plane: &[f32], value_grad: &mut [f32], from: usize, g: &[f32], attention: &[f32]) {
+        let (n, head_dim) = (self.levels.len(), self.levels.head_dim as usize);
+        let len = self.levels.tokens * head_dim;
+        assert!(from + B <= head_dim && plane.len() >= len && value_grad.len() >= len && g.len() == B && attention.len() >= n);
+        let g: &[f32; B] = g.try_into().expect("B channels");
+        let at = self.at.each_ref().map(|t| &t[..n]);
+        let (weight, d_dx, d_dy) =
+            (self.weight.each_ref().map(|t| &t[..n]), self.d_dx.each_ref().map(|t| &t[..n]), self.d_dy.each_ref().map(|t| &t[..n]));
+        for (k, sums) in self.sums[..n].iter_mut().enumerate() {
+            let corners: [usize; 4] = std::array::from_fn(|c| at[c][k] as usize + from);
+            // SAFETY: `locate` clamps every corner onto its level, so its
+            // token is below `self.levels.tokens`, and `from + B <= head_dim`.
+            let rows = corners.map(|start| unsafe { plane.get_unchecked(start..).get_unchecked(..B) });
+            let (mut w, mut x, mut y) = ([0f32; B], [0f32; B], [0f32; B]);
+            for i in 0..B {
+                for c in 0..4 {
+                    w[i] = weight[c][k].mul_add(rows[c][i], w[i]);
+                    x[i] = d_dx[c][k].mul_add(rows[c][i], x[i]);
+                    y[i] = d_dy[c][k].mul_add(rows[c][i], y[i]);
                 }
             }
-            // Softmax: dL/dz_k = w_k (dL/dw_k - sum_j w_j dL/dw_j).
-            let mean: f32 = weights.iter().zip(&d_weights).map(|(w, dw)| w * dw).sum();
-            for ((dz, w), dw) in grads.logits[q * lp..(q + 1) * lp].iter_mut().zip(&weights).zip(&d_weights) {
-                *dz = w * (dw - mean);
+            sums[0] += simd::dot(g, &w);
+            sums[1] += simd::dot(g, &x);
+            sums[2] += simd::dot(g, &y);
+            for (c, &start) in corners.iter().enumerate() {
+                let scale = attention[k] * weight[c][k];
+                // SAFETY: as above; the value gradient has the plane's length.
+                let row = unsafe { value_grad.get_unchecked_mut(start..).get_unchecked_mut(..B) };
+                for i in 0..B {
+                    row[i] = scale.mul_add(g[i], row[i]);
+                }
             }
         }
-        grads
     }
 }
 

@@ -177,19 +177,10 @@ fn sample_rows_with<const B: usize>(head: &HeadSampler, rows: &mut [f32], refs: 
     }
 }
 
-/// The bilinear taps of one query and head: for every sample where its
-/// four corners' values start on the head's plane and their weights, the
-/// attention weight included. A corner outside the map gets weight 0 and a
-/// clamped token, so that every sample takes the same branch-free path.
-///
-/// Locating all samples in one flat loop first, and reading the values
-/// after, lets the coordinate arithmetic vectorise: done corner by corner
-/// with bounds tests it took two thirds of the kernel's time.
-struct Taps {
-    /// A corner's token times the head's channels (computed here, in the
-    /// vectorised loop, rather than once per corner in the gather).
-    at: [Vec<u32>; 4],
-    weight: [Vec<f32>; 4],
+/// Where each of a head's `levels * points` samples reads: its level's
+/// size and first token, per sample, so that the loops that locate all
+/// samples of a query at once vectorise.
+pub(super) struct SampleLevels {
     /// Per sample: its level's width and height, the width as a token
     /// stride (converting the float in the loop kept it from vectorising),
     /// and the level's first token.
@@ -198,12 +189,35 @@ struct Taps {
     row_width: Vec<u32>,
     start: Vec<u32>,
     /// Tokens of all levels: every corner's token is below it.
-    tokens: usize,
-    head_dim: u32,
+    pub tokens: usize,
+    pub head_dim: u32,
 }
 
-impl Taps {
-    fn new(head: &HeadSampler) -> Self {
+/// One sample's four bilinear corners, in the order top-left, top-right,
+/// bottom-left, bottom-right: where their values start on the head's plane
+/// (token times channels), and along each axis the weights of the two
+/// cells and the weights' derivatives with respect to the coordinate. A
+/// corner outside the map gets weight and derivative 0 and a clamped
+/// token, so that every sample takes the same branch-free path.
+pub(super) struct SampleCorners {
+    pub at: [u32; 4],
+    pub wx: [f32; 2],
+    pub wy: [f32; 2],
+    pub dwx: [f32; 2],
+    pub dwy: [f32; 2],
+}
+
+impl SampleCorners {
+    /// The bilinear weights of the four corners.
+    #[inline(always)]
+    pub fn weights(&self) -> [f32; 4] {
+        let ([wx0, wx1], [wy0, wy1]) = (self.wx, self.wy);
+        [wy0 * wx0, wy0 * wx1, wy1 * wx0, wy1 * wx1]
+    }
+}
+
+impl SampleLevels {
+    pub fn new(head: &HeadSampler) -> Self {
         let layout = head.layout;
         let per_sample = |l: usize| std::iter::repeat_n(l, layout.points);
         let levels: Vec<usize> = (0..layout.levels()).flat_map(per_sample).collect();
@@ -211,34 +225,91 @@ impl Taps {
         let height = levels.iter().map(|&l| layout.shapes[l].0 as f32).collect();
         let row_width = levels.iter().map(|&l| layout.shapes[l].1 as u32).collect();
         let start = levels.iter().map(|&l| head.starts[l] as u32).collect();
-        let samples = levels.len();
         let tokens = layout.tokens();
         assert!(u32::try_from(tokens * head.head_dim).is_ok(), "deformable sampling: a head plane of more than 2^32 values");
-        let (at, weight) = (std::array::from_fn(|_| vec![0; samples]), std::array::from_fn(|_| vec![0.0; samples]));
-        Self { at, weight, width, height, row_width, start, tokens, head_dim: head.head_dim as u32 }
+        Self { width, height, row_width, start, tokens, head_dim: head.head_dim as u32 }
     }
 
-    /// Corners in the order top-left, top-right, bottom-left, bottom-right.
+    /// Samples per query and head.
+    pub fn len(&self) -> usize {
+        self.width.len()
+    }
+
+    /// The per-sample arrays cut to one length, so that a loop over the
+    /// samples carries no bounds checks (which kept it from vectorising).
     #[inline(always)]
-    /// `attention`: the softmax's numerators, `normaliser` one over their sum.
-    fn locate(&mut self, reference: [f32; 2], offsets: &[f32], attention: &[f32], normaliser: f32) {
-        let n = self.width.len();
-        let (width, height, row_width, start) = (&self.width[..n], &self.height[..n], &self.row_width[..n], &self.start[..n]);
-        let (offsets, attention) = (&offsets[..2 * n], &attention[..n]);
+    pub fn view(&self) -> LevelsView<'_> {
+        let n = self.len();
+        LevelsView {
+            width: &self.width[..n],
+            height: &self.height[..n],
+            row_width: &self.row_width[..n],
+            start: &self.start[..n],
+            head_dim: self.head_dim,
+        }
+    }
+}
+
+/// [`SampleLevels`]' per-sample arrays, all of one length.
+pub(super) struct LevelsView<'a> {
+    width: &'a [f32],
+    height: &'a [f32],
+    row_width: &'a [u32],
+    start: &'a [u32],
+    head_dim: u32,
+}
+
+impl LevelsView<'_> {
+    /// The corners of sample `k` of the query at `reference`.
+    #[inline(always)]
+    pub fn corners(&self, k: usize, reference: [f32; 2], offsets: &[f32]) -> SampleCorners {
+        let (x, y) = pixel(reference, (self.width[k], self.height[k]), offsets, k);
+        let (x0, y0) = (x.floor(), y.floor());
+        let ([cx0, cx1], wx, dwx) = axis_taps(x0, x - x0, self.width[k] - 1.0);
+        let ([cy0, cy1], wy, dwy) = axis_taps(y0, y - y0, self.height[k] - 1.0);
+        let (row0, row1) = (self.start[k] + cy0 * self.row_width[k], self.start[k] + cy1 * self.row_width[k]);
         let hd = self.head_dim;
+        SampleCorners { at: [(row0 + cx0) * hd, (row0 + cx1) * hd, (row1 + cx0) * hd, (row1 + cx1) * hd], wx, wy, dwx, dwy }
+    }
+}
+
+/// The bilinear taps of one query and head: for every sample where its
+/// four corners' values start on the head's plane and their weights, the
+/// attention weight included.
+///
+/// Locating all samples in one flat loop first, and reading the values
+/// after, lets the coordinate arithmetic vectorise: done corner by corner
+/// with bounds tests it took two thirds of the kernel's time.
+struct Taps {
+    levels: SampleLevels,
+    at: [Vec<u32>; 4],
+    weight: [Vec<f32>; 4],
+}
+
+impl Taps {
+    fn new(head: &HeadSampler) -> Self {
+        let levels = SampleLevels::new(head);
+        let samples = levels.len();
+        let (at, weight) = (std::array::from_fn(|_| vec![0; samples]), std::array::from_fn(|_| vec![0.0; samples]));
+        Self { levels, at, weight }
+    }
+
+    /// `attention`: the softmax's numerators, `normaliser` one over their sum.
+    #[inline(always)]
+    fn locate(&mut self, reference: [f32; 2], offsets: &[f32], attention: &[f32], normaliser: f32) {
+        let n = self.levels.len();
+        let (offsets, attention) = (&offsets[..2 * n], &attention[..n]);
         let [t00, t01, t10, t11] = &mut self.at;
         let [w00, w01, w10, w11] = &mut self.weight;
         let (t00, t01, t10, t11) = (&mut t00[..n], &mut t01[..n], &mut t10[..n], &mut t11[..n]);
         let (w00, w01, w10, w11) = (&mut w00[..n], &mut w01[..n], &mut w10[..n], &mut w11[..n]);
+        let levels = self.levels.view();
         for k in 0..n {
-            let (x, y) = pixel(reference, (width[k], height[k]), offsets, k);
-            let (x0, y0) = (x.floor(), y.floor());
-            let ([cx0, cx1], [wx0, wx1]) = axis_taps(x0, x - x0, width[k] - 1.0);
-            let ([cy0, cy1], [wy0, wy1]) = axis_taps(y0, y - y0, height[k] - 1.0);
-            let (row0, row1) = (start[k] + cy0 * row_width[k], start[k] + cy1 * row_width[k]);
-            (t00[k], t01[k], t10[k], t11[k]) = ((row0 + cx0) * hd, (row0 + cx1) * hd, (row1 + cx0) * hd, (row1 + cx1) * hd);
+            let corners = levels.corners(k, reference, offsets);
+            [t00[k], t01[k], t10[k], t11[k]] = corners.at;
             let a = attention[k] * normaliser;
-            (w00[k], w01[k], w10[k], w11[k]) = (a * wy0 * wx0, a * wy0 * wx1, a * wy1 * wx0, a * wy1 * wx1);
+            let [b00, b01, b10, b11] = corners.weights();
+            (w00[k], w01[k], w10[k], w11[k]) = (a * b00, a * b01, a * b10, a * b11);
         }
     }
 
@@ -252,11 +323,11 @@ impl Taps {
     // k indexes four corner arrays at once; i the lanes of four rows.
     #[allow(clippy::needless_range_loop)]
     fn gather<const B: usize>(&self, plane: &[f32], from: usize) -> [f32; B] {
-        let (n, head_dim) = (self.width.len(), self.head_dim as usize);
-        assert!(from + B <= head_dim && plane.len() >= self.tokens * head_dim);
+        let (n, head_dim) = (self.levels.len(), self.levels.head_dim as usize);
+        assert!(from + B <= head_dim && plane.len() >= self.levels.tokens * head_dim);
         let (starts, weights) = (self.at.each_ref().map(|t| &t[..n]), self.weight.each_ref().map(|w| &w[..n]));
         // SAFETY: `locate` clamps every corner onto its level, so its token
-        // is below `self.tokens`, and `from + B <= head_dim`.
+        // is below `self.levels.tokens`, and `from + B <= head_dim`.
         let row = |c: usize, k: usize| unsafe { plane.get_unchecked(starts[c][k] as usize + from..).get_unchecked(..B) };
         let mut total = [0f32; B];
         for k in 0..n {
@@ -271,67 +342,25 @@ impl Taps {
 }
 
 /// Along one axis, the two neighbouring cells `floor` and `floor + 1` of a
-/// coordinate with fraction `t`, clamped onto `0..=max`, and their weights
-/// `1 - t` and `t`, or 0 for a cell off the map (zero padding).
+/// coordinate with fraction `t`, clamped onto `0..=max`, their weights
+/// `1 - t` and `t` and the weights' derivatives -1 and 1, or 0 for a cell
+/// off the map (zero padding).
 #[inline(always)]
-fn axis_taps(floor: f32, t: f32, max: f32) -> ([u32; 2], [f32; 2]) {
+fn axis_taps(floor: f32, t: f32, max: f32) -> ([u32; 2], [f32; 2], [f32; 2]) {
     let next = floor + 1.0;
-    let weight = |cell: f32, w: f32| if cell >= 0.0 && cell <= max { w } else { 0.0 };
+    let on_map = |cell: f32, w: f32| if cell >= 0.0 && cell <= max { w } else { 0.0 };
     // `max` and `min` drop a NaN, so the cells are integers in 0..=max;
     // converted as i32, one instruction (AVX2 has no float to u32).
     // SAFETY: such a value fits an i32 exactly (a level has < 2^24 cells a side).
     let cell = |c: f32| unsafe { c.max(0.0).min(max).to_int_unchecked::<i32>() as u32 };
-    ([cell(floor), cell(next)], [weight(floor, 1.0 - t), weight(next, t)])
+    ([cell(floor), cell(next)], [on_map(floor, 1.0 - t), on_map(next, t)], [on_map(floor, -1.0), on_map(next, 1.0)])
 }
 
 /// Pixel `(x, y)` of sample `k` on its level of `width x height` cells:
 /// `(ref + offset / W) * W - 0.5`, without the division.
 #[inline(always)]
-pub(super) fn pixel(reference: [f32; 2], (width, height): (f32, f32), offsets: &[f32], k: usize) -> (f32, f32) {
+fn pixel(reference: [f32; 2], (width, height): (f32, f32), offsets: &[f32], k: usize) -> (f32, f32) {
     (reference[0] * width - 0.5 + offsets[2 * k], reference[1] * height - 0.5 + offsets[2 * k + 1])
-}
-
-impl HeadSampler<'_> {
-    /// This head's values of level `l`, `[H_l * W_l, head_dim]`.
-    #[inline(always)]
-    pub fn level(&self, l: usize) -> &[f32] {
-        let (lh, lw) = self.layout.shapes[l];
-        &self.plane[self.starts[l] * self.head_dim..(self.starts[l] + lh * lw) * self.head_dim]
-    }
-}
-
-/// One bilinear corner of a sample: its token on the level, its weight,
-/// and the weight's derivatives along x and y (for the backward pass).
-#[derive(Clone, Copy)]
-pub(super) struct Corner {
-    pub token: usize,
-    pub weight: f32,
-    pub d_dx: f32,
-    pub d_dy: f32,
-}
-
-/// The four bilinear corners of pixel `(x, y)`, `None` for a corner outside
-/// the map (zero padding).
-#[inline(always)]
-pub(super) fn bilinear_corners((lh, lw): (usize, usize), x: f32, y: f32) -> [Option<Corner>; 4] {
-    let (x0, y0) = (x.floor(), y.floor());
-    let (tx, ty) = (x - x0, y - y0);
-    let (cx, cy) = (x0 as i64, y0 as i64);
-    let corner = |px: i64, py: i64, wx: f32, wy: f32, sx: f32, sy: f32| {
-        (px >= 0 && py >= 0 && px < lw as i64 && py < lh as i64).then(|| Corner {
-            token: py as usize * lw + px as usize,
-            weight: wx * wy,
-            d_dx: sx * wy,
-            d_dy: wx * sy,
-        })
-    };
-    // Along each axis the weight is `1 - t` (derivative -1) or `t` (derivative 1).
-    [
-        corner(cx, cy, 1.0 - tx, 1.0 - ty, -1.0, -1.0),
-        corner(cx + 1, cy, tx, 1.0 - ty, 1.0, -1.0),
-        corner(cx, cy + 1, 1.0 - tx, ty, -1.0, 1.0),
-        corner(cx + 1, cy + 1, tx, ty, 1.0, 1.0),
-    ]
 }
 
 /// Every query and head runs one over its `levels * points` logits, so the

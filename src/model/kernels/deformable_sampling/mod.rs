@@ -242,17 +242,21 @@ mod tests {
 
     #[test]
     fn cpu_backward_matches_autograd_of_tensor_ops() -> Result<()> {
-        let (layout, value, offsets, logits) = inputs(8)?;
-        // A loss that weighs every output element differently.
-        let weights = seeded_normal(0.0, 1.0, value.shape(), 104)?;
-        let loss = |out: Tensor| (out * &weights)?.sum_all();
-        let fast = loss(deformable_sampling_cpu(&value, &offsets, &logits, &layout)?)?.backward()?;
-        let slow = loss(deformable_sampling_ops(&value, &offsets, &logits, &layout)?)?.backward()?;
-        for (name, var) in [("value", &value), ("offsets", &offsets), ("logits", &logits)] {
-            let (f, s) = (fast.get(var).expect("cpu gradient"), slow.get(var).expect("ops gradient"));
-            let scale = max_abs(s)?;
-            let diff = max_abs_diff(f, s)?;
-            assert!(diff <= 1e-4 * scale.max(1.0), "{name}: max difference {diff} (scale {scale})");
+        // Heads of 4 channels (one at a time), 8 and 16 (one block) and 24
+        // (three blocks of 8).
+        for d in [8, 16, 32, 48] {
+            let (layout, value, offsets, logits) = inputs(d)?;
+            // A loss that weighs every output element differently.
+            let weights = seeded_normal(0.0, 1.0, value.shape(), 104)?;
+            let loss = |out: Tensor| (out * &weights)?.sum_all();
+            let fast = loss(deformable_sampling_cpu(&value, &offsets, &logits, &layout)?)?.backward()?;
+            let slow = loss(deformable_sampling_ops(&value, &offsets, &logits, &layout)?)?.backward()?;
+            for (name, var) in [("value", &value), ("offsets", &offsets), ("logits", &logits)] {
+                let (f, s) = (fast.get(var).expect("cpu gradient"), slow.get(var).expect("ops gradient"));
+                let scale = max_abs(s)?;
+                let diff = max_abs_diff(f, s)?;
+                assert!(diff <= 1e-4 * scale.max(1.0), "head_dim {}, {name}: max difference {diff} (scale {scale})", d / 2);
+            }
         }
         Ok(())
     }
