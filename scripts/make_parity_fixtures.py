@@ -9,11 +9,12 @@ files: `<image>.preprocessed`, `.descriptor_map`, `.scoremap`,
 `.descriptors`, `.keypoints_dense`, `.scores_dense`, `.descriptors_dense`;
 no backbone or position maps, to keep the bytes down):
 
-- `builtin_v2`: the built-in model, models/rdd-small.safetensors (ConvNeXt,
-  d_model 64, legacy detector), its config from the file's
-  `rdd_model_config` metadata over the reference's defaults, top_k 512
-  (the fixture's metadata records the FNV-1a of that file: rerun this
-  script when the built-in model is replaced).
+- `builtin_v2`: fixtures/parity/builtin_v2.safetensors (the built-in model
+  of training step 1350, kept beside its fixture so that the case does not
+  change with the built-in model; ConvNeXt, d_model 64, legacy detector),
+  its config from the file's `rdd_model_config` metadata over the
+  reference's defaults, top_k 512 (the fixture's metadata records the
+  FNV-1a of that file).
 - `cvpr_tiny`: ../shared/parity/cvpr_mini.pth (ResNet-50 family, random
   weights) rounded to f16, written as `cvpr_tiny.safetensors` (f16) with
   `cvpr_tiny.yaml`; the reference computes with the rounded weights
@@ -290,12 +291,12 @@ def main():
         verify_against_shared(ref, shared)
     image = make_image(out)
 
-    builtin = REPO / "models/rdd-small.safetensors"
+    builtin = REPO / "fixtures/parity/builtin_v2.safetensors"
     with safe_open(builtin, "pt") as f:
         config = json.loads(f.metadata()["rdd_model_config"])
     model, resolved = build(ref, config, load_file(builtin))
     tensors, _ = outputs(ref, model, image, IMAGE_NAME)
-    save(out, "builtin_v2", tensors, {"weights": "models/rdd-small.safetensors", "weights_fnv1a64": fnv1a64(builtin), "model_config": resolved})
+    save(out, "builtin_v2", tensors, {"weights": "fixtures/parity/builtin_v2.safetensors", "weights_fnv1a64": fnv1a64(builtin), "model_config": resolved})
 
     if (shared / "cvpr_mini.pth").exists():
         state = torch.load(shared / "cvpr_mini.pth", map_location="cpu")

@@ -124,22 +124,24 @@ fn check_points(name: &str, ours: &PointFeatures, keypoints: &Tensor, descriptor
 
 // Cases of the repository's fixtures/parity: they run on a fresh clone.
 
-/// The built-in model (its config embedded in the safetensors metadata)
-/// on a 180x135 photo, which the reference resizes to 160x128.
+/// A v2 model with its config embedded in the safetensors metadata (the
+/// built-in model of training step 1350, kept in fixtures/ so that this
+/// case stays when the built-in model is replaced) on a 180x135 photo,
+/// which the reference resizes to 160x128.
 #[test]
-fn builtin_model_on_a_photo_not_a_multiple_of_32() {
+fn builtin_v2_model_on_a_photo_not_a_multiple_of_32() {
     let dir = repo_parity();
-    let weights = repo().join("models/rdd-small.safetensors");
-    // The fixture records which built-in model it was made from: a new one
-    // needs new expected outputs, not a parity investigation.
+    let weights = fixture(&dir, "builtin_v2.safetensors");
+    // The fixture records which weights it was made from: other weights
+    // need new expected outputs, not a parity investigation.
     let expected = std::fs::read(fixture(&dir, "builtin_v2.expected.safetensors")).expect("read the fixture");
     let (_, header) = safetensors::SafeTensors::read_metadata(&expected).expect("fixture header");
     let made: serde_json::Value = serde_json::from_str(&header.metadata().as_ref().expect("fixture metadata")["fixture"]).unwrap();
-    let now = format!("{:016x}", rdd_colmap::fnv::fnv1a(&std::fs::read(&weights).expect("read the built-in model")));
+    let now = format!("{:016x}", rdd_colmap::fnv::fnv1a(&std::fs::read(&weights).expect("read the fixture's weights")));
     assert_eq!(
         made["weights_fnv1a64"].as_str(),
         Some(now.as_str()),
-        "fixtures/parity/builtin_v2 was made from another models/rdd-small.safetensors: rerun scripts/make_parity_fixtures.py"
+        "fixtures/parity/builtin_v2.expected was made from other weights than builtin_v2.safetensors: rerun scripts/make_parity_fixtures.py"
     );
     check_case(&Case { dir, name: "builtin_v2", weights, yaml: None, config_top_k: 4096, images: &["chelsea"], inner_maps: false });
 }
