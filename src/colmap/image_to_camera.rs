@@ -29,6 +29,11 @@ impl ImageToCamera for Camera {
         }
     }
 
+    /// `None` before the camera is written (id 0), so that unsaved cameras never count as shared.
+    fn camera_id(&self) -> Option<u32> {
+        (self.camera_id != 0).then_some(self.camera_id)
+    }
+
     /// COLMAP's `Camera::CalibrationMatrix`: focal length(s) and principal
     /// point; identity for a model without them.
     fn calibration_matrix(&self) -> Matrix3<f64> {

@@ -19,6 +19,11 @@ pub trait ImageToCamera: Sync {
     /// The pinhole calibration matrix `K` (distortion left out), as COLMAP's
     /// `CalibrationMatrix`; used to pass between E and F and to decompose H.
     fn calibration_matrix(&self) -> Matrix3<f64>;
+    /// The database camera this is, if any: two images of one camera without
+    /// a focal prior take COLMAP's shared-focal estimation.
+    fn camera_id(&self) -> Option<u32> {
+        None
+    }
 
     /// Jacobian of [`ImageToCamera::cam_from_img`] at `point`: it turns the
     /// epipolar error in normalised coordinates into pixels. Central differences

@@ -12,6 +12,7 @@ use super::fundamental::{FundamentalEightPoint, FundamentalSevenPoint};
 use super::homography::{pose_from_homography, HomographyEstimator};
 use super::pose::Rigid3;
 use super::ransac::{LoRansac, RansacOptions, Report};
+use super::shared_focal::SharedFocalSixPoint;
 use super::watermark::{is_watermark, WatermarkOptions};
 
 /// A match: keypoint index in image 1, keypoint index in image 2 (COLMAP's `FeatureMatch`).
@@ -192,7 +193,8 @@ impl TwoViewGeometry {
 
 /// Verifies `matches` between keypoints `points1` (pixels, image 1) and
 /// `points2`: the essential matrix when both cameras have a prior focal length,
-/// else the fundamental matrix, each against a homography, as COLMAP does.
+/// the shared-focal pose when both images are of one camera without one, else
+/// the fundamental matrix, each against a homography, as COLMAP 4.x does.
 pub fn estimate_two_view_geometry(
     camera1: &impl ImageToCamera,
     points1: &[Vector2<f64>],
@@ -232,8 +234,11 @@ fn estimate_single(
         return TwoViewGeometry::without_models(TwoViewConfig::Degenerate);
     }
     let pair = MatchedPoints::new(points1, points2, matches);
+    let shared_camera = camera1.camera_id().is_some() && camera1.camera_id() == camera2.camera_id();
     let mut geometry = if camera1.has_prior_focal_length() && camera2.has_prior_focal_length() {
         estimate_calibrated(camera1, camera2, &pair, options)
+    } else if shared_camera && !camera1.has_prior_focal_length() {
+        estimate_shared_focal(camera1, &pair, options)
     } else {
         estimate_uncalibrated(&pair, options)
     };
@@ -412,6 +417,47 @@ fn estimate_uncalibrated(pair: &MatchedPoints, options: &TwoViewGeometryOptions)
     let mask = chosen.inlier_mask.clone();
     geometry.config = config;
     geometry.inlier_matches = pair.inliers(&mask);
+    Decided { geometry, chosen_mask: Some(mask) }
+}
+
+/// COLMAP 4.x's `EstimateSharedFocalTwoViewGeometry`, for two images of one
+/// camera without a focal prior: the 6-point shared-focal pose against H.
+/// UNCALIBRATED when the pose wins, with its E and the F it implies.
+fn estimate_shared_focal(camera: &impl ImageToCamera, pair: &MatchedPoints, options: &TwoViewGeometryOptions) -> Decided {
+    let mut ransac = options.ransac.clone();
+    if options.min_inlier_ratio > 0.0 {
+        ransac.min_inlier_ratio = options.min_inlier_ratio;
+    }
+    let k = camera.calibration_matrix();
+    let principal_point = Vector2::new(k[(0, 2)], k[(1, 2)]);
+    let centred = |pixels: &[Vector2<f64>]| -> Vec<Vector2<f64>> { pixels.iter().map(|p| p - principal_point).collect() };
+    let sf_report =
+        LoRansac::new(&ransac, SharedFocalSixPoint, SharedFocalSixPoint).estimate(&centred(&pair.pixels1), &centred(&pair.pixels2));
+    let h_report = estimate_homography(pair, &ransac, options.max_h_inlier_ratio, sf_report.support.num_inliers);
+    let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);
+    geometry.h = h_report.model;
+    let (min, sf_inliers, h_inliers) = (options.min_num_inliers, sf_report.support.num_inliers, h_report.support.num_inliers);
+    if (!sf_report.success && !h_report.success) || (sf_inliers < min && h_inliers < min) {
+        return Decided::degenerate(geometry);
+    }
+    let (config, mask) = if sf_report.success && sf_inliers >= min && h_inliers as f64 / sf_inliers as f64 <= options.max_h_inlier_ratio {
+        if let Some(model) = sf_report.model {
+            let k = Matrix3::new(model.focal, 0.0, principal_point.x, 0.0, model.focal, principal_point.y, 0.0, 0.0, 1.0);
+            let k_inv = k.try_inverse().unwrap_or_else(Matrix3::identity);
+            geometry.e = Some(model.e);
+            geometry.f = Some(k_inv.transpose() * model.e * k_inv);
+        }
+        (TwoViewConfig::Uncalibrated, sf_report.inlier_mask)
+    } else if h_report.success && h_inliers >= min {
+        (TwoViewConfig::PlanarOrPanoramic, h_report.inlier_mask)
+    } else {
+        return Decided::degenerate(geometry);
+    };
+    geometry.config = config;
+    geometry.inlier_matches = pair.inliers(&mask);
+    if options.min_inlier_ratio > 0.0 && (geometry.inlier_matches.len() as f64 / pair.len() as f64) < options.min_inlier_ratio {
+        return Decided::degenerate(geometry);
+    }
     Decided { geometry, chosen_mask: Some(mask) }
 }
 
