@@ -137,7 +137,7 @@ fn coordinates(m: &[SMatrix<f64, 10, 10>; 3], w: f64) -> Option<(f64, f64)> {
 pub fn shared_focal_six_point(points1: &[Vector2<f64>], points2: &[Vector2<f64>]) -> Vec<SharedFocalModel> {
     // Unit-magnitude points keep the polynomial system well conditioned, as COLMAP scales before solving.
     let scale = points1.iter().chain(points2).map(|p| p.norm()).sum::<f64>() / (points1.len() + points2.len()) as f64;
-    if !(scale > 0.0) {
+    if scale.is_nan() || scale <= 0.0 {
         return Vec::new();
     }
     let (scaled1, scaled2): (Vec<_>, Vec<_>) = points1.iter().zip(points2).map(|(p, q)| (p / scale, q / scale)).unzip();
@@ -194,7 +194,7 @@ const MAX_REFINE_ITERATIONS: usize = 25;
 /// error over pose and log focal (Levenberg-Marquardt, numerical Jacobian).
 /// `None` when the model has no pose in front of the cameras.
 pub fn refine_shared_focal(model: &SharedFocalModel, x: &[Vector2<f64>], y: &[Vector2<f64>]) -> Option<SharedFocalModel> {
-    if !(model.focal > 0.0) {
+    if model.focal.is_nan() || model.focal <= 0.0 {
         return None;
     }
     let rays = |points: &[Vector2<f64>]| -> Vec<Vector3<f64>> {
@@ -271,7 +271,7 @@ impl Estimator for SharedFocalSixPoint {
     }
 
     fn partial_residuals(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], model: &SharedFocalModel, out: &mut [f64]) {
-        if !(model.focal > 0.0) {
+        if model.focal.is_nan() || model.focal <= 0.0 {
             out.fill(f64::MAX);
             return;
         }
