@@ -1,15 +1,21 @@
 //! Real roots of univariate polynomials, as the minimal solvers need them
 //! (the cubic of the 7-point solver, the degree-10 polynomial of the 5-point solver).
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, Schur};
 
 /// Roots whose imaginary part is below this are taken as real (as COLMAP's 5-point solver).
 const MAX_ROOT_IMAG: f64 = 1e-10;
 
+/// Bound on the QR sweeps of one companion matrix, per degree: Francis steps
+/// split off an eigenvalue in a handful of sweeps, and nalgebra's default (no
+/// bound) can spin forever on data a minimal sample makes ill-conditioned.
+const MAX_SCHUR_SWEEPS_PER_DEGREE: usize = 50;
+
 /// Real roots of `c[0] + c[1] x + ... + c[n] x^n` (ascending coefficients).
 ///
 /// The roots are the eigenvalues of the companion matrix; leading coefficients that
-/// vanish (relative to the largest one) lower the degree first.
+/// vanish (relative to the largest one) lower the degree first. No roots when the
+/// eigenvalue iteration does not converge.
 pub fn real_roots(coeffs: &[f64]) -> Vec<f64> {
     let scale = coeffs.iter().fold(0.0f64, |m, c| m.max(c.abs()));
     if scale == 0.0 || !scale.is_finite() {
@@ -36,7 +42,8 @@ fn companion_eigenvalues(coeffs: &[f64]) -> Vec<f64> {
     for i in 0..degree {
         companion[(i, degree - 1)] = -coeffs[i] / lead;
     }
-    companion.complex_eigenvalues().iter().filter(|z| z.im.abs() <= MAX_ROOT_IMAG && z.re.is_finite()).map(|z| z.re).collect()
+    let Some(schur) = Schur::try_new(companion, f64::EPSILON, MAX_SCHUR_SWEEPS_PER_DEGREE * degree) else { return Vec::new() };
+    schur.complex_eigenvalues().iter().filter(|z| z.im.abs() <= MAX_ROOT_IMAG && z.re.is_finite()).map(|z| z.re).collect()
 }
 
 /// Product of two ascending-coefficient polynomials.
