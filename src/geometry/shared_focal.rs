@@ -1,15 +1,22 @@
 //! Relative pose of two views that share one unknown focal length (COLMAP
-//! 4.x's `RelativePoseSharedFocalEstimator`): a 6-point minimal solver, the
+//! 4.x's `RelativePoseSharedFocalEstimator`): the model (pose and focal), its
 //! pixel Sampson error of `F = K^-1 E K^-1`, and a Levenberg-Marquardt
 //! refinement of pose and focal on the inliers. Points are pixels relative to
 //! the principal point.
+//!
+//! The hypotheses differ from COLMAP's: it solves 6-point samples directly (up
+//! to 15 solutions of a polynomial system through an eigenproblem), here each
+//! 7-point fundamental matrix is calibrated by the focal at which it is
+//! closest to essential and then made essential, a cubic and a quintic per
+//! sample. LO-RANSAC counts its trials for samples of 7. What decides the
+//! inliers (the model, its scoring and its refinement) is COLMAP's.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3};
 
-use super::essential::{decompose_essential, essential_from_pose, pose_from_essential};
-use super::fundamental::{epipolar_row, sampson_error_squared};
-use super::linear::{add_constraint, null_space, to_matrix3, Matrix9};
-use super::pose::{cheiral_indices, rigid_from_parts};
+use super::essential::{essential_from_pose, pose_from_essential};
+use super::fundamental::{fundamental_seven_point, sampson_error_squared};
+use super::polynomial::{accumulate, multiply, real_roots};
+use super::pose::rigid_from_parts;
 use super::ransac::Estimator;
 
 /// An essential matrix with the focal length (pixels) that calibrates both views.
@@ -29,139 +36,75 @@ impl SharedFocalModel {
     }
 }
 
-/// A polynomial in the null-space coordinates `x`, `y` (degree <= 3 each) and
-/// the squared inverse focal `w` (degree <= 2): coefficient of `x^i y^j w^k`
-/// at `[i][j][k]`.
-#[derive(Clone, Copy, Default)]
-struct Poly([[[f64; 3]; 4]; 4]);
+/// Bound on the sweeps of a 3x3 SVD: its Jacobi iteration converges in a few,
+/// and nalgebra's default (no bound) never returns on non-finite input.
+const MAX_SVD_SWEEPS: usize = 100;
 
-impl Poly {
-    fn linear(x: f64, y: f64, constant: f64) -> Self {
-        let mut p = Poly::default();
-        p.0[1][0][0] = x;
-        p.0[0][1][0] = y;
-        p.0[0][0][0] = constant;
-        p
+/// The essential matrix nearest `m` (singular values set to 1, 1, 0).
+fn nearest_essential(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return None;
     }
-
-    /// Multiplies by `w`.
-    fn times_w(&self) -> Self {
-        let mut p = Poly::default();
-        for (i, j, k) in Self::indices().filter(|&(_, _, k)| k < 2) {
-            p.0[i][j][k + 1] = self.0[i][j][k];
-        }
-        p
-    }
-
-    fn indices() -> impl Iterator<Item = (usize, usize, usize)> {
-        (0..4).flat_map(|i| (0..4).flat_map(move |j| (0..3).map(move |k| (i, j, k))))
-    }
-
-    /// The product; the constraints below never exceed the degree bounds.
-    fn mul(&self, other: &Poly) -> Poly {
-        let mut p = Poly::default();
-        for (i, j, k) in Self::indices().filter(|&(i, j, k)| self.0[i][j][k] != 0.0) {
-            for (a, b, c) in Self::indices().filter(|&(a, b, c)| i + a < 4 && j + b < 4 && k + c < 3) {
-                p.0[i + a][j + b][k + c] += self.0[i][j][k] * other.0[a][b][c];
-            }
-        }
-        p
-    }
-
-    fn add(&self, other: &Poly, scale: f64) -> Poly {
-        let mut p = *self;
-        for (i, j, k) in Self::indices() {
-            p.0[i][j][k] += scale * other.0[i][j][k];
-        }
-        p
-    }
+    let svd = m.try_svd(true, true, f64::EPSILON, MAX_SVD_SWEEPS)?;
+    let mut unit = Vector3::repeat(1.0);
+    unit[svd.singular_values.imin()] = 0.0;
+    Some(svd.u? * Matrix3::from_diagonal(&unit) * svd.v_t?)
 }
 
-/// The ten monomials `x^i y^j` of degree <= 3, ending with `x`, `y`, `1`.
-const MONOMIALS: [(usize, usize); 10] = [(3, 0), (2, 1), (1, 2), (0, 3), (2, 0), (1, 1), (0, 2), (1, 0), (0, 1), (0, 0)];
-
-type Poly3 = [[Poly; 3]; 3];
-
-fn mat_mul(a: &Poly3, b: &Poly3) -> Poly3 {
-    std::array::from_fn(|r| std::array::from_fn(|c| (0..3).fold(Poly::default(), |sum, s| sum.add(&a[r][s].mul(&b[s][c]), 1.0))))
+/// Ascending coefficients of a polynomial's derivative.
+fn derivative(p: &[f64]) -> Vec<f64> {
+    p.iter().enumerate().skip(1).map(|(i, c)| i as f64 * c).collect()
 }
 
-/// The coefficient matrices `M0, M1, M2` of `M(w) = M0 + w M1 + w^2 M2`, whose
-/// rows are `det F = 0` and the nine entries of the essential-matrix
-/// constraint `2 F Q F^T Q F - tr(F Q F^T Q) F = 0`, `Q = diag(1, 1, w)`, on
-/// the ten monomials in `x`, `y` of `F = x F0 + y F1 + F2`.
-fn constraint_matrices(basis: &[Matrix3<f64>; 3]) -> [SMatrix<f64, 10, 10>; 3] {
-    let f: Poly3 = std::array::from_fn(|r| std::array::from_fn(|c| Poly::linear(basis[0][(r, c)], basis[1][(r, c)], basis[2][(r, c)])));
-    let f_t: Poly3 = std::array::from_fn(|r| std::array::from_fn(|c| f[c][r]));
-    let times_q =
-        |m: &Poly3| -> Poly3 { std::array::from_fn(|r| std::array::from_fn(|c| if c == 2 { m[r][c].times_w() } else { m[r][c] })) };
-    let fqftq = times_q(&mat_mul(&times_q(&f), &f_t));
-    let cubic = mat_mul(&fqftq, &f);
-    let trace = (0..3).fold(Poly::default(), |sum, i| sum.add(&fqftq[i][i], 1.0));
-    let mut rows = vec![determinant(&f)];
-    for r in 0..3 {
-        for c in 0..3 {
-            rows.push(cubic[r][c].add(&trace.mul(&f[r][c]), -0.5));
+fn evaluate(p: &[f64], w: f64) -> f64 {
+    p.iter().rev().fold(0.0, |acc, c| acc * w + c)
+}
+
+/// The values `w = 1 / f^2` at which `K F K` (`K = diag(f, f, 1)`) comes
+/// closest to an essential matrix: the local minima over `w > 0` of
+/// `((s1^2 - s2^2) / (s1^2 + s2^2))^2`, `s1, s2` its non-zero singular values.
+///
+/// With `Q = diag(1, 1, w)`, `A = F Q F^T Q` has the eigenvalues `s1^2, s2^2`
+/// (up to a common factor), so the ratio is `N / T^2` with `T = tr A`
+/// (quadratic in `w`) and `N = 2 tr(A^2) - T^2` (quartic); its stationary
+/// points are the roots of the quintic `N' T - 2 N T'`.
+fn essential_focal_candidates(f: &Matrix3<f64>) -> Vec<f64> {
+    let (q0, q1) = (Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0)), Matrix3::from_diagonal(&Vector3::new(0.0, 0.0, 1.0)));
+    let (b0, b1) = (f * q0 * f.transpose(), f * q1 * f.transpose());
+    let a = [b0 * q0, b1 * q0 + b0 * q1, b1 * q1];
+    let trace: Vec<f64> = a.iter().map(|m| m.trace()).collect();
+    let mut trace_of_square = [0.0; 5];
+    for (i, ai) in a.iter().enumerate() {
+        for (j, aj) in a.iter().enumerate() {
+            trace_of_square[i + j] += (ai * aj).trace();
         }
     }
-    std::array::from_fn(|k| SMatrix::from_fn(|row, col| rows[row].0[MONOMIALS[col].0][MONOMIALS[col].1][k]))
+    let mut gap = trace_of_square.iter().map(|c| 2.0 * c).collect();
+    accumulate(&mut gap, &multiply(&trace, &trace), -1.0);
+    let mut stationary = multiply(&derivative(&gap), &trace);
+    accumulate(&mut stationary, &multiply(&gap, &derivative(&trace)), -2.0);
+    let curvature = derivative(&stationary);
+    real_roots(&stationary).into_iter().filter(|&w| w > 0.0 && evaluate(&curvature, w) > 0.0).collect()
 }
 
-fn determinant(f: &Poly3) -> Poly {
-    let minor = |a: usize, b: usize, c: usize, d: usize| f[1][a].mul(&f[2][b]).add(&f[1][c].mul(&f[2][d]), -1.0);
-    f[0][0].mul(&minor(1, 2, 2, 1)).add(&f[0][1].mul(&minor(0, 2, 2, 0)), -1.0).add(&f[0][2].mul(&minor(0, 1, 1, 0)), 1.0)
-}
-
-/// Real positive roots `w` of `det M(w) = 0`, through the eigenvalues of the
-/// companion linearisation in `mu = 1 / w` (`M0` is regular for general data,
-/// `M2` is not: the determinant row does not depend on `w`).
-fn focal_roots(m: &[SMatrix<f64, 10, 10>; 3]) -> Vec<f64> {
-    let Some(m0_inv) = m[0].try_inverse() else { return Vec::new() };
-    let mut companion = SMatrix::<f64, 20, 20>::zeros();
-    companion.fixed_view_mut::<10, 10>(0, 10).fill_with_identity();
-    companion.fixed_view_mut::<10, 10>(10, 0).copy_from(&(-m0_inv * m[2]));
-    companion.fixed_view_mut::<10, 10>(10, 10).copy_from(&(-m0_inv * m[1]));
-    companion.complex_eigenvalues().iter().filter(|mu| mu.re > 0.0 && mu.im.abs() <= 1e-8 * mu.re.max(1.0)).map(|mu| 1.0 / mu.re).collect()
-}
-
-/// The null-space coordinates `(x, y)` at a root `w`: the null vector of
-/// `M(w)` is the monomial vector.
-fn coordinates(m: &[SMatrix<f64, 10, 10>; 3], w: f64) -> Option<(f64, f64)> {
-    let svd = (m[0] + m[1] * w + m[2] * (w * w)).svd(false, true);
-    let v = svd.v_t?.row(svd.singular_values.imin()).into_owned();
-    (v[9].abs() > 1e-12 * v.norm()).then(|| (v[7] / v[9], v[8] / v[9]))
-}
-
-/// Models through 6 centred pixel correspondences: every real solution with a
-/// positive focal, and each pose of it under which all six are in front.
-pub fn shared_focal_six_point(points1: &[Vector2<f64>], points2: &[Vector2<f64>]) -> Vec<SharedFocalModel> {
-    // Unit-magnitude points keep the polynomial system well conditioned, as COLMAP scales before solving.
+/// Shared-focal models from 7 centred pixel correspondences: each of the up
+/// to three fundamental matrices through them, calibrated by every focal at
+/// which it is closest to essential, then made essential.
+pub fn shared_focal_seven_point(points1: &[Vector2<f64>], points2: &[Vector2<f64>]) -> Vec<SharedFocalModel> {
+    // In units of the points' mean distance from the principal point, w is of
+    // order one and the quintic's coefficients are of comparable size.
     let scale = points1.iter().chain(points2).map(|p| p.norm()).sum::<f64>() / (points1.len() + points2.len()) as f64;
-    if scale.is_nan() || scale <= 0.0 {
+    if !scale.is_finite() || scale <= 0.0 {
         return Vec::new();
     }
-    let (scaled1, scaled2): (Vec<_>, Vec<_>) = points1.iter().zip(points2).map(|(p, q)| (p / scale, q / scale)).unzip();
-    let mut normal = Matrix9::zeros();
-    for (p, q) in scaled1.iter().zip(&scaled2) {
-        add_constraint(&mut normal, &epipolar_row(p, q));
-    }
-    let [n0, n1, n2] = null_space::<3>(&normal);
-    let basis = [to_matrix3(&n0), to_matrix3(&n1), to_matrix3(&n2)];
-    let m = constraint_matrices(&basis);
+    let to_scaled = Matrix3::from_diagonal(&Vector3::new(scale, scale, 1.0));
     let mut models = Vec::new();
-    for w in focal_roots(&m) {
-        let Some((x, y)) = coordinates(&m, w) else { continue };
-        let focal = 1.0 / w.sqrt();
-        let k = Matrix3::from_diagonal(&Vector3::new(focal, focal, 1.0));
-        let e = k * (basis[0] * x + basis[1] * y + basis[2]) * k;
-        let rays = |points: &[Vector2<f64>]| -> Vec<Vector3<f64>> {
-            points.iter().map(|p| Vector3::new(p.x / focal, p.y / focal, 1.0).normalize()).collect()
-        };
-        let (rays1, rays2) = (rays(&scaled1), rays(&scaled2));
-        let Some((r1, r2, t)) = decompose_essential(&e) else { continue };
-        for (r, t) in [(r1, t), (r2, t), (r1, -t), (r2, -t)] {
-            if cheiral_indices(&r, &t, &rays1, &rays2).len() == points1.len() {
-                models.push(SharedFocalModel { e: essential_from_pose(&rigid_from_parts(&r, &t)), focal: focal * scale });
+    for f in fundamental_seven_point(points1, points2) {
+        for w in essential_focal_candidates(&(to_scaled * f * to_scaled)) {
+            let focal = scale / w.sqrt();
+            let k = Matrix3::from_diagonal(&Vector3::new(focal, focal, 1.0));
+            if let Some(e) = nearest_essential(&(k * f * k)) {
+                models.push(SharedFocalModel { e, focal });
             }
         }
     }
@@ -251,18 +194,18 @@ pub fn refine_shared_focal(model: &SharedFocalModel, x: &[Vector2<f64>], y: &[Ve
         .then(|| SharedFocalModel { e: essential_from_pose(&rigid_from_parts(&rotation, &t)), focal })
 }
 
-/// The shared-focal estimator of LO-RANSAC: 6-point samples, refinement on inliers.
+/// The shared-focal estimator of LO-RANSAC: 7-point samples, refinement on inliers.
 #[derive(Debug, Default, Clone, Copy)]
-pub struct SharedFocalSixPoint;
+pub struct SharedFocalEstimator;
 
-impl Estimator for SharedFocalSixPoint {
+impl Estimator for SharedFocalEstimator {
     type X = Vector2<f64>;
     type Y = Vector2<f64>;
     type Model = SharedFocalModel;
-    const MIN_NUM_SAMPLES: usize = 6;
+    const MIN_NUM_SAMPLES: usize = 7;
 
     fn estimate(&mut self, x: &[Vector2<f64>], y: &[Vector2<f64>], models: &mut Vec<SharedFocalModel>) {
-        models.extend(shared_focal_six_point(x, y));
+        models.extend(shared_focal_seven_point(x, y));
     }
 
     /// COLMAP's `Refine`: the current model, refined; nothing when it has no pose.
@@ -285,41 +228,69 @@ impl Estimator for SharedFocalSixPoint {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::pose::Rigid3;
-    use nalgebra::Rotation3;
+    use crate::geometry::ransac::{LoRansac, RansacOptions};
+    use crate::geometry::ImageToCamera;
+    use crate::synthetic::{TwoViewScene, TwoViewSpec};
 
-    /// Centred pixels of a general scene seen by two cameras of focal `focal`.
-    fn scene(focal: f64) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>, Rigid3) {
-        let rotation = Rotation3::from_euler_angles(0.1, -0.25, 0.05).into_inner();
-        let t = Vector3::new(-1.0, 0.15, 0.2);
-        let (mut p1, mut p2) = (Vec::new(), Vec::new());
-        for i in 0..30 {
-            let x = Vector3::new((i * 7 % 11) as f64 - 5.0, (i * 5 % 9) as f64 - 4.0, 12.0 + (i * 3 % 7) as f64);
-            let y = rotation * x + t;
-            p1.push(x.xy() / x.z * focal);
-            p2.push(y.xy() / y.z * focal);
-        }
-        (p1, p2, rigid_from_parts(&rotation, &t.normalize()))
+    /// The scene's matches as pixels relative to the principal point, with the true focal.
+    fn centred(spec: &TwoViewSpec) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>, TwoViewScene) {
+        let scene = TwoViewScene::generate(&TwoViewSpec { has_prior_focal_length: false, ..spec.clone() });
+        let k = scene.camera1.calibration_matrix();
+        let c = Vector2::new(k[(0, 2)], k[(1, 2)]);
+        let p1 = scene.matches.iter().map(|m| scene.points1[m[0] as usize] - c).collect();
+        let p2 = scene.matches.iter().map(|m| scene.points2[m[1] as usize] - c).collect();
+        (p1, p2, scene)
+    }
+
+    fn truth_e(scene: &TwoViewScene) -> Matrix3<f64> {
+        essential_from_pose(&scene.cam2_from_cam1)
+    }
+
+    /// Distance of two essential matrices of norm sqrt(2), up to sign.
+    fn e_distance(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+        (a - b).norm().min((a + b).norm())
     }
 
     #[test]
-    fn six_point_solver_recovers_focal_and_pose() {
-        let (p1, p2, pose) = scene(900.0);
-        let models = shared_focal_six_point(&p1[..6], &p2[..6]);
-        let truth = essential_from_pose(&pose);
-        let best = models.iter().min_by(|a, b| (a.focal - 900.0).abs().total_cmp(&(b.focal - 900.0).abs())).expect("a model");
-        assert!((best.focal - 900.0).abs() < 1e-4 * 900.0, "focal {}", best.focal);
-        let e = best.e / best.e.norm() * truth.norm();
-        assert!((e - truth).norm().min((e + truth).norm()) < 1e-6, "E {e} against {truth}");
-        let worst = p1.iter().zip(&p2).map(|(p, q)| sampson_error_squared(&best.fundamental(), p, q)).fold(0.0, f64::max);
-        assert!(worst < 1e-12, "largest squared Sampson error {worst} px^2");
+    fn seven_points_of_a_noise_free_pair_give_its_focal_and_pose() {
+        let spec = TwoViewSpec { num_inliers: 30, num_outliers: 0, noise_px: 0.0, seed: 3, ..Default::default() };
+        let (p1, p2, scene) = centred(&spec);
+        let models = shared_focal_seven_point(&p1[..7], &p2[..7]);
+        let best = models.iter().min_by(|a, b| e_distance(&a.e, &truth_e(&scene)).total_cmp(&e_distance(&b.e, &truth_e(&scene))));
+        let best = best.expect("a model");
+        // Exact data: only rounding separates the solution from the truth.
+        assert!((best.focal - spec.focal_length).abs() < 1e-6 * spec.focal_length, "focal {}", best.focal);
+        assert!(e_distance(&best.e, &truth_e(&scene)) < 1e-6, "E {} against {}", best.e, truth_e(&scene));
+        let f = best.fundamental();
+        let worst = p1.iter().zip(&p2).map(|(p, q)| sampson_error_squared(&f, p, q)).fold(0.0, f64::max);
+        assert!(worst < 1e-12, "largest squared Sampson error {worst} px^2 over all 30 points");
     }
 
     #[test]
     fn refinement_restores_a_perturbed_focal() {
-        let (p1, p2, pose) = scene(1200.0);
-        let start = SharedFocalModel { e: essential_from_pose(&pose), focal: 1100.0 };
+        let spec = TwoViewSpec { num_inliers: 100, num_outliers: 0, noise_px: 0.0, seed: 4, ..Default::default() };
+        let (p1, p2, scene) = centred(&spec);
+        let start = SharedFocalModel { e: truth_e(&scene), focal: spec.focal_length * 0.9 };
         let refined = refine_shared_focal(&start, &p1, &p2).expect("refined");
-        assert!((refined.focal - 1200.0).abs() < 1e-3 * 1200.0, "focal {}", refined.focal);
+        assert!((refined.focal - spec.focal_length).abs() < 1e-3 * spec.focal_length, "focal {}", refined.focal);
+        assert!(e_distance(&refined.e, &truth_e(&scene)) < 1e-3, "E {}", refined.e);
+    }
+
+    #[test]
+    fn ransac_separates_inliers_from_outliers_and_finds_the_focal() {
+        let spec = TwoViewSpec { num_inliers: 700, num_outliers: 300, noise_px: 1.0, seed: 5, ..Default::default() };
+        let (p1, p2, scene) = centred(&spec);
+        let report = LoRansac::new(&RansacOptions::default(), SharedFocalEstimator, SharedFocalEstimator).estimate(&p1, &p2);
+        assert!(report.success);
+        let count =
+            |truth: bool, found: bool| scene.is_inlier.iter().zip(&report.inlier_mask).filter(|&(&t, &m)| t == truth && m == found).count();
+        // 1 px noise per coordinate puts a true match past the 4 px Sampson
+        // threshold with probability under 1%; a random outlier lands in the
+        // 4 px band around its epipolar line with about that probability.
+        assert!(count(true, true) >= 686, "{} of 700 inliers found", count(true, true));
+        assert!(count(false, true) <= 9, "{} of 300 outliers accepted", count(false, true));
+        let model = report.model.expect("a model");
+        assert!((model.focal - spec.focal_length).abs() < 0.02 * spec.focal_length, "focal {}", model.focal);
+        assert!(e_distance(&model.e, &truth_e(&scene)) < 0.02, "E {}", model.e);
     }
 }

@@ -12,7 +12,7 @@ use super::fundamental::{FundamentalEightPoint, FundamentalSevenPoint};
 use super::homography::{pose_from_homography, HomographyEstimator};
 use super::pose::Rigid3;
 use super::ransac::{LoRansac, RansacOptions, Report};
-use super::shared_focal::SharedFocalSixPoint;
+use super::shared_focal::SharedFocalEstimator;
 use super::watermark::{is_watermark, WatermarkOptions};
 
 /// A match: keypoint index in image 1, keypoint index in image 2 (COLMAP's `FeatureMatch`).
@@ -421,7 +421,7 @@ fn estimate_uncalibrated(pair: &MatchedPoints, options: &TwoViewGeometryOptions)
 }
 
 /// COLMAP 4.x's `EstimateSharedFocalTwoViewGeometry`, for two images of one
-/// camera without a focal prior: the 6-point shared-focal pose against H.
+/// camera without a focal prior: the shared-focal pose against H.
 /// UNCALIBRATED when the pose wins, with its E and the F it implies.
 fn estimate_shared_focal(camera: &impl ImageToCamera, pair: &MatchedPoints, options: &TwoViewGeometryOptions) -> Decided {
     let mut ransac = options.ransac.clone();
@@ -432,7 +432,7 @@ fn estimate_shared_focal(camera: &impl ImageToCamera, pair: &MatchedPoints, opti
     let principal_point = Vector2::new(k[(0, 2)], k[(1, 2)]);
     let centred = |pixels: &[Vector2<f64>]| -> Vec<Vector2<f64>> { pixels.iter().map(|p| p - principal_point).collect() };
     let sf_report =
-        LoRansac::new(&ransac, SharedFocalSixPoint, SharedFocalSixPoint).estimate(&centred(&pair.pixels1), &centred(&pair.pixels2));
+        LoRansac::new(&ransac, SharedFocalEstimator, SharedFocalEstimator).estimate(&centred(&pair.pixels1), &centred(&pair.pixels2));
     let h_report = estimate_homography(pair, &ransac, options.max_h_inlier_ratio, sf_report.support.num_inliers);
     let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);
     geometry.h = h_report.model;
