@@ -70,6 +70,24 @@ fn uncalibrated_scenes_give_a_fundamental_matrix() {
 }
 
 #[test]
+fn one_shared_camera_takes_the_shared_focal_path_two_cameras_do_not() {
+    let scene = TwoViewScene::generate(&TwoViewSpec { seed: 9, has_prior_focal_length: false, ..Default::default() });
+    for (ids, shared) in [([Some(1), Some(1)], true), ([Some(1), Some(2)], false), ([None, None], false)] {
+        let camera1 = SimpleRadialCamera { camera_id: ids[0], ..scene.camera1.clone() };
+        let camera2 = SimpleRadialCamera { camera_id: ids[1], ..scene.camera2.clone() };
+        let geometry =
+            estimate_two_view_geometry(&camera1, &scene.points1, &camera2, &scene.points2, &scene.matches, &with_pose()).expect("valid");
+        assert_eq!(geometry.config, TwoViewConfig::Uncalibrated, "{ids:?}");
+        let (recall, precision) = inlier_quality(&scene, &geometry);
+        assert!(recall > 0.97 && precision > 0.97, "{ids:?}: recall {recall}, precision {precision}");
+        // Only the shared-focal path has an essential matrix without a focal prior.
+        assert_eq!(geometry.e.is_some(), shared, "{ids:?}");
+        let (rotation, _) = pose_errors(&scene, &geometry);
+        assert!(rotation < 0.5, "{ids:?}: rotation {rotation} deg");
+    }
+}
+
+#[test]
 fn planar_scene_is_planar_with_its_pose() {
     for (seed, calibrated) in [(7, true), (8, false)] {
         let scene = TwoViewScene::generate(&TwoViewSpec {

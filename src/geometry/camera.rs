@@ -53,6 +53,8 @@ pub struct SimpleRadialCamera {
     pub k: f64,
     /// Whether the focal length is a known prior.
     pub has_prior_focal_length: bool,
+    /// The database camera it stands for; images of one camera share its focal.
+    pub camera_id: Option<u32>,
 }
 
 impl SimpleRadialCamera {
@@ -65,6 +67,7 @@ impl SimpleRadialCamera {
             principal_point: Vector2::new(width as f64 / 2.0, height as f64 / 2.0),
             k: 0.0,
             has_prior_focal_length,
+            camera_id: None,
         }
     }
 
@@ -85,6 +88,10 @@ impl ImageToCamera for SimpleRadialCamera {
 
     fn has_prior_focal_length(&self) -> bool {
         self.has_prior_focal_length
+    }
+
+    fn camera_id(&self) -> Option<u32> {
+        self.camera_id
     }
 
     fn cam_from_img(&self, point: Vector2<f64>) -> Vector2<f64> {
