@@ -9,7 +9,9 @@ pycolmap's first seed, over its count), the same between pycolmap's own
 seeds, how often ours is above all or below all seeds, and the pairs
 pycolmap finds DEGENERATE that we wrote as verified.
 
-    .venv-colmap/bin/python scripts/verification_vs_pycolmap.py DB [--seeds 0,1,2]
+    .venv-colmap/bin/python scripts/verification_vs_pycolmap.py DB [DB ...] [--seeds 0,1,2]
+
+With several databases the figures are over the pairs of all of them.
 """
 import argparse
 import statistics
@@ -34,16 +36,19 @@ def estimates(db, pair_id, matches, seeds, options):
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("database")
+    parser.add_argument("database", nargs="+")
     parser.add_argument("--seeds", default="0,1,2")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
-    db = pycolmap.Database.open(args.database)
     options = pycolmap.TwoViewGeometryOptions()
     options.compute_relative_pose = True
     pairs, same, above, below, degenerate = 0, 0, 0, 0, 0
     ours_vs_theirs, theirs_vs_theirs = [], []
-    for pair_id, ours in zip(*db.read_two_view_geometries()):
+    geometries = []
+    for path in args.database:
+        db = pycolmap.Database.open(path)
+        geometries += [(db, pair_id, ours) for pair_id, ours in zip(*db.read_two_view_geometries())]
+    for db, pair_id, ours in geometries:
         id1, id2 = pycolmap.pair_id_to_image_pair(pair_id)
         theirs = estimates(db, pair_id, db.read_matches(id1, id2), seeds, options)
         counts = [n for _, n in theirs]
