@@ -4,8 +4,9 @@
 //! - "4096 x 4096 pair": the scene of `benches/match_pair.rs` (0.5 px noise),
 //!   its ground-truth correspondences among the first 4096 keypoints of each
 //!   view, E, F, H and the relative pose, as `match` verifies it;
-//! - three 2000-match scenes (1500 inliers, 500 outliers, 1 px noise), one a
-//!   camera situation, over 20 seeds.
+//! - 2000-match scenes (1500 inliers, 500 outliers, 1 px noise) of each camera
+//!   situation, and 1000-match ones (400 inliers) of the uncalibrated two, over
+//!   20 seeds.
 //!
 //! `cargo bench --bench geometry` prints the best and the median; on a
 //! shared, busy machine the best is the figure to quote. `-- pair` or
@@ -14,7 +15,9 @@
 use std::time::Instant;
 
 use nalgebra::Vector2;
-use rdd_colmap::geometry::{estimate_two_view_geometry, FeatureMatch, ImageToCamera, TwoViewGeometry, TwoViewGeometryOptions};
+use rdd_colmap::geometry::{
+    estimate_two_view_geometry, FeatureMatch, ImageToCamera, SimpleRadialCamera, TwoViewGeometry, TwoViewGeometryOptions,
+};
 use rdd_colmap::synthetic::{MultiViewScene, MultiViewSpec, SceneKind, SceneView, TwoViewScene, TwoViewSpec};
 
 const THREADS: usize = 2;
@@ -30,7 +33,7 @@ fn main() {
         if "4096 pair".contains(&filter) {
             bench_pair(&options);
         }
-        if "2000 matches".contains(&filter) {
+        if "2000 1000 matches".contains(&filter) {
             bench_two_thousand(&options);
         }
     });
@@ -95,26 +98,33 @@ fn true_matches(view1: &SceneView, view2: &SceneView) -> Vec<FeatureMatch> {
 }
 
 fn bench_two_thousand(options: &TwoViewGeometryOptions) {
-    for (name, kind, calibrated) in [
-        ("calibrated (E, F, H)", SceneKind::General, true),
-        ("uncalibrated (F, H)", SceneKind::General, false),
-        ("planar, calibrated", SceneKind::Planar, true),
+    // Camera ids: two images of one camera without a focal prior take the shared-focal path.
+    for (name, kind, calibrated, camera_ids, (num_inliers, num_outliers)) in [
+        ("calibrated (E, F, H)", SceneKind::General, true, [None, None], (1500, 500)),
+        ("uncalibrated (F, H)", SceneKind::General, false, [Some(1), Some(2)], (1500, 500)),
+        ("shared focal (SF, H)", SceneKind::General, false, [Some(1), Some(1)], (1500, 500)),
+        ("planar, calibrated", SceneKind::Planar, true, [None, None], (1500, 500)),
+        ("uncalibrated (F, H)", SceneKind::General, false, [Some(1), Some(2)], (400, 600)),
+        ("shared focal (SF, H)", SceneKind::General, false, [Some(1), Some(1)], (400, 600)),
     ] {
         let mut times = Vec::new();
         let mut inliers = 0;
         for seed in 0..20 {
             let scene = TwoViewScene::generate(&TwoViewSpec {
                 kind,
-                num_inliers: 1500,
-                num_outliers: 500,
+                num_inliers,
+                num_outliers,
                 has_prior_focal_length: calibrated,
                 seed,
                 ..Default::default()
             });
-            let (ms, geometry) = timed(|| verify(&scene.camera1, &scene.points1, &scene.camera2, &scene.points2, &scene.matches, options));
+            let camera1 = SimpleRadialCamera { camera_id: camera_ids[0], ..scene.camera1.clone() };
+            let camera2 = SimpleRadialCamera { camera_id: camera_ids[1], ..scene.camera2.clone() };
+            let (ms, geometry) = timed(|| verify(&camera1, &scene.points1, &camera2, &scene.points2, &scene.matches, options));
             times.push(ms);
             inliers += geometry.inlier_matches.len();
         }
-        println!("{name:24} 2000 matches, 20 seeds: {} ({inliers} inliers in all)", summary(times));
+        let matches = num_inliers + num_outliers;
+        println!("{name:24} {matches} matches ({num_inliers} true), 20 seeds: {} ({inliers} inliers in all)", summary(times));
     }
 }
