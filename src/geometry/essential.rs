@@ -6,6 +6,7 @@
 
 use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 
+use super::levenberg_marquardt::{minimise, LeastSquares};
 use super::linear::{add_constraint, null_space, Matrix9, Vector9};
 use super::polynomial::{accumulate, multiply, real_roots};
 use super::pose::{cheiral_indices, is_in_front, rigid_from_parts, Rigid3};
@@ -390,41 +391,31 @@ pub fn refine_essential(e: &Matrix3<f64>, x: &[CamPoint], y: &[CamPoint]) -> Opt
     if valid.is_empty() {
         return None;
     }
-    let mut rotation = pose.rotation.to_rotation_matrix().into_inner();
-    let mut t = pose.translation.vector;
-    let (mut residuals, mut trial) = (Vec::with_capacity(x.len()), Vec::with_capacity(x.len()));
-    pose_residuals(&rotation, &t, x, y, &mut residuals);
-    let mut cost: f64 = residuals.iter().map(|r| r * r).sum();
-    let mut lambda = 1e-4;
-    for _ in 0..MAX_REFINE_ITERATIONS {
-        let tangent = tangent_basis(&t);
-        let (jtj, jtr) = normal_equations(&rotation, &t, &tangent, x, y, &residuals);
-        let mut improved = false;
-        while lambda < 1e10 {
-            let mut damped = jtj;
-            for i in 0..5 {
-                damped[(i, i)] += lambda * jtj[(i, i)].max(1e-12);
-            }
-            let Some(delta) = damped.cholesky().map(|c| c.solve(&-jtr)) else { break };
-            let (r, tt) = perturb(&rotation, &t, &tangent, &delta);
-            pose_residuals(&r, &tt, x, y, &mut trial);
-            let trial_cost: f64 = trial.iter().map(|v| v * v).sum();
-            if trial_cost < cost {
-                // Ceres' default function tolerance.
-                let converged = cost - trial_cost < 1e-6 * cost;
-                (rotation, t, cost) = (r, tt, trial_cost);
-                std::mem::swap(&mut residuals, &mut trial);
-                lambda = (lambda / 10.0).max(1e-12);
-                improved = !converged;
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
+    let start = (pose.rotation.to_rotation_matrix().into_inner(), pose.translation.vector);
+    let (rotation, t) = minimise(&PoseRefinement { x, y }, start, MAX_REFINE_ITERATIONS);
     Some(t.cross_matrix() * rotation)
+}
+
+/// The pixel Sampson error of the pose `(rotation, unit t)` on matches `x`, `y`.
+struct PoseRefinement<'a> {
+    x: &'a [CamPoint],
+    y: &'a [CamPoint],
+}
+
+impl LeastSquares<5> for PoseRefinement<'_> {
+    type State = (Matrix3<f64>, Vector3<f64>);
+
+    fn residuals(&self, (rotation, t): &Self::State, out: &mut Vec<f64>) {
+        pose_residuals(rotation, t, self.x, self.y, out);
+    }
+
+    fn normal_equations(&self, (rotation, t): &Self::State, residuals: &[f64]) -> (SMatrix<f64, 5, 5>, SVector<f64, 5>) {
+        normal_equations(rotation, t, &tangent_basis(t), self.x, self.y, residuals)
+    }
+
+    fn step(&self, (rotation, t): &Self::State, delta: &SVector<f64, 5>) -> Self::State {
+        perturb(rotation, t, &tangent_basis(t), delta)
+    }
 }
 
 /// Gauss-Newton normal equations `(J^T J, J^T r)` of the signed Sampson

@@ -10,6 +10,7 @@ pub mod essential;
 pub mod fundamental;
 pub mod gps;
 pub mod homography;
+mod levenberg_marquardt;
 mod linear;
 mod polynomial;
 pub mod pose;

@@ -15,6 +15,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3};
 
 use super::essential::{essential_from_pose, pose_from_essential};
 use super::fundamental::{fundamental_seven_point, sampson_error_squared};
+use super::levenberg_marquardt::{minimise, LeastSquares};
 use super::polynomial::{accumulate, multiply, real_roots};
 use super::pose::rigid_from_parts;
 use super::ransac::Estimator;
@@ -147,51 +148,46 @@ pub fn refine_shared_focal(model: &SharedFocalModel, x: &[Vector2<f64>], y: &[Ve
     if valid.is_empty() {
         return None;
     }
-    let mut state = (pose.rotation.to_rotation_matrix().into_inner(), pose.translation.vector, model.focal);
-    let (mut current, mut trial, mut plus, mut minus) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    residuals(&state.0, &state.1, state.2, x, y, &mut current);
-    let mut cost: f64 = current.iter().map(|r| r * r).sum();
-    let mut lambda = 1e-4;
-    for _ in 0..MAX_REFINE_ITERATIONS {
+    let start = (pose.rotation.to_rotation_matrix().into_inner(), pose.translation.vector, model.focal);
+    let (rotation, t, focal) = minimise(&SharedFocalRefinement { x, y }, start, MAX_REFINE_ITERATIONS);
+    (focal.is_finite() && t.iter().all(|v| v.is_finite()))
+        .then(|| SharedFocalModel { e: essential_from_pose(&rigid_from_parts(&rotation, &t)), focal })
+}
+
+/// The pixel Sampson error of pose and focal on centred matches `x`, `y`.
+struct SharedFocalRefinement<'a> {
+    x: &'a [Vector2<f64>],
+    y: &'a [Vector2<f64>],
+}
+
+impl LeastSquares<6> for SharedFocalRefinement<'_> {
+    type State = (Matrix3<f64>, Vector3<f64>, f64);
+
+    fn residuals(&self, (rotation, t, focal): &Self::State, out: &mut Vec<f64>) {
+        residuals(rotation, t, *focal, self.x, self.y, out);
+    }
+
+    /// Central differences along the six steps.
+    fn normal_equations(&self, state: &Self::State, current: &[f64]) -> (SMatrix<f64, 6, 6>, SVector<f64, 6>) {
         const STEP: f64 = 1e-6;
-        let mut jacobian = vec![SVector::<f64, 6>::zeros(); x.len()];
+        let (mut plus, mut minus) = (Vec::new(), Vec::new());
+        let mut jacobian = vec![SVector::<f64, 6>::zeros(); self.x.len()];
         for d in 0..6 {
             let delta = SVector::<f64, 6>::from_fn(|i, _| if i == d { STEP } else { 0.0 });
-            let (r, t, f) = perturb(&state.0, &state.1, state.2, &delta);
-            residuals(&r, &t, f, x, y, &mut plus);
-            let (r, t, f) = perturb(&state.0, &state.1, state.2, &-delta);
-            residuals(&r, &t, f, x, y, &mut minus);
+            self.residuals(&self.step(state, &delta), &mut plus);
+            self.residuals(&self.step(state, &-delta), &mut minus);
             for (row, (a, b)) in jacobian.iter_mut().zip(plus.iter().zip(&minus)) {
                 row[d] = (a - b) / (2.0 * STEP);
             }
         }
         let jtj: SMatrix<f64, 6, 6> = jacobian.iter().map(|j| j * j.transpose()).sum();
-        let jtr: SVector<f64, 6> = jacobian.iter().zip(&current).map(|(j, r)| j * *r).sum();
-        let mut improved = false;
-        while lambda < 1e10 {
-            let damped = SMatrix::<f64, 6, 6>::from_fn(|i, j| jtj[(i, j)] + if i == j { lambda * jtj[(i, i)].max(1e-12) } else { 0.0 });
-            let Some(delta) = damped.cholesky().map(|c| c.solve(&-jtr)) else { break };
-            let next = perturb(&state.0, &state.1, state.2, &delta);
-            residuals(&next.0, &next.1, next.2, x, y, &mut trial);
-            let trial_cost: f64 = trial.iter().map(|v| v * v).sum();
-            if trial_cost < cost {
-                // Ceres' default function tolerance.
-                let converged = cost - trial_cost < 1e-6 * cost;
-                (state, cost) = (next, trial_cost);
-                std::mem::swap(&mut current, &mut trial);
-                lambda = (lambda / 10.0).max(1e-12);
-                improved = !converged;
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
+        let jtr: SVector<f64, 6> = jacobian.iter().zip(current).map(|(j, r)| j * *r).sum();
+        (jtj, jtr)
     }
-    let (rotation, t, focal) = state;
-    (focal.is_finite() && t.iter().all(|v| v.is_finite()))
-        .then(|| SharedFocalModel { e: essential_from_pose(&rigid_from_parts(&rotation, &t)), focal })
+
+    fn step(&self, (rotation, t, focal): &Self::State, delta: &SVector<f64, 6>) -> Self::State {
+        perturb(rotation, t, *focal, delta)
+    }
 }
 
 /// The shared-focal estimator of LO-RANSAC: 7-point samples, refinement on inliers.
