@@ -1,7 +1,8 @@
 //! Two-view geometry on synthetic scenes with a known pose: 1 px noise, 20-40 %
 //! outliers; planar scenes, pure rotations, watermarks and degenerate inputs.
 
-use nalgebra::Vector2;
+use nalgebra::{Vector2, Vector3};
+use rdd_colmap::geometry::shared_focal::focal_is_identifiable;
 use rdd_colmap::geometry::{
     estimate_two_view_geometry, GeometryError, SimpleRadialCamera, TwoViewConfig, TwoViewGeometry, TwoViewGeometryOptions,
 };
@@ -69,14 +70,31 @@ fn uncalibrated_scenes_give_a_fundamental_matrix() {
     }
 }
 
+/// A general scene without a focal prior whose true pose fixes a shared
+/// focal clearly: optical axes skew (the sine of the baseline's angle to
+/// their plane) well above COLMAP's 0.05.
+fn scene_with_skew_axes() -> TwoViewScene {
+    (0..200)
+        .map(|seed| TwoViewScene::generate(&TwoViewSpec { seed, has_prior_focal_length: false, ..Default::default() }))
+        .find(|scene| {
+            let pose = &scene.cam2_from_cam1;
+            let axis2 = pose.rotation.inverse() * Vector3::z();
+            pose.inverse().translation.vector.normalize().dot(&Vector3::z().cross(&axis2)).abs() > 0.2
+        })
+        .expect("a seed with skew optical axes")
+}
+
+fn verified_with_ids(scene: &TwoViewScene, focal_scale: f64, ids: [Option<u32>; 2]) -> TwoViewGeometry {
+    let camera = |c: &SimpleRadialCamera, id| SimpleRadialCamera { camera_id: id, focal_length: c.focal_length * focal_scale, ..c.clone() };
+    let (camera1, camera2) = (camera(&scene.camera1, ids[0]), camera(&scene.camera2, ids[1]));
+    estimate_two_view_geometry(&camera1, &scene.points1, &camera2, &scene.points2, &scene.matches, &with_pose()).expect("valid")
+}
+
 #[test]
 fn one_shared_camera_takes_the_shared_focal_path_two_cameras_do_not() {
-    let scene = TwoViewScene::generate(&TwoViewSpec { seed: 9, has_prior_focal_length: false, ..Default::default() });
+    let scene = scene_with_skew_axes();
     for (ids, shared) in [([Some(1), Some(1)], true), ([Some(1), Some(2)], false), ([None, None], false)] {
-        let camera1 = SimpleRadialCamera { camera_id: ids[0], ..scene.camera1.clone() };
-        let camera2 = SimpleRadialCamera { camera_id: ids[1], ..scene.camera2.clone() };
-        let geometry =
-            estimate_two_view_geometry(&camera1, &scene.points1, &camera2, &scene.points2, &scene.matches, &with_pose()).expect("valid");
+        let geometry = verified_with_ids(&scene, 1.0, ids);
         assert_eq!(geometry.config, TwoViewConfig::Uncalibrated, "{ids:?}");
         let (recall, precision) = inlier_quality(&scene, &geometry);
         assert!(recall > 0.97 && precision > 0.97, "{ids:?}: recall {recall}, precision {precision}");
@@ -85,6 +103,33 @@ fn one_shared_camera_takes_the_shared_focal_path_two_cameras_do_not() {
         let (rotation, _) = pose_errors(&scene, &geometry);
         assert!(rotation < 0.5, "{ids:?}: rotation {rotation} deg");
     }
+}
+
+/// The cameras' focal guessed 30% long (as a default guess without EXIF
+/// may be): one shared camera's pose comes from the focal the shared-focal
+/// path estimates, two cameras' from F and the guess.
+#[test]
+fn a_shared_cameras_pose_comes_from_its_estimated_focal() {
+    let scene = scene_with_skew_axes();
+    let shared = pose_errors(&scene, &verified_with_ids(&scene, 1.3, [Some(1), Some(1)]));
+    let separate = pose_errors(&scene, &verified_with_ids(&scene, 1.3, [Some(1), Some(2)]));
+    assert!(shared.0 < 0.5 && shared.1 < 2.0, "shared camera: rotation {} deg, translation {} deg", shared.0, shared.1);
+    assert!(separate.0 > 2.0 * shared.0 || separate.1 > 2.0 * shared.1, "two cameras, the guess: {separate:?}; shared: {shared:?}");
+}
+
+/// Where the true pose leaves the focal undetermined (COLMAP's test on the
+/// optical axes), the shared-focal path keeps F and drops its E and focal.
+#[test]
+fn an_unidentifiable_focal_leaves_a_plain_uncalibrated_pair() {
+    let scene = (0..200)
+        .map(|seed| TwoViewScene::generate(&TwoViewSpec { seed, has_prior_focal_length: false, ..Default::default() }))
+        .find(|scene| !focal_is_identifiable(&scene.cam2_from_cam1))
+        .expect("a seed with an unidentifiable focal");
+    let geometry = verified_with_ids(&scene, 1.0, [Some(1), Some(1)]);
+    assert_eq!(geometry.config, TwoViewConfig::Uncalibrated);
+    assert!(geometry.e.is_none() && geometry.f.is_some(), "E {:?}", geometry.e);
+    let (rotation, _) = pose_errors(&scene, &geometry);
+    assert!(rotation < 0.5, "rotation {rotation} deg");
 }
 
 #[test]

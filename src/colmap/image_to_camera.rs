@@ -34,6 +34,14 @@ impl ImageToCamera for Camera {
         (self.camera_id != 0).then_some(self.camera_id)
     }
 
+    fn with_focal_length(&self, focal: f64) -> Self {
+        let mut camera = self.clone();
+        for &i in self.model.focal_length_idxs() {
+            camera.params[i] = focal;
+        }
+        camera
+    }
+
     /// COLMAP's `Camera::CalibrationMatrix`: focal length(s) and principal
     /// point; identity for a model without them.
     fn calibration_matrix(&self) -> Matrix3<f64> {

@@ -25,6 +25,13 @@ pub trait ImageToCamera: Sync {
         None
     }
 
+    /// The same camera with every focal length set to `focal` (COLMAP's
+    /// `SetFocalLength`): the camera the shared-focal estimation found, whose
+    /// rays give the pair's relative pose.
+    fn with_focal_length(&self, focal: f64) -> Self
+    where
+        Self: Sized;
+
     /// Jacobian of [`ImageToCamera::cam_from_img`] at `point`: it turns the
     /// epipolar error in normalised coordinates into pixels. Central differences
     /// by default; cameras with a closed form override it.
@@ -92,6 +99,10 @@ impl ImageToCamera for SimpleRadialCamera {
 
     fn camera_id(&self) -> Option<u32> {
         self.camera_id
+    }
+
+    fn with_focal_length(&self, focal: f64) -> Self {
+        Self { focal_length: focal, ..self.clone() }
     }
 
     fn cam_from_img(&self, point: Vector2<f64>) -> Vector2<f64> {

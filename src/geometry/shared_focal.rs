@@ -17,7 +17,7 @@ use super::essential::{essential_from_pose, pose_from_essential};
 use super::fundamental::{fundamental_seven_point, sampson_error_squared};
 use super::levenberg_marquardt::{minimise, LeastSquares};
 use super::polynomial::{accumulate, multiply, real_roots};
-use super::pose::rigid_from_parts;
+use super::pose::{rigid_from_parts, Rigid3};
 use super::ransac::Estimator;
 
 /// An essential matrix with the focal length (pixels) that calibrates both views.
@@ -188,6 +188,37 @@ impl LeastSquares<6> for SharedFocalRefinement<'_> {
     fn step(&self, (rotation, t, focal): &Self::State, delta: &SVector<f64, 6>) -> Self::State {
         perturb(rotation, t, *focal, delta)
     }
+}
+
+/// Whether two views at `cam2_from_cam1` determine their shared focal, as
+/// COLMAP 4.x's `IsFocalIdentifiable` judges it: two views fix it unless
+/// their optical axes meet with the centres equally far from the meeting
+/// point, or are parallel (Stewenius et al. 2008). Axes clearly skew pass;
+/// near-coplanar ones pass when the centres' distances from the axes'
+/// closest approach differ enough. COLMAP's thresholds, which it calls
+/// heuristic.
+pub fn focal_is_identifiable(cam2_from_cam1: &Rigid3) -> bool {
+    const MIN_AXES_SKEW: f64 = 0.05;
+    const MIN_ISOSCELES_DEVIATION: f64 = 0.05;
+    let axis2 = cam2_from_cam1.rotation.inverse() * Vector3::z();
+    let centre2 = cam2_from_cam1.inverse().translation.vector;
+    let baseline = centre2.normalize();
+    if !baseline.iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    if baseline.dot(&Vector3::z().cross(&axis2)).abs() > MIN_AXES_SKEW {
+        return true;
+    }
+    // Signed distances along the two axes to their closest approach.
+    let cos = axis2.z;
+    let sin_squared = 1.0 - cos * cos;
+    if sin_squared == 0.0 {
+        return false;
+    }
+    let (along1, along2) = (centre2.z, centre2.dot(&axis2));
+    let (d1, d2) = ((along1 - cos * along2) / sin_squared, (cos * along1 - along2) / sin_squared);
+    let sum = d1.abs() + d2.abs();
+    sum > 0.0 && (d1 - d2).abs() / sum > MIN_ISOSCELES_DEVIATION
 }
 
 /// The shared-focal estimator of LO-RANSAC: 7-point samples, refinement on inliers.

@@ -12,7 +12,7 @@ use super::fundamental::{FundamentalEightPoint, FundamentalSevenPoint};
 use super::homography::{pose_from_homography, HomographyEstimator};
 use super::pose::Rigid3;
 use super::ransac::{LoRansac, RansacOptions, Report};
-use super::shared_focal::SharedFocalEstimator;
+use super::shared_focal::{focal_is_identifiable, SharedFocalEstimator};
 use super::watermark::{is_watermark, WatermarkOptions};
 
 /// A match: keypoint index in image 1, keypoint index in image 2 (COLMAP's `FeatureMatch`).
@@ -247,7 +247,15 @@ fn estimate_single(
             geometry.geometry.config = TwoViewConfig::Watermark;
         }
         if options.compute_relative_pose {
-            estimate_relative_pose(camera1, camera2, &pair, &mask, &mut geometry.geometry);
+            // The rays of the estimated focal, not the camera's own guess (with
+            // them, E from F is the estimated E), as COLMAP 4.x.
+            match geometry.estimated_focal {
+                Some(focal) => {
+                    let camera = camera1.with_focal_length(focal);
+                    estimate_relative_pose(&camera, &camera, &pair, &mask, &mut geometry.geometry);
+                }
+                None => estimate_relative_pose(camera1, camera2, &pair, &mask, &mut geometry.geometry),
+            }
         }
     }
     geometry.geometry
@@ -261,6 +269,19 @@ struct MatchedPoints<'a> {
 }
 
 impl<'a> MatchedPoints<'a> {
+    /// The unit camera rays of the inliers in `mask`, through each image's camera.
+    fn inlier_rays(
+        &self,
+        camera1: &impl ImageToCamera,
+        camera2: &impl ImageToCamera,
+        mask: &[bool],
+    ) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+        let ray = |camera: &dyn Fn(Vector2<f64>) -> Vector2<f64>, p: &Vector2<f64>| camera(*p).push(1.0).normalize();
+        let (c1, c2) = (|p| camera1.cam_from_img(p), |p| camera2.cam_from_img(p));
+        let inliers = || self.pixels1.iter().zip(&self.pixels2).zip(mask).filter(|(_, &m)| m).map(|(pq, _)| pq);
+        (inliers().map(|(p, _)| ray(&c1, p)).collect(), inliers().map(|(_, q)| ray(&c2, q)).collect())
+    }
+
     fn new(points1: &[Vector2<f64>], points2: &[Vector2<f64>], matches: &'a [FeatureMatch]) -> Self {
         Self {
             matches,
@@ -282,13 +303,16 @@ impl<'a> MatchedPoints<'a> {
 struct Decided {
     geometry: TwoViewGeometry,
     chosen_mask: Option<Vec<bool>>,
+    /// The focal length the shared-focal path estimated, when its model won
+    /// and the focal is identifiable (COLMAP's `camera1`/`camera2` of the geometry).
+    estimated_focal: Option<f64>,
 }
 
 impl Decided {
     fn degenerate(mut geometry: TwoViewGeometry) -> Self {
         geometry.config = TwoViewConfig::Degenerate;
         geometry.inlier_matches.clear();
-        Self { geometry, chosen_mask: None }
+        Self { geometry, chosen_mask: None, estimated_focal: None }
     }
 }
 
@@ -394,7 +418,7 @@ fn estimate_calibrated(
     if options.min_inlier_ratio > 0.0 && (num_inliers as f64 / pair.len() as f64) < options.min_inlier_ratio {
         return Decided::degenerate(geometry);
     }
-    Decided { geometry, chosen_mask: Some(mask) }
+    Decided { geometry, chosen_mask: Some(mask), estimated_focal: None }
 }
 
 /// COLMAP's `EstimateUncalibratedTwoViewGeometry`: F against H.
@@ -417,7 +441,7 @@ fn estimate_uncalibrated(pair: &MatchedPoints, options: &TwoViewGeometryOptions)
     let mask = chosen.inlier_mask.clone();
     geometry.config = config;
     geometry.inlier_matches = pair.inliers(&mask);
-    Decided { geometry, chosen_mask: Some(mask) }
+    Decided { geometry, chosen_mask: Some(mask), estimated_focal: None }
 }
 
 /// COLMAP 4.x's `EstimateSharedFocalTwoViewGeometry`, for two images of one
@@ -440,12 +464,14 @@ fn estimate_shared_focal(camera: &impl ImageToCamera, pair: &MatchedPoints, opti
     if (!sf_report.success && !h_report.success) || (sf_inliers < min && h_inliers < min) {
         return Decided::degenerate(geometry);
     }
+    let mut estimated_focal = None;
     let (config, mask) = if sf_report.success && sf_inliers >= min && h_inliers as f64 / sf_inliers as f64 <= options.max_h_inlier_ratio {
         if let Some(model) = sf_report.model {
             let k = Matrix3::new(model.focal, 0.0, principal_point.x, 0.0, model.focal, principal_point.y, 0.0, 0.0, 1.0);
             let k_inv = k.try_inverse().unwrap_or_else(Matrix3::identity);
             geometry.e = Some(model.e);
             geometry.f = Some(k_inv.transpose() * model.e * k_inv);
+            estimated_focal = Some(model.focal);
         }
         (TwoViewConfig::Uncalibrated, sf_report.inlier_mask)
     } else if h_report.success && h_inliers >= min {
@@ -455,10 +481,20 @@ fn estimate_shared_focal(camera: &impl ImageToCamera, pair: &MatchedPoints, opti
     };
     geometry.config = config;
     geometry.inlier_matches = pair.inliers(&mask);
+    // A focal the pose cannot determine is dropped with its E, as COLMAP
+    // does: the pair is then a plain uncalibrated one (F stays).
+    if let (Some(focal), Some(e)) = (estimated_focal, geometry.e) {
+        let (rays1, rays2) = pair.inlier_rays(&camera.with_focal_length(focal), &camera.with_focal_length(focal), &mask);
+        let identifiable =
+            pose_from_essential(&e, &rays1, &rays2).is_some_and(|(pose, valid)| !valid.is_empty() && focal_is_identifiable(&pose));
+        if !identifiable {
+            (geometry.e, estimated_focal) = (None, None);
+        }
+    }
     if options.min_inlier_ratio > 0.0 && (geometry.inlier_matches.len() as f64 / pair.len() as f64) < options.min_inlier_ratio {
         return Decided::degenerate(geometry);
     }
-    Decided { geometry, chosen_mask: Some(mask) }
+    Decided { geometry, chosen_mask: Some(mask), estimated_focal }
 }
 
 /// Translations shorter than this (squared) mean a pure rotation (COLMAP's `1e-12`).
@@ -473,11 +509,7 @@ fn estimate_relative_pose(
     mask: &[bool],
     geometry: &mut TwoViewGeometry,
 ) {
-    let ray = |camera: &dyn Fn(Vector2<f64>) -> Vector2<f64>, p: &Vector2<f64>| camera(*p).push(1.0).normalize();
-    let (c1, c2) = (|p| camera1.cam_from_img(p), |p| camera2.cam_from_img(p));
-    let inliers = || pair.pixels1.iter().zip(&pair.pixels2).zip(mask).filter(|(_, &m)| m).map(|(pq, _)| pq);
-    let rays1: Vec<Vector3<f64>> = inliers().map(|(p, _)| ray(&c1, p)).collect();
-    let rays2: Vec<Vector3<f64>> = inliers().map(|(_, q)| ray(&c2, q)).collect();
+    let (rays1, rays2) = pair.inlier_rays(camera1, camera2, mask);
     if rays1.is_empty() {
         return;
     }
