@@ -371,7 +371,7 @@ fn pose_residuals(rotation: &Matrix3<f64>, t: &Vector3<f64>, x: &[CamPoint], y: 
 
 /// The pose moved by `delta`: a rotation increment (axis-angle, applied on the
 /// left) and a step in the tangent plane of the unit translation.
-fn perturb(
+pub(super) fn perturb_pose(
     rotation: &Matrix3<f64>,
     t: &Vector3<f64>,
     tangent: &[Vector3<f64>; 2],
@@ -414,13 +414,13 @@ impl LeastSquares<5> for PoseRefinement<'_> {
     }
 
     fn step(&self, (rotation, t): &Self::State, delta: &SVector<f64, 5>) -> Self::State {
-        perturb(rotation, t, &tangent_basis(t), delta)
+        perturb_pose(rotation, t, &tangent_basis(t), delta)
     }
 }
 
 /// Gauss-Newton normal equations `(J^T J, J^T r)` of the signed Sampson
 /// `residuals` of the pose, `J` holding their exact derivatives along the
-/// five directions of [`perturb`] (COLMAP differentiates automatically too).
+/// five directions of [`perturb_pose`] (COLMAP differentiates automatically too).
 fn normal_equations(
     rotation: &Matrix3<f64>,
     t: &Vector3<f64>,
@@ -475,7 +475,7 @@ fn sampson_gradient(rotation: &Matrix3<f64>, t: &Vector3<f64>, tangent: &[Vector
 }
 
 /// Two unit vectors spanning the plane orthogonal to the unit vector `t`.
-fn tangent_basis(t: &Vector3<f64>) -> [Vector3<f64>; 2] {
+pub(super) fn tangent_basis(t: &Vector3<f64>) -> [Vector3<f64>; 2] {
     let helper = if t.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     let a = t.cross(&helper).normalize();
     [a, t.cross(&a)]
@@ -541,7 +541,7 @@ mod tests {
         let tangent = tangent_basis(&t);
         let step = 1e-6;
         let residuals_at = |delta: SVector<f64, 5>| {
-            let (r, t) = perturb(&rotation, &t, &tangent, &delta);
+            let (r, t) = perturb_pose(&rotation, &t, &tangent, &delta);
             let mut out = Vec::new();
             pose_residuals(&r, &t, &p1, &p2, &mut out);
             out

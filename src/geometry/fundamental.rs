@@ -9,7 +9,7 @@ use super::polynomial::real_roots;
 use super::ransac::Estimator;
 
 /// One epipolar constraint `q^T F p = 0` as a row on the stacked (row-major) `F`.
-pub(super) fn epipolar_row(p: &Vector2<f64>, q: &Vector2<f64>) -> [f64; 9] {
+fn epipolar_row(p: &Vector2<f64>, q: &Vector2<f64>) -> [f64; 9] {
     [q.x * p.x, q.x * p.y, q.x, q.y * p.x, q.y * p.y, q.y, p.x, p.y, 1.0]
 }
 

@@ -13,7 +13,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3};
 
-use super::essential::{essential_from_pose, pose_from_essential};
+use super::essential::{essential_from_pose, perturb_pose, pose_from_essential, tangent_basis};
 use super::fundamental::{fundamental_seven_point, sampson_error_squared};
 use super::levenberg_marquardt::{minimise, LeastSquares};
 use super::polynomial::{accumulate, multiply, real_roots};
@@ -125,10 +125,9 @@ fn residuals(rotation: &Matrix3<f64>, t: &Vector3<f64>, focal: f64, x: &[Vector2
 /// Pose and focal moved by `delta`: a rotation increment on the left, a step
 /// in the tangent plane of the unit translation, a step in the log focal.
 fn perturb(rotation: &Matrix3<f64>, t: &Vector3<f64>, focal: f64, delta: &SVector<f64, 6>) -> (Matrix3<f64>, Vector3<f64>, f64) {
-    let step = nalgebra::Rotation3::new(Vector3::new(delta[0], delta[1], delta[2])).into_inner();
-    let helper = if t.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-    let (b1, b2) = (t.cross(&helper).normalize(), t.cross(&t.cross(&helper)).normalize());
-    (step * rotation, (t + b1 * delta[3] + b2 * delta[4]).normalize(), focal * delta[5].exp())
+    let pose_step = SVector::<f64, 5>::from_fn(|i, _| delta[i]);
+    let (rotation, t) = perturb_pose(rotation, t, &tangent_basis(t), &pose_step);
+    (rotation, t, focal * delta[5].exp())
 }
 
 /// Largest number of Levenberg-Marquardt iterations (COLMAP's 25).

@@ -484,7 +484,8 @@ fn estimate_shared_focal(camera: &impl ImageToCamera, pair: &MatchedPoints, opti
     // A focal the pose cannot determine is dropped with its E, as COLMAP
     // does: the pair is then a plain uncalibrated one (F stays).
     if let (Some(focal), Some(e)) = (estimated_focal, geometry.e) {
-        let (rays1, rays2) = pair.inlier_rays(&camera.with_focal_length(focal), &camera.with_focal_length(focal), &mask);
+        let estimated = camera.with_focal_length(focal);
+        let (rays1, rays2) = pair.inlier_rays(&estimated, &estimated, &mask);
         let identifiable =
             pose_from_essential(&e, &rays1, &rays2).is_some_and(|(pose, valid)| !valid.is_empty() && focal_is_identifiable(&pose));
         if !identifiable {
