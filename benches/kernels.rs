@@ -10,6 +10,7 @@ use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, Defor
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
 use rdd_colmap::model::kernels::transpose::transposed;
 use rdd_colmap::model::Compute;
+use rdd_colmap::train::reliability::reliability;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
     (0..runs)
@@ -42,6 +43,7 @@ fn main() -> candle_core::Result<()> {
     println!("deformable sampling, {t} queries (one layer), offsets on Deformable DETR's initial grid: kernel {kernel:.3} s");
 
     deformable_training_pass(&dev)?;
+    training_reliability(&dev)?;
 
     let x = Tensor::randn(0f32, 1.0, (1, 168, 256, 96), &dev)?;
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
@@ -110,6 +112,16 @@ fn deformable_training_pass(dev: &Device) -> candle_core::Result<()> {
     let alone = best_of(5, || drop(forward()));
     let both = best_of(5, || drop((forward() * &weights).unwrap().sum_all().unwrap().backward().unwrap()));
     println!("deformable sampling, {t} queries (built-in model, 256 px view): forward {alone:.4} s, forward and backward {both:.4} s");
+    Ok(())
+}
+
+/// Stage 2's reliability as training runs it on a 256 px pair: 1024
+/// keypoints of A matched densely against B's 64 x 64 descriptor map.
+fn training_reliability(dev: &Device) -> candle_core::Result<()> {
+    let (map_a, map_b) = (Tensor::randn(0f32, 1.0, (1, 64, 64, 64), dev)?, Tensor::randn(0f32, 1.0, (1, 64, 64, 64), dev)?);
+    let points: Vec<[f32; 2]> = (0..1024).map(|k| [(k * 37 % 256) as f32 + 0.25, (k * 101 % 256) as f32 + 0.5]).collect();
+    let seconds = best_of(5, || drop(reliability(&map_a, &map_b, &points, &points).unwrap()));
+    println!("reliability, 1024 keypoints against a 64 x 64 map (256 px view): {seconds:.4} s");
     Ok(())
 }
 
