@@ -25,6 +25,8 @@ fn main() -> anyhow::Result<()> {
     for (name, compute) in [("cpu-kernels", Compute::default()), ("candle-autograd", Compute::candle_ops())] {
         let options = TrainOptions {
             images: vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")],
+            scenes: Vec::new(),
+            scene_share: 0.0,
             output: dir.path().join(format!("{name}.safetensors")),
             steps,
             batch,

@@ -44,6 +44,8 @@ fn main() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let options = |compute| TrainOptions {
         images: vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")],
+        scenes: Vec::new(),
+        scene_share: 0.0,
         output: dir.path().join("m.safetensors"),
         steps: 1,
         batch,

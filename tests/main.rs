@@ -33,4 +33,5 @@ mod train_autograd;
 mod train_kernel_paths;
 mod train_loss_decreases;
 mod train_resume;
+mod train_scene_pairs;
 mod train_stage2;

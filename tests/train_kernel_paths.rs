@@ -74,6 +74,8 @@ fn cpu_kernels_and_candle_ops_agree_on_a_trained_checkpoint() {
     let output = dir.path().join("m.safetensors");
     let options = TrainOptions {
         images: vec![photos.clone()],
+        scenes: Vec::new(),
+        scene_share: 0.0,
         output: output.clone(),
         steps: 4,
         batch: 1,

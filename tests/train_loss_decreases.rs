@@ -29,6 +29,8 @@ fn loss_goes_down_on_a_fixed_batch_and_the_checkpoint_loads() {
     let output = dir.path().join("model.safetensors");
     let options = TrainOptions {
         images: vec![photos()],
+        scenes: Vec::new(),
+        scene_share: 0.0,
         output: output.clone(),
         steps: STEPS,
         batch: 1,

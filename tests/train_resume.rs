@@ -15,6 +15,8 @@ fn options(output: &Path, steps: usize, resume: bool) -> TrainOptions {
     assert!(photos.is_dir(), "{} is missing", photos.display());
     TrainOptions {
         images: vec![photos],
+        scenes: Vec::new(),
+        scene_share: 0.0,
         output: output.to_path_buf(),
         steps,
         batch: 1,

@@ -27,6 +27,8 @@ fn photos() -> PathBuf {
 fn options(output: &Path, resume: bool) -> TrainOptions {
     TrainOptions {
         images: vec![photos()],
+        scenes: Vec::new(),
+        scene_share: 0.0,
         output: output.to_owned(),
         steps: STEPS,
         batch: 1,

@@ -3,7 +3,8 @@
 # or resumes from models/training/campaign.safetensors, on one thread at low
 # priority, and scores the checkpoint of every EVAL_EVERY-th step on the
 # measuring sets (models/training/evaluate.sh, where COLMAP is installed).
-# DATA is the folder scripts/prepare_training_data.sh filled.
+# DATA is the folder scripts/prepare_training_data.sh filled (its scenes/
+# give the real pairs, half of each batch).
 #   models/training/run.sh DATA [RDD_COLMAP_BINARY] [EVAL_EVERY]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -18,6 +19,7 @@ train_until() {
   nice -n 19 "$bin" --threads 1 train --stage both --init models/rdd-small.safetensors --resume \
     --images ../shared/images/sacre_coeur ../shared/images/sceaux_castle fixtures/training-photos \
              "$data/CUrban100" "$data/CSun_Hays80" \
+    --scenes "$data"/scenes/* --scene-share 0.5 \
     --output "$checkpoint" --steps "$1" --batch 2 --resolution 256 \
     --lr 3e-4 --lr-decay-start 60000 --lr-decay-every 10000 --checkpoint-every 50 --seed 17 --quiet
 }

@@ -17,6 +17,14 @@ pub struct Args {
     /// Folders of training photos (.jpg, .jpeg, .png; searched recursively).
     #[arg(long, num_args = 1.., required = true)]
     images: Vec<PathBuf>,
+    /// Real scenes to train on as well: folders with `images/` and COLMAP's
+    /// text model `sparse/images.txt` (`scripts/prepare_training_data.sh`);
+    /// pairs of photos sharing 3D points, supervised by those points.
+    #[arg(long, num_args = 1..)]
+    scenes: Vec<PathBuf>,
+    /// Share of each batch made of real pairs when `--scenes` is given (rounded).
+    #[arg(long, default_value_t = 0.5)]
+    scene_share: f64,
     /// The model file (.safetensors) written at every checkpoint; also
     /// `<stem>.train-state.safetensors` (optimizer) and `<stem>.loss.csv`.
     #[arg(long, short)]
@@ -74,6 +82,8 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let options = TrainOptions {
         images: args.images,
+        scenes: args.scenes,
+        scene_share: args.scene_share.clamp(0.0, 1.0),
         output: args.output,
         steps: args.steps,
         batch: args.batch.max(1),
@@ -89,7 +99,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let mut trainer = Trainer::with_stage(options, StageOptions { stage: args.stage, init: args.init }).map_err(in_flag_spelling)?;
     let bar = progress_bar(args.quiet, trainer.options.steps as u64, trainer.step_count() as u64);
-    eprintln!("stage {}: training on {} photos from step {}", trainer.stage, trainer.photos(), trainer.step_count());
+    let scenes = match trainer.scene_pairs() {
+        0 => String::new(),
+        pairs => format!(" and {pairs} pairs of real scenes"),
+    };
+    eprintln!("stage {}: training on {} photos{scenes} from step {}", trainer.stage, trainer.photos(), trainer.step_count());
     let stage = trainer.stage;
     trainer.run(|r| {
         bar.set_position(r.step as u64);
@@ -107,6 +121,7 @@ fn in_flag_spelling(e: TrainError) -> anyhow::Error {
         TrainError::KeypointStageWithoutModel => anyhow::anyhow!(
             "stage 2 trains the keypoint branch on a trained descriptor branch: start it with --init (a stage-1 checkpoint) or --resume a stage-2 run"
         ),
+        TrainError::ScenesWithoutDescriptorLoss => anyhow::anyhow!("--stage 2 has no loss on real pairs: --scenes trains --stage 1 and both"),
         other => anyhow::Error::new(other),
     }
 }

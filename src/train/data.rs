@@ -1,7 +1,9 @@
 //! Training pairs from folders of photos: each pair is a random crop A of a
 //! photo and B, the same photo warped by a random homography (drawn from the
 //! whole photo, so that B has content everywhere), each with its own
-//! photometric change. Photos are decoded once and kept downscaled.
+//! photometric change; with scenes ([`ScenePairs`]), a share of each batch
+//! are crops of two real photos of a scene. Photos are decoded once and kept
+//! downscaled.
 use std::path::{Path, PathBuf};
 
 use rand::{Rng, SeedableRng};
@@ -12,13 +14,14 @@ use super::correspondences::{cell_matches, matchability, CellMatch, Grid};
 use super::error::TrainError;
 use super::homography::{Homography, HomographySampler};
 use super::photometric::Photometric;
+use super::scene_pairs::ScenePairs;
 use super::warp::{warp, PlanarImage};
 
 /// Descriptor map stride of RDD (the encoder's finest level).
 pub const DESCRIPTOR_STRIDE: usize = 4;
 /// Photos are kept with their shorter side this many times the crop size,
 /// which leaves room for crops and for the homography's zoom-out.
-const KEPT_SCALE: f64 = 1.5;
+pub(super) const KEPT_SCALE: f64 = 1.5;
 /// A pair needs at least this fraction of A's cells visible in B.
 const MIN_OVERLAP: f64 = 0.25;
 const MAX_TRIES: usize = 50;
@@ -46,7 +49,7 @@ pub fn collect_images(dirs: &[PathBuf]) -> Result<Vec<PathBuf>, TrainError> {
 }
 
 /// Decode a photo, downscaled so that its shorter side is `short_side` (never upscaled below it).
-fn load_photo(path: &Path, short_side: usize) -> Result<PlanarImage, TrainError> {
+pub(super) fn load_photo(path: &Path, short_side: usize) -> Result<PlanarImage, TrainError> {
     let failed = |reason: String| TrainError::Image { path: path.to_owned(), reason };
     let img = image::open(path).map_err(|e| failed(e.to_string()))?.to_rgb8();
     let (w, h) = (img.width() as f64, img.height() as f64);
@@ -56,11 +59,37 @@ fn load_photo(path: &Path, short_side: usize) -> Result<PlanarImage, TrainError>
     Ok(PlanarImage::from_rgb8(&resized))
 }
 
-/// One training pair with its exact ground truth.
+/// One training pair and what is known of how its images correspond.
 #[derive(Debug, Clone)]
 pub struct TrainingPair {
     pub image_a: PlanarImage,
     pub image_b: PlanarImage,
+    pub truth: GroundTruth,
+}
+
+impl TrainingPair {
+    /// The exact ground truth of a homography pair; `None` for a real pair.
+    pub fn homography(&self) -> Option<&HomographyTruth> {
+        match &self.truth {
+            GroundTruth::Homography(h) => Some(h),
+            GroundTruth::Reconstruction(_) => None,
+        }
+    }
+}
+
+/// A pair's ground truth.
+#[derive(Debug, Clone)]
+pub enum GroundTruth {
+    /// B is A warped by a homography: exact and dense.
+    Homography(HomographyTruth),
+    /// A and B are photos of a real scene: sparse correspondences, nothing
+    /// known elsewhere (no matchability, no keypoint reprojection).
+    Reconstruction(PointMatches),
+}
+
+/// The exact ground truth of a homography pair.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HomographyTruth {
     /// A's pixels to B's pixels.
     pub homography: Homography,
     /// Cells of A and where they land on B's descriptor map.
@@ -70,12 +99,22 @@ pub struct TrainingPair {
     pub matchable_b: Vec<f32>,
 }
 
+/// Corresponding points of A's and B's descriptor maps (map coordinates,
+/// row `i` of `a` with row `i` of `b`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointMatches {
+    pub a: Vec<[f64; 2]>,
+    pub b: Vec<[f64; 2]>,
+}
+
 /// Makes training pairs at a fixed square resolution.
 pub struct PairGenerator {
     photos: Vec<PlanarImage>,
     resolution: usize,
     pub homographies: HomographySampler,
     pub photometric: Photometric,
+    /// Real pairs, and their share of each batch.
+    scenes: Option<(ScenePairs, f64)>,
 }
 
 impl PairGenerator {
@@ -86,19 +125,36 @@ impl PairGenerator {
         }
         let short_side = (resolution as f64 * KEPT_SCALE).round() as usize;
         let photos = files.par_iter().map(|f| load_photo(f, short_side)).collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { photos, resolution, homographies: HomographySampler::default(), photometric: Photometric::default() })
+        Ok(Self { photos, resolution, homographies: HomographySampler::default(), photometric: Photometric::default(), scenes: None })
+    }
+
+    /// Make `share` of each batch (rounded) real pairs of `scenes`.
+    pub fn with_scenes(self, scenes: ScenePairs, share: f64) -> Self {
+        Self { scenes: Some((scenes, share)), ..self }
     }
 
     pub fn photos(&self) -> usize {
         self.photos.len()
     }
 
+    /// Image pairs of the real scenes (0 without scenes).
+    pub fn scene_pairs(&self) -> usize {
+        self.scenes.as_ref().map_or(0, |(s, _)| s.pairs())
+    }
+
     /// The `index`-th batch of a run seeded with `seed`: a pure function of
     /// both, so that a resumed run sees the same data as an uninterrupted one.
+    /// The real pairs come first.
     pub fn batch(&self, seed: u64, index: u64, size: usize) -> Result<Vec<TrainingPair>, TrainError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(index);
-        (0..size).map(|_| self.pair(&mut rng)).collect()
+        let real = self.scenes.as_ref().map_or(0, |(_, share)| (size as f64 * share).round() as usize);
+        (0..size)
+            .map(|k| match &self.scenes {
+                Some((scenes, _)) if k < real => scenes.pair(&mut rng, self.resolution, &self.photometric),
+                _ => self.pair(&mut rng),
+            })
+            .collect()
     }
 
     /// A random pair: photo, crop, homography with enough overlap, photometric changes.
@@ -120,14 +176,13 @@ impl PairGenerator {
             let mut image_b = warp(photo, &h.after(&crop), (r, r)).image;
             self.photometric.apply(&mut image_a, rng);
             self.photometric.apply(&mut image_b, rng);
-            return Ok(TrainingPair {
-                image_a,
-                image_b,
+            let truth = HomographyTruth {
                 homography: h,
                 matches,
                 matchable_a: matchability(&h, &grid, &grid),
                 matchable_b: matchability(&h_inv, &grid, &grid),
-            });
+            };
+            return Ok(TrainingPair { image_a, image_b, truth: GroundTruth::Homography(truth) });
         }
         Err(TrainError::NoOverlap(MAX_TRIES))
     }
@@ -139,7 +194,13 @@ impl PairGenerator {
     pub(crate) fn of_a_synthetic_photo(resolution: usize) -> Self {
         let mut photo = PlanarImage::new(100, 120);
         photo.data.iter_mut().enumerate().for_each(|(i, v)| *v = ((i * 31) % 97) as f32 / 97.0);
-        PairGenerator { photos: vec![photo], resolution, homographies: HomographySampler::default(), photometric: Photometric::default() }
+        PairGenerator {
+            photos: vec![photo],
+            resolution,
+            homographies: HomographySampler::default(),
+            photometric: Photometric::default(),
+            scenes: None,
+        }
     }
 }
 
@@ -158,8 +219,9 @@ mod tests {
         let b = g.batch(1, 3, 2).unwrap();
         let c = g.batch(1, 4, 2).unwrap();
         assert_eq!(a[0].image_b, b[0].image_b);
-        assert_eq!(a[1].homography, b[1].homography);
-        assert_ne!(a[0].homography, c[0].homography);
+        let h = |p: &TrainingPair| p.homography().unwrap().homography;
+        assert_eq!(h(&a[1]), h(&b[1]));
+        assert_ne!(h(&a[0]), h(&c[0]));
     }
 
     #[test]
@@ -167,10 +229,11 @@ mod tests {
         let g = generator(64);
         for pair in g.batch(9, 0, 4).unwrap() {
             assert_eq!((pair.image_a.width, pair.image_a.height, pair.image_b.width), (64, 64, 64));
-            assert_eq!(pair.matchable_a.len(), 16 * 16);
-            assert!(pair.matches.len() >= 64);
-            let ones = pair.matchable_a.iter().filter(|&&m| m == 1.0).count();
-            assert_eq!(ones, pair.matches.len());
+            let truth = pair.homography().unwrap();
+            assert_eq!(truth.matchable_a.len(), 16 * 16);
+            assert!(truth.matches.len() >= 64);
+            let ones = truth.matchable_a.iter().filter(|&&m| m == 1.0).count();
+            assert_eq!(ones, truth.matches.len());
         }
     }
 

@@ -11,7 +11,11 @@ pub enum TrainError {
     Image { path: PathBuf, reason: String },
     #[error("training resolution {0} must be a positive multiple of 32")]
     Resolution(usize),
-    #[error("no homography with enough overlap after {0} tries")]
+    #[error("scene reconstruction {}: {reason}", .path.display())]
+    Scene { path: PathBuf, reason: String },
+    #[error("no two images of the scenes {} share enough 3D points", .0.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))]
+    NoScenePairs(Vec<PathBuf>),
+    #[error("no crop pair with enough overlap after {0} tries")]
     NoOverlap(usize),
     #[error("checkpoint {}: {reason}", .path.display())]
     Checkpoint { path: PathBuf, reason: String },
@@ -21,6 +25,8 @@ pub enum TrainError {
         "stage 2 trains the keypoint branch on a trained descriptor branch: start it from a stage-1 checkpoint, or resume a stage-2 run"
     )]
     KeypointStageWithoutModel,
+    #[error("stage 2 has no loss on real pairs: scenes train stages 1 and both")]
+    ScenesWithoutDescriptorLoss,
     #[error("model config: {0}")]
     Config(String),
     #[error("the thread preparing the next batch panicked")]

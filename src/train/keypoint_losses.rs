@@ -18,7 +18,6 @@
 use candle_core::{DType, Device, Result, Tensor};
 use rand::Rng;
 
-use super::data::TrainingPair;
 use super::homography::Homography;
 use super::reliability::reliability;
 use super::score_sampling::{bilinear_at, points_tensor};
@@ -63,19 +62,19 @@ impl KeypointLoss {
     }
 }
 
-/// Stage-2 loss of one pair from the network's maps of A and B (the
-/// descriptor maps are used detached); `rng` draws the random points.
-pub fn keypoint_loss(a: &RddMaps, b: &RddMaps, pair: &TrainingPair, rng: &mut impl Rng) -> Result<KeypointLoss> {
+/// Stage-2 loss of one homography pair (`h`: A's pixels to B's) from the
+/// network's maps of A and B (the descriptor maps are used detached); `rng`
+/// draws the random points.
+pub fn keypoint_loss(a: &RddMaps, b: &RddMaps, h: &Homography, rng: &mut impl Rng) -> Result<KeypointLoss> {
     let ka = training_keypoints(&a.scoremap, rng)?;
     let kb = training_keypoints(&b.scoremap, rng)?;
     let size_a = map_size(&a.scoremap)?;
     let size_b = map_size(&b.scoremap)?;
-    let h = pair.homography;
     let h_inv = h.inverse().ok_or_else(|| candle_core::Error::Msg("the pair's homography is singular".into()))?;
-    let (reprojection, matches) = reprojection_loss(&ka, &kb, &h, size_a, size_b)?;
+    let (reprojection, matches) = reprojection_loss(&ka, &kb, h, size_a, size_b)?;
     let desc_a = a.descriptor.descriptor_map.detach();
     let desc_b = b.descriptor.descriptor_map.detach();
-    let forward = unreliability(&ka, &b.scoremap, &desc_a, &desc_b, &h, size_b)?;
+    let forward = unreliability(&ka, &b.scoremap, &desc_a, &desc_b, h, size_b)?;
     let backward = unreliability(&kb, &a.scoremap, &desc_b, &desc_a, &h_inv, size_a)?;
     let directions: Vec<Tensor> = [forward, backward].into_iter().flatten().collect();
     let reliability = if directions.is_empty() { zero(a.scoremap.device())? } else { Tensor::stack(&directions, 0)?.mean_all()? };

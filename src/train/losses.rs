@@ -8,10 +8,12 @@
 //!   in place of `P_ii`, i.e. `alpha (1 - lambda)^gamma BCE` against the
 //!   ground-truth matchability map. (The paper prints a leading minus sign;
 //!   with BCE already non-negative, the loss is this positive form.)
+//!
+//! A real pair's sparse correspondences say nothing of the cells between
+//! them, so it has the descriptor loss only.
 use candle_core::{DType, Result, Tensor, D};
 
-use super::correspondences::CellMatch;
-use super::data::TrainingPair;
+use super::data::{GroundTruth, HomographyTruth, PointMatches, TrainingPair};
 use crate::model::descriptor_branch::DescriptorOutput;
 
 /// Focal loss parameters of the paper.
@@ -111,32 +113,37 @@ fn channels_last(map: &Tensor) -> Result<Tensor> {
     map.squeeze(0)?.flatten_from(1)?.t()?.contiguous()
 }
 
-/// The two stage-1 terms of one pair (or their means over a batch).
+/// The two stage-1 terms of one pair (or their means over a batch; the
+/// matchability's over the pairs that have one).
 #[derive(Debug, Clone)]
 pub struct Stage1Loss {
     pub descriptor: Tensor,
-    pub matchability: Tensor,
+    pub matchability: Option<Tensor>,
 }
 
 impl Stage1Loss {
     /// `L_D = L_focal + L_matchability`.
     pub fn total(&self) -> Result<Tensor> {
-        &self.descriptor + &self.matchability
+        match &self.matchability {
+            Some(m) => &self.descriptor + m,
+            None => Ok(self.descriptor.clone()),
+        }
     }
 
     /// The mean of several pairs' losses.
     pub fn mean(losses: &[Stage1Loss]) -> Result<Stage1Loss> {
-        let mean = |f: fn(&Stage1Loss) -> &Tensor| -> Result<Tensor> {
-            let stacked = Tensor::stack(&losses.iter().map(f).collect::<Vec<_>>(), 0)?;
-            stacked.mean_all()
-        };
-        Ok(Stage1Loss { descriptor: mean(|l| &l.descriptor)?, matchability: mean(|l| &l.matchability)? })
+        let mean = |terms: Vec<&Tensor>| Tensor::stack(&terms, 0)?.mean_all();
+        let matchability: Vec<&Tensor> = losses.iter().filter_map(|l| l.matchability.as_ref()).collect();
+        Ok(Stage1Loss {
+            descriptor: mean(losses.iter().map(|l| &l.descriptor).collect())?,
+            matchability: if matchability.is_empty() { None } else { Some(mean(matchability)?) },
+        })
     }
 }
 
 /// At most `max_matches` correspondences, evenly spread over the list
 /// (the dual-softmax is `N x N`).
-pub fn spread(matches: &[CellMatch], max_matches: usize) -> Vec<CellMatch> {
+pub fn spread<T: Copy>(matches: &[T], max_matches: usize) -> Vec<T> {
     if matches.len() <= max_matches {
         return matches.to_vec();
     }
@@ -145,21 +152,36 @@ pub fn spread(matches: &[CellMatch], max_matches: usize) -> Vec<CellMatch> {
 
 /// Stage-1 loss of one pair from the two descriptor branch outputs.
 pub fn stage1_loss(a: &DescriptorOutput, b: &DescriptorOutput, pair: &TrainingPair, max_matches: usize) -> Result<Stage1Loss> {
-    let matches = spread(&pair.matches, max_matches);
+    match &pair.truth {
+        GroundTruth::Homography(truth) => homography_loss(a, b, truth, max_matches),
+        GroundTruth::Reconstruction(matches) => Ok(Stage1Loss { descriptor: point_loss(a, b, matches, max_matches)?, matchability: None }),
+    }
+}
+
+fn homography_loss(a: &DescriptorOutput, b: &DescriptorOutput, truth: &HomographyTruth, max_matches: usize) -> Result<Stage1Loss> {
+    let matches = spread(&truth.matches, max_matches);
     let cells: Vec<usize> = matches.iter().map(|m| m.cell_a).collect();
     let points: Vec<[f64; 2]> = matches.iter().map(|m| m.point_b).collect();
     let desc_a = descriptors_at_cells(&a.descriptor_map, &cells)?;
     let desc_b = descriptors_at_points(&b.descriptor_map, &points)?;
     let descriptor = dual_softmax_focal_loss(&desc_a, &desc_b, INVERSE_TEMPERATURE)?;
     let target = |m: &[f32], like: &Tensor| Tensor::from_vec(m.to_vec(), like.shape(), like.device())?.to_dtype(DType::F32);
-    let matchability_a = matchability_loss(&a.matchability, &target(&pair.matchable_a, &a.matchability)?)?;
-    let matchability_b = matchability_loss(&b.matchability, &target(&pair.matchable_b, &b.matchability)?)?;
+    let matchability_a = matchability_loss(&a.matchability, &target(&truth.matchable_a, &a.matchability)?)?;
+    let matchability_b = matchability_loss(&b.matchability, &target(&truth.matchable_b, &b.matchability)?)?;
     let matchability = ((matchability_a + matchability_b)? * 0.5)?;
-    Ok(Stage1Loss { descriptor, matchability })
+    Ok(Stage1Loss { descriptor, matchability: Some(matchability) })
+}
+
+/// The descriptor loss of sparse correspondences, both sides sampled bilinearly.
+fn point_loss(a: &DescriptorOutput, b: &DescriptorOutput, matches: &PointMatches, max_matches: usize) -> Result<Tensor> {
+    let desc_a = descriptors_at_points(&a.descriptor_map, &spread(&matches.a, max_matches))?;
+    let desc_b = descriptors_at_points(&b.descriptor_map, &spread(&matches.b, max_matches))?;
+    dual_softmax_focal_loss(&desc_a, &desc_b, INVERSE_TEMPERATURE)
 }
 
 #[cfg(test)]
 mod tests {
+    use super::super::correspondences::CellMatch;
     use super::*;
     use candle_core::{Device, Var};
 

@@ -1,11 +1,13 @@
 //! Training RDD (the paper's section 3.4) with candle's autograd, supervised
-//! by random homographies instead of MegaDepth depth maps.
+//! by random homographies and, in place of MegaDepth depth maps, by the
+//! sparse reconstructions of real scenes.
 //!
 //! - [`homography`]: random homographies and exact point mapping;
 //! - [`warp`]: images as planar tensors, bilinear warping with a validity mask;
 //! - [`photometric`]: brightness, contrast, blur and noise;
 //! - [`correspondences`]: ground truth at the descriptor map's 1/4 resolution;
 //! - [`data`]: training pairs and batches from image folders;
+//! - [`scene_pairs`]: real pairs and their correspondences from COLMAP reconstructions;
 //! - [`prefetch`]: the next step's batch, prepared while this one runs;
 //! - [`losses`]: stage 1 (descriptor branch): dual-softmax focal loss and
 //!   the matchability loss;
@@ -26,6 +28,7 @@ pub mod losses;
 pub mod photometric;
 pub mod prefetch;
 pub mod reliability;
+pub mod scene_pairs;
 pub mod score_sampling;
 pub mod soft_detection;
 pub mod stage;

@@ -50,7 +50,7 @@ mod tests {
             let (got, want) = (prefetcher.take(index).unwrap(), generator.batch(7, index as u64, 2).unwrap());
             assert_eq!(got.len(), 2);
             for (g, w) in got.iter().zip(&want) {
-                assert_eq!((&g.image_a, &g.image_b, g.homography), (&w.image_a, &w.image_b, w.homography), "step {index}");
+                assert_eq!((&g.image_a, &g.image_b, g.homography()), (&w.image_a, &w.image_b, w.homography()), "step {index}");
             }
         }
     }

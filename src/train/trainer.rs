@@ -31,6 +31,7 @@ use super::error::TrainError;
 use super::keypoint_losses::{keypoint_loss, KeypointLoss};
 use super::losses::{stage1_loss, Stage1Loss};
 use super::prefetch::Prefetcher;
+use super::scene_pairs::ScenePairs;
 use super::stage::Stage;
 use crate::model::architecture::{Architecture, BackboneArch};
 use crate::model::checkpoint::{save_safetensors, Checkpoint, CONFIG_METADATA_KEY};
@@ -78,6 +79,10 @@ impl StepDecay {
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
     pub images: Vec<PathBuf>,
+    /// Real scenes (`images/` and COLMAP's `sparse/images.txt` each) whose
+    /// pairs make `scene_share` of each batch (stages with a descriptor loss).
+    pub scenes: Vec<PathBuf>,
+    pub scene_share: f64,
     pub output: PathBuf,
     /// Total steps (a resumed run continues up to this count).
     pub steps: usize,
@@ -232,27 +237,34 @@ impl Trainer {
     /// state) when `options.resume` and it exists, else start from
     /// `stages.init` or seeded random weights (stage 2 needs a model to start from).
     pub fn with_stage(options: TrainOptions, stages: StageOptions) -> Result<Self, TrainError> {
+        let resuming = options.resume && options.output.exists();
+        let stage = if resuming { resumed_stage(&options.output, stages.stage)? } else { stages.stage.unwrap_or_default() };
+        if !options.scenes.is_empty() && !stage.has_descriptor_loss() {
+            return Err(TrainError::ScenesWithoutDescriptorLoss);
+        }
         let files = collect_images(&options.images)?;
-        let generator = Arc::new(PairGenerator::from_files(&files, options.resolution)?);
+        let mut generator = PairGenerator::from_files(&files, options.resolution)?;
+        if !options.scenes.is_empty() {
+            generator = generator.with_scenes(ScenePairs::from_scenes(&options.scenes, options.resolution)?, options.scene_share);
+        }
+        let generator = Arc::new(generator);
         let prefetcher = Prefetcher::new(Arc::clone(&generator), options.seed, options.batch);
         let adamw = ParamsAdamW { lr: options.schedule.base, weight_decay: options.weight_decay, ..Default::default() };
         let mut optimizer = AdamW::new(adamw);
-        let (stage, arch, config, tensors) = if options.resume && options.output.exists() {
-            let stage = resumed_stage(&options.output, stages.stage)?;
+        let (arch, config, tensors) = if resuming {
             let (arch, config, tensors) = load_model(&options.output)?;
             let step = read_step(&options.output)?;
             restore_optimizer(&mut optimizer, &sibling(&options.output, "train-state.safetensors"), step)?;
             truncate_loss_log(&sibling(&options.output, "loss.csv"), step)?;
-            (stage, arch, config, tensors)
+            (arch, config, tensors)
         } else {
-            let stage = stages.stage.unwrap_or_default();
             let (arch, config, tensors) = match &stages.init {
                 Some(init) => load_model(init)?,
                 None if stage == Stage::Keypoint => return Err(TrainError::KeypointStageWithoutModel),
                 None => random_model(&options)?,
             };
             let _ = std::fs::remove_file(sibling(&options.output, "loss.csv"));
-            (stage, arch, config, tensors)
+            (arch, config, tensors)
         };
         let params = Parameters::from_tensors(tensors, stage)?;
         Ok(Self { options, stage, arch, config, params, optimizer, generator, prefetcher })
@@ -265,6 +277,11 @@ impl Trainer {
 
     pub fn photos(&self) -> usize {
         self.generator.photos()
+    }
+
+    /// Image pairs of the real scenes (0 without scenes).
+    pub fn scene_pairs(&self) -> usize {
+        self.generator.scene_pairs()
     }
 
     /// The stage's losses of the batch of step `index` on the current weights (with their graphs).
@@ -281,17 +298,22 @@ impl Trainer {
         for pair in pairs {
             let image_a = pair.image_a.to_tensor(&self.options.device)?;
             let image_b = pair.image_b.to_tensor(&self.options.device)?;
-            if self.stage.has_keypoint_loss() {
-                // The descriptor outputs enter L_K detached (keypoint_loss),
-                // so that the descriptor branch only ever sees L_D.
-                let (a, b) = (network.forward(&image_a)?, network.forward(&image_b)?);
-                if self.stage.has_descriptor_loss() {
-                    descriptor.push(stage1_loss(&a.descriptor, &b.descriptor, pair, MAX_MATCHES)?);
+            match pair.homography() {
+                Some(truth) if self.stage.has_keypoint_loss() => {
+                    // The descriptor outputs enter L_K detached (keypoint_loss),
+                    // so that the descriptor branch only ever sees L_D.
+                    let (a, b) = (network.forward(&image_a)?, network.forward(&image_b)?);
+                    if self.stage.has_descriptor_loss() {
+                        descriptor.push(stage1_loss(&a.descriptor, &b.descriptor, pair, MAX_MATCHES)?);
+                    }
+                    keypoint.push(keypoint_loss(&a, &b, &truth.homography, &mut rng)?);
                 }
-                keypoint.push(keypoint_loss(&a, &b, pair, &mut rng)?);
-            } else {
-                let (a, b) = (network.forward_descriptor(&image_a)?, network.forward_descriptor(&image_b)?);
-                descriptor.push(stage1_loss(&a, &b, pair, MAX_MATCHES)?);
+                // Stage 1, or a real pair (no keypoint ground truth; stage 2
+                // refuses scenes, so its pairs all take the arm above).
+                _ => {
+                    let (a, b) = (network.forward_descriptor(&image_a)?, network.forward_descriptor(&image_b)?);
+                    descriptor.push(stage1_loss(&a, &b, pair, MAX_MATCHES)?);
+                }
             }
         }
         let descriptor = if descriptor.is_empty() { None } else { Some(Stage1Loss::mean(&descriptor)?) };
@@ -321,7 +343,7 @@ impl Trainer {
             step: self.optimizer.steps(),
             loss: scalar(&total)?,
             descriptor: of(d.map(|d| &d.descriptor))?,
-            matchability: of(d.map(|d| &d.matchability))?,
+            matchability: of(d.and_then(|d| d.matchability.as_ref()))?,
             keypoint: of(k.map(|k| k.total()).transpose()?.as_ref())?,
             reprojection: of(k.map(|k| &k.reprojection))?,
             reliability: of(k.map(|k| &k.reliability))?,
@@ -481,6 +503,30 @@ fn truncate_loss_log(path: &Path, step: usize) -> Result<(), TrainError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stage_2_refuses_scenes_before_reading_anything() {
+        let dir = std::env::temp_dir().join(format!("rdd-stage2-scenes-{}", std::process::id()));
+        let options = TrainOptions {
+            images: vec![dir.join("no-photos")],
+            scenes: vec![dir.join("no-scene")],
+            scene_share: 0.5,
+            output: dir.join("m.safetensors"),
+            steps: 1,
+            batch: 2,
+            resolution: 64,
+            seed: 0,
+            resume: false,
+            model_config: None,
+            checkpoint_every: 1,
+            schedule: StepDecay::default(),
+            weight_decay: 0.01,
+            device: Device::Cpu,
+            compute: Compute::default(),
+        };
+        let stages = StageOptions { stage: Some(Stage::Keypoint), init: None };
+        assert!(matches!(Trainer::with_stage(options, stages), Err(TrainError::ScenesWithoutDescriptorLoss)));
+    }
 
     #[test]
     fn step_decay_is_the_papers() {

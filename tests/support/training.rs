@@ -13,6 +13,8 @@ pub fn tiny_run(dir: &Path) -> TrainOptions {
     assert!(photos.is_dir(), "{} is missing", photos.display());
     TrainOptions {
         images: vec![photos],
+        scenes: Vec::new(),
+        scene_share: 0.0,
         output: dir.join("m.safetensors"),
         steps: 1,
         batch: 1,
