@@ -48,10 +48,12 @@ for name in sacre_coeur sceaux_castle; do
     fi
 done
 
-# largest_model DIR: the model folder under DIR with the most images (none: empty).
+# largest_model DIR: the model folder under DIR with the most images (none:
+# empty, and a zero status all the same: set -e must not stop on a scene
+# whose default mapper run made no model).
 largest_model() {
     for m in "$1"/*/; do
-        [ -f "$m/images.bin" ] && echo "$(stat -c %s "$m/images.bin") $m"
+        if [ -f "$m/images.bin" ]; then echo "$(stat -c %s "$m/images.bin") $m"; fi
     done | sort -n | tail -1 | cut -d' ' -f2
 }
 
