@@ -7,7 +7,6 @@
 //! path's mean loss over the last quarter of the steps.
 use std::path::PathBuf;
 
-use candle_core::Device;
 use rdd_colmap::model::Compute;
 use rdd_colmap::train::stage::Stage;
 use rdd_colmap::train::trainer::{StageOptions, StepDecay, TrainOptions, Trainer};
@@ -24,21 +23,17 @@ fn main() -> anyhow::Result<()> {
     let mut tails = Vec::new();
     for (name, compute) in [("cpu-kernels", Compute::default()), ("candle-autograd", Compute::candle_ops())] {
         let options = TrainOptions {
-            images: vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")],
-            scenes: Vec::new(),
-            scene_share: 0.0,
-            output: dir.path().join(format!("{name}.safetensors")),
             steps,
             batch,
             resolution,
             seed: 17,
-            resume: false,
-            model_config: None,
             checkpoint_every: steps + 1,
             schedule: StepDecay { base: 3e-4, ..StepDecay::default() },
-            weight_decay: 0.01,
-            device: Device::Cpu,
             compute,
+            ..TrainOptions::new(
+                vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")],
+                dir.path().join(format!("{name}.safetensors")),
+            )
         };
         let stages = StageOptions { stage: Some(Stage::Both), init: Some(root.join("models/rdd-small.safetensors")) };
         let mut trainer = Trainer::with_stage(options, stages)?;

@@ -10,9 +10,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use candle_core::Device;
 use rdd_colmap::model::Compute;
-use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
+use rdd_colmap::train::trainer::{TrainOptions, Trainer};
 
 fn seconds(f: impl FnOnce()) -> f64 {
     let t = Instant::now();
@@ -43,21 +42,12 @@ fn main() -> anyhow::Result<()> {
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images");
     let dir = tempfile::tempdir()?;
     let options = |compute| TrainOptions {
-        images: vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")],
-        scenes: Vec::new(),
-        scene_share: 0.0,
-        output: dir.path().join("m.safetensors"),
         steps: 1,
         batch,
         resolution,
-        seed: 0,
-        resume: false,
-        model_config: None,
         checkpoint_every: 1000,
-        schedule: StepDecay::default(),
-        weight_decay: 0.01,
-        device: Device::Cpu,
         compute,
+        ..TrainOptions::new(vec![shared.join("sacre_coeur"), shared.join("sceaux_castle")], dir.path().join("m.safetensors"))
     };
     println!("threads: {}, resolution {resolution}, batch {batch}", rayon::current_num_threads());
     let mut per_step = Vec::new();

@@ -73,21 +73,13 @@ fn cpu_kernels_and_candle_ops_agree_on_a_trained_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let output = dir.path().join("m.safetensors");
     let options = TrainOptions {
-        images: vec![photos.clone()],
-        scenes: Vec::new(),
-        scene_share: 0.0,
-        output: output.clone(),
         steps: 4,
         batch: 1,
         resolution: 64,
         seed: 5,
-        resume: false,
-        model_config: None,
         checkpoint_every: 4,
         schedule: StepDecay { base: 1e-3, ..StepDecay::default() },
-        weight_decay: 0.01,
-        device: Device::Cpu,
-        compute: Compute::default(),
+        ..TrainOptions::new(vec![photos.clone()], output.clone())
     };
     Trainer::new(options).unwrap().run(|_| {}).unwrap();
 

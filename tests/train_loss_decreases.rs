@@ -28,22 +28,14 @@ fn loss_goes_down_on_a_fixed_batch_and_the_checkpoint_loads() {
     let dir = tempfile::tempdir().unwrap();
     let output = dir.path().join("model.safetensors");
     let options = TrainOptions {
-        images: vec![photos()],
-        scenes: Vec::new(),
-        scene_share: 0.0,
-        output: output.clone(),
         steps: STEPS,
         batch: 1,
         resolution: 64,
         seed: 1,
-        resume: false,
-        model_config: None,
         checkpoint_every: STEPS,
         // A larger rate than the paper's 1e-4 so that 30 steps show the trend.
         schedule: StepDecay { base: 1e-3, ..StepDecay::default() },
-        weight_decay: 0.01,
-        device: Device::Cpu,
-        compute: Compute::default(),
+        ..TrainOptions::new(vec![photos()], output.clone())
     };
     let mut trainer = Trainer::new(options).unwrap();
     let records: Vec<_> = (0..STEPS).map(|_| trainer.update_on(0).unwrap()).collect();

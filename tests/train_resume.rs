@@ -5,8 +5,6 @@ use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 
-use candle_core::Device;
-use rdd_colmap::model::Compute;
 use rdd_colmap::train::trainer::{sibling, StepDecay, TrainOptions, Trainer};
 use requirements::Need;
 
@@ -14,21 +12,14 @@ fn options(output: &Path, steps: usize, resume: bool) -> TrainOptions {
     let photos = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images/sacre_coeur");
     assert!(photos.is_dir(), "{} is missing", photos.display());
     TrainOptions {
-        images: vec![photos],
-        scenes: Vec::new(),
-        scene_share: 0.0,
-        output: output.to_path_buf(),
         steps,
         batch: 1,
         resolution: 64,
         seed: 4,
         resume,
-        model_config: None,
         checkpoint_every: 2,
         schedule: StepDecay { base: 1e-3, start: 2, every: 1, gamma: 0.5 },
-        weight_decay: 0.01,
-        device: Device::Cpu,
-        compute: Compute::default(),
+        ..TrainOptions::new(vec![photos], output.to_path_buf())
     }
 }
 

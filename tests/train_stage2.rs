@@ -9,8 +9,6 @@ use crate::support::requirements;
 
 use std::path::{Path, PathBuf};
 
-use candle_core::Device;
-use rdd_colmap::model::Compute;
 use rdd_colmap::train::stage::{Stage, KEYPOINT_PREFIX};
 use rdd_colmap::train::trainer::{LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
 use rdd_colmap::train::TrainError;
@@ -26,22 +24,15 @@ fn photos() -> PathBuf {
 
 fn options(output: &Path, resume: bool) -> TrainOptions {
     TrainOptions {
-        images: vec![photos()],
-        scenes: Vec::new(),
-        scene_share: 0.0,
-        output: output.to_owned(),
         steps: STEPS,
         batch: 1,
         resolution: 128,
         seed: 3,
         resume,
-        model_config: None,
         checkpoint_every: STEPS,
         // A larger rate than the paper's 1e-4 so that a few steps show the trend.
         schedule: StepDecay { base: 5e-3, ..StepDecay::default() },
-        weight_decay: 0.01,
-        device: Device::Cpu,
-        compute: Compute::default(),
+        ..TrainOptions::new(vec![photos()], output.to_owned())
     }
 }
 

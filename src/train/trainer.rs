@@ -103,6 +103,32 @@ pub struct TrainOptions {
     pub compute: Compute,
 }
 
+impl TrainOptions {
+    /// A fresh run on `images` into `output` with the CLI's defaults: 1000
+    /// steps of 2 pairs of 256 px crops, seed 0, the paper's learning-rate
+    /// schedule and weight decay, a checkpoint every 50 steps, on the CPU
+    /// kernels; no scenes.
+    pub fn new(images: Vec<PathBuf>, output: PathBuf) -> Self {
+        Self {
+            images,
+            scenes: Vec::new(),
+            scene_share: 0.5,
+            output,
+            steps: 1000,
+            batch: 2,
+            resolution: 256,
+            seed: 0,
+            resume: false,
+            model_config: None,
+            checkpoint_every: 50,
+            schedule: StepDecay::default(),
+            weight_decay: 0.01,
+            device: Device::Cpu,
+            compute: Compute::default(),
+        }
+    }
+}
+
 /// Which stage a run trains and where a fresh run starts from.
 #[derive(Debug, Clone, Default)]
 pub struct StageOptions {
@@ -508,21 +534,8 @@ mod tests {
     fn stage_2_refuses_scenes_before_reading_anything() {
         let dir = std::env::temp_dir().join(format!("rdd-stage2-scenes-{}", std::process::id()));
         let options = TrainOptions {
-            images: vec![dir.join("no-photos")],
             scenes: vec![dir.join("no-scene")],
-            scene_share: 0.5,
-            output: dir.join("m.safetensors"),
-            steps: 1,
-            batch: 2,
-            resolution: 64,
-            seed: 0,
-            resume: false,
-            model_config: None,
-            checkpoint_every: 1,
-            schedule: StepDecay::default(),
-            weight_decay: 0.01,
-            device: Device::Cpu,
-            compute: Compute::default(),
+            ..TrainOptions::new(vec![dir.join("no-photos")], dir.join("m.safetensors"))
         };
         let stages = StageOptions { stage: Some(Stage::Keypoint), init: None };
         assert!(matches!(Trainer::with_stage(options, stages), Err(TrainError::ScenesWithoutDescriptorLoss)));

@@ -3,30 +3,19 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::Device;
-use rdd_colmap::model::Compute;
-use rdd_colmap::train::trainer::{StepDecay, TrainOptions, Trainer};
+use rdd_colmap::train::trainer::{TrainOptions, Trainer};
 
 /// One step, batch 1, 64 px, on `../shared/images/sacre_coeur`, writing into `dir`.
 pub fn tiny_run(dir: &Path) -> TrainOptions {
     let photos = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/images/sacre_coeur");
     assert!(photos.is_dir(), "{} is missing", photos.display());
     TrainOptions {
-        images: vec![photos],
-        scenes: Vec::new(),
-        scene_share: 0.0,
-        output: dir.join("m.safetensors"),
         steps: 1,
         batch: 1,
         resolution: 64,
         seed: 2,
-        resume: false,
-        model_config: None,
         checkpoint_every: 1,
-        schedule: StepDecay::default(),
-        weight_decay: 0.01,
-        device: Device::Cpu,
-        compute: Compute::default(),
+        ..TrainOptions::new(vec![photos], dir.join("m.safetensors"))
     }
 }
 
