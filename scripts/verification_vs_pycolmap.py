@@ -4,7 +4,9 @@
 For every pair of a database that `rdd-colmap match` verified, pycolmap's
 `estimate_two_view_geometry` runs on the cameras, keypoints and matches read
 back from the database, once per seed. Prints one line: pairs, the share
-with our configuration, the median relative inlier difference (ours minus
+with our configuration (against pycolmap's first seed, then against any of
+its seeds, and the pairs whose configuration pycolmap's seeds disagree on:
+the E-or-F decision is a ratio test that its own randomness flips), the median relative inlier difference (ours minus
 pycolmap's first seed, over its count), the same between pycolmap's own
 seeds, how often ours is above all or below all seeds, and the pairs
 pycolmap finds DEGENERATE that we wrote as verified.
@@ -42,7 +44,7 @@ def main():
     seeds = [int(s) for s in args.seeds.split(",")]
     options = pycolmap.TwoViewGeometryOptions()
     options.compute_relative_pose = True
-    pairs, same, above, below, degenerate = 0, 0, 0, 0, 0
+    pairs, same, same_as_a_seed, seeds_disagree, above, below, degenerate = 0, 0, 0, 0, 0, 0, 0
     ours_vs_theirs, theirs_vs_theirs = [], []
     geometries = []
     for path in args.database:
@@ -55,6 +57,9 @@ def main():
         mine = len(ours.inlier_matches)
         pairs += 1
         same += int(ours.config) == theirs[0][0]
+        configurations = {c for c, _ in theirs}
+        same_as_a_seed += int(ours.config) in configurations
+        seeds_disagree += len(configurations) > 1
         degenerate += theirs[0][0] == DEGENERATE and int(ours.config) != DEGENERATE
         above += mine > max(counts)
         below += mine < min(counts)
@@ -63,7 +68,8 @@ def main():
             theirs_vs_theirs += [abs(n - counts[0]) / counts[0] for n in counts[1:]]
     median = lambda v: statistics.median(v) if v else float("nan")
     print(
-        f"pairs {pairs}  same configuration {100 * same / pairs:.1f} %  "
+        f"pairs {pairs}  same configuration {100 * same / pairs:.1f} % (as one of pycolmap's seeds {100 * same_as_a_seed / pairs:.1f} %; "
+        f"pycolmap's seeds disagree on {seeds_disagree})  "
         f"median |inlier difference| {100 * median(ours_vs_theirs):.2f} % (pycolmap seeds among themselves {100 * median(theirs_vs_theirs):.2f} %)  "
         f"ours above all seeds {above}, below all {below}  DEGENERATE for pycolmap but verified by us {degenerate} ({100 * degenerate / pairs:.1f} %)"
     )
