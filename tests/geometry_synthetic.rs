@@ -117,6 +117,35 @@ fn a_shared_cameras_pose_comes_from_its_estimated_focal() {
     assert!(separate.0 > 2.0 * shared.0 || separate.1 > 2.0 * shared.1, "two cameras, the guess: {separate:?}; shared: {shared:?}");
 }
 
+/// One camera with its focal as a prior, the other's guessed 30% long
+/// without one, in either order: the one-sided path estimates the other
+/// focal (UNCALIBRATED with E), and the pose from it beats F's with the guess.
+#[test]
+fn one_focal_prior_takes_the_one_sided_path_whose_pose_uses_the_estimated_focal() {
+    let scene = TwoViewScene::generate(&TwoViewSpec { seed: 7, has_prior_focal_length: false, ..Default::default() });
+    let known = SimpleRadialCamera { has_prior_focal_length: true, camera_id: Some(1), ..scene.camera1.clone() };
+    let guessed = SimpleRadialCamera { focal_length: scene.camera2.focal_length * 1.3, camera_id: Some(2), ..scene.camera2.clone() };
+    let guessed_first = SimpleRadialCamera { camera_id: Some(1), ..guessed.clone() };
+    let known_second = SimpleRadialCamera { camera_id: Some(2), ..known.clone() };
+    let verified = |c1: &SimpleRadialCamera, c2: &SimpleRadialCamera| {
+        estimate_two_view_geometry(c1, &scene.points1, c2, &scene.points2, &scene.matches, &with_pose()).expect("valid")
+    };
+    let plain_f = pose_errors(&scene, &verified(&guessed_first, &SimpleRadialCamera { camera_id: Some(2), ..guessed.clone() }));
+    for (name, geometry) in [("image 2 unknown", verified(&known, &guessed)), ("image 1 unknown", verified(&guessed_first, &known_second))]
+    {
+        assert_eq!(geometry.config, TwoViewConfig::Uncalibrated, "{name}");
+        assert!(geometry.e.is_some() && geometry.f.is_some(), "{name}: E {:?}", geometry.e);
+        let (recall, precision) = inlier_quality(&scene, &geometry);
+        assert!(recall > 0.97 && precision > 0.97, "{name}: recall {recall}, precision {precision}");
+        let one_sided = pose_errors(&scene, &geometry);
+        assert!(one_sided.0 < 0.5 && one_sided.1 < 2.0, "{name}: rotation {} deg, translation {} deg", one_sided.0, one_sided.1);
+        assert!(
+            plain_f.0 > 2.0 * one_sided.0 || plain_f.1 > 2.0 * one_sided.1,
+            "{name}: F and the guess {plain_f:?}; one-sided {one_sided:?}"
+        );
+    }
+}
+
 /// Where the true pose leaves the focal undetermined (COLMAP's test on the
 /// optical axes), the shared-focal path keeps F and drops its E and focal.
 #[test]

@@ -55,3 +55,27 @@ pub(crate) fn minimise<const N: usize, P: LeastSquares<N>>(problem: &P, start: P
     }
     state
 }
+
+/// `(J^T J, J^T r)` of `problem` at `state` with `J` by central differences
+/// along each of the `N` steps (`residuals` are those at `state`): for
+/// refinements whose analytic Jacobian is not worth its algebra.
+pub(crate) fn numerical_normal_equations<const N: usize, P: LeastSquares<N>>(
+    problem: &P,
+    state: &P::State,
+    residuals: &[f64],
+) -> (SMatrix<f64, N, N>, SVector<f64, N>) {
+    const STEP: f64 = 1e-6;
+    let (mut plus, mut minus) = (Vec::new(), Vec::new());
+    let mut jacobian = vec![SVector::<f64, N>::zeros(); residuals.len()];
+    for d in 0..N {
+        let delta = SVector::<f64, N>::from_fn(|i, _| if i == d { STEP } else { 0.0 });
+        problem.residuals(&problem.step(state, &delta), &mut plus);
+        problem.residuals(&problem.step(state, &-delta), &mut minus);
+        for (row, (a, b)) in jacobian.iter_mut().zip(plus.iter().zip(&minus)) {
+            row[d] = (a - b) / (2.0 * STEP);
+        }
+    }
+    let jtj: SMatrix<f64, N, N> = jacobian.iter().map(|j| j * j.transpose()).sum();
+    let jtr: SVector<f64, N> = jacobian.iter().zip(residuals).map(|(j, r)| j * *r).sum();
+    (jtj, jtr)
+}

@@ -1,6 +1,6 @@
 //! Two-view geometry estimators, mirroring COLMAP's (`estimators/two_view_geometry.cc`):
 //! essential (5-point), fundamental (7- and 8-point) and homography (4-point)
-//! matrices and the shared-focal relative pose in LO-RANSAC, and COLMAP's decision between CALIBRATED,
+//! matrices and the shared-focal and one-sided-focal relative poses in LO-RANSAC, and COLMAP's decision between CALIBRATED,
 //! UNCALIBRATED, PLANAR, PANORAMIC, WATERMARK and DEGENERATE; and [`gps`],
 //! COLMAP's geodetic to Cartesian transform for position priors.
 
@@ -12,6 +12,7 @@ pub mod gps;
 pub mod homography;
 mod levenberg_marquardt;
 mod linear;
+pub mod one_sided_focal;
 mod polynomial;
 pub mod pose;
 pub mod ransac;

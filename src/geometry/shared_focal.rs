@@ -15,7 +15,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3};
 
 use super::essential::{essential_from_pose, perturb_pose, pose_from_essential, tangent_basis};
 use super::fundamental::{fundamental_seven_point, sampson_error_squared};
-use super::levenberg_marquardt::{minimise, LeastSquares};
+use super::levenberg_marquardt::{minimise, numerical_normal_equations, LeastSquares};
 use super::polynomial::{accumulate, multiply, real_roots};
 use super::pose::{rigid_from_parts, Rigid3};
 use super::ransac::Estimator;
@@ -42,7 +42,7 @@ impl SharedFocalModel {
 const MAX_SVD_SWEEPS: usize = 100;
 
 /// The essential matrix nearest `m` (singular values set to 1, 1, 0).
-fn nearest_essential(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+pub(super) fn nearest_essential(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     if !m.iter().all(|v| v.is_finite()) {
         return None;
     }
@@ -64,17 +64,27 @@ fn evaluate(p: &[f64], w: f64) -> f64 {
 /// The values `w = 1 / f^2` at which `K F K` (`K = diag(f, f, 1)`) comes
 /// closest to an essential matrix: the local minima over `w > 0` of
 /// `((s1^2 - s2^2) / (s1^2 + s2^2))^2`, `s1, s2` its non-zero singular values.
-///
 /// With `Q = diag(1, 1, w)`, `A = F Q F^T Q` has the eigenvalues `s1^2, s2^2`
-/// (up to a common factor), so the ratio is `N / T^2` with `T = tr A`
-/// (quadratic in `w`) and `N = 2 tr(A^2) - T^2` (quartic); its stationary
-/// points are the roots of the quintic `N' T - 2 N T'`.
+/// (up to a common factor).
 fn essential_focal_candidates(f: &Matrix3<f64>) -> Vec<f64> {
-    let (q0, q1) = (Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0)), Matrix3::from_diagonal(&Vector3::new(0.0, 0.0, 1.0)));
+    let (q0, q1) = focal_weights();
     let (b0, b1) = (f * q0 * f.transpose(), f * q1 * f.transpose());
-    let a = [b0 * q0, b1 * q0 + b0 * q1, b1 * q1];
+    focal_candidates(&[b0 * q0, b1 * q0 + b0 * q1, b1 * q1])
+}
+
+/// `diag(1, 1, 0)` and `diag(0, 0, 1)`: `Q = diag(1, 1, w)` is `q0 + w q1`.
+pub(super) fn focal_weights() -> (Matrix3<f64>, Matrix3<f64>) {
+    (Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0)), Matrix3::from_diagonal(&Vector3::new(0.0, 0.0, 1.0)))
+}
+
+/// The `w > 0` at which the matrix polynomial `A(w) = sum a[k] w^k`, whose
+/// two non-zero eigenvalues are the squared singular values of a calibrated
+/// `F`, comes closest to two equal ones: the local minima of `N / T^2` with
+/// `T = tr A` and `N = 2 tr(A^2) - T^2`, the roots of `N' T - 2 N T'` where
+/// it rises.
+pub(super) fn focal_candidates(a: &[Matrix3<f64>]) -> Vec<f64> {
     let trace: Vec<f64> = a.iter().map(|m| m.trace()).collect();
-    let mut trace_of_square = [0.0; 5];
+    let mut trace_of_square = vec![0.0; 2 * a.len() - 1];
     for (i, ai) in a.iter().enumerate() {
         for (j, aj) in a.iter().enumerate() {
             trace_of_square[i + j] += (ai * aj).trace();
@@ -131,7 +141,7 @@ fn perturb(rotation: &Matrix3<f64>, t: &Vector3<f64>, focal: f64, delta: &SVecto
 }
 
 /// Largest number of Levenberg-Marquardt iterations (COLMAP's 25).
-const MAX_REFINE_ITERATIONS: usize = 25;
+pub(super) const MAX_REFINE_ITERATIONS: usize = 25;
 
 /// Refines `model` on its inliers `x`, `y` by minimising the pixel Sampson
 /// error over pose and log focal (Levenberg-Marquardt, numerical Jacobian).
@@ -148,40 +158,31 @@ pub fn refine_shared_focal(model: &SharedFocalModel, x: &[Vector2<f64>], y: &[Ve
         return None;
     }
     let start = (pose.rotation.to_rotation_matrix().into_inner(), pose.translation.vector, model.focal);
-    let (rotation, t, focal) = minimise(&SharedFocalRefinement { x, y }, start, MAX_REFINE_ITERATIONS);
+    let (rotation, t, focal) = minimise(&FocalRefinement { x, y, residuals }, start, MAX_REFINE_ITERATIONS);
     (focal.is_finite() && t.iter().all(|v| v.is_finite()))
         .then(|| SharedFocalModel { e: essential_from_pose(&rigid_from_parts(&rotation, &t)), focal })
 }
 
-/// The pixel Sampson error of pose and focal on centred matches `x`, `y`.
-struct SharedFocalRefinement<'a> {
-    x: &'a [Vector2<f64>],
-    y: &'a [Vector2<f64>],
+/// Signed residuals of a pose `(rotation, t)` and focal on matches `x`, `y`.
+pub(super) type FocalResiduals<Y> = fn(&Matrix3<f64>, &Vector3<f64>, f64, &[Vector2<f64>], &[Y], &mut Vec<f64>);
+
+/// The least-squares problem of the focal paths' refinements: pose and log
+/// focal against `residuals` on the inliers `x`, `y`.
+pub(super) struct FocalRefinement<'a, Y> {
+    pub x: &'a [Vector2<f64>],
+    pub y: &'a [Y],
+    pub residuals: FocalResiduals<Y>,
 }
 
-impl LeastSquares<6> for SharedFocalRefinement<'_> {
+impl<Y> LeastSquares<6> for FocalRefinement<'_, Y> {
     type State = (Matrix3<f64>, Vector3<f64>, f64);
 
     fn residuals(&self, (rotation, t, focal): &Self::State, out: &mut Vec<f64>) {
-        residuals(rotation, t, *focal, self.x, self.y, out);
+        (self.residuals)(rotation, t, *focal, self.x, self.y, out);
     }
 
-    /// Central differences along the six steps.
     fn normal_equations(&self, state: &Self::State, current: &[f64]) -> (SMatrix<f64, 6, 6>, SVector<f64, 6>) {
-        const STEP: f64 = 1e-6;
-        let (mut plus, mut minus) = (Vec::new(), Vec::new());
-        let mut jacobian = vec![SVector::<f64, 6>::zeros(); self.x.len()];
-        for d in 0..6 {
-            let delta = SVector::<f64, 6>::from_fn(|i, _| if i == d { STEP } else { 0.0 });
-            self.residuals(&self.step(state, &delta), &mut plus);
-            self.residuals(&self.step(state, &-delta), &mut minus);
-            for (row, (a, b)) in jacobian.iter_mut().zip(plus.iter().zip(&minus)) {
-                row[d] = (a - b) / (2.0 * STEP);
-            }
-        }
-        let jtj: SMatrix<f64, 6, 6> = jacobian.iter().map(|j| j * j.transpose()).sum();
-        let jtr: SVector<f64, 6> = jacobian.iter().zip(current).map(|(j, r)| j * *r).sum();
-        (jtj, jtr)
+        numerical_normal_equations(self, state, current)
     }
 
     fn step(&self, (rotation, t, focal): &Self::State, delta: &SVector<f64, 6>) -> Self::State {
@@ -252,7 +253,7 @@ impl Estimator for SharedFocalEstimator {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::geometry::ransac::{LoRansac, RansacOptions};
     use crate::geometry::ImageToCamera;
@@ -273,7 +274,7 @@ mod tests {
     }
 
     /// Distance of two essential matrices of norm sqrt(2), up to sign.
-    fn e_distance(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    pub(in crate::geometry) fn e_distance(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
         (a - b).norm().min((a + b).norm())
     }
 
@@ -302,21 +303,31 @@ mod tests {
         assert!(e_distance(&refined.e, &truth_e(&scene)) < 1e-3, "E {}", refined.e);
     }
 
-    #[test]
-    fn ransac_separates_inliers_from_outliers_and_finds_the_focal() {
-        let spec = TwoViewSpec { num_inliers: 700, num_outliers: 300, noise_px: 1.0, seed: 5, ..Default::default() };
-        let (p1, p2, scene) = centred(&spec);
-        let report = LoRansac::new(&RansacOptions::default(), SharedFocalEstimator, SharedFocalEstimator).estimate(&p1, &p2);
-        assert!(report.success);
-        let count =
-            |truth: bool, found: bool| scene.is_inlier.iter().zip(&report.inlier_mask).filter(|&(&t, &m)| t == truth && m == found).count();
+    /// The scene of the focal paths' RANSAC tests: 700 true matches at 1 px noise, 300 outliers.
+    pub(in crate::geometry) fn ransac_spec() -> TwoViewSpec {
+        TwoViewSpec { num_inliers: 700, num_outliers: 300, noise_px: 1.0, seed: 5, ..Default::default() }
+    }
+
+    /// What a focal path's LO-RANSAC must find on [`ransac_spec`]'s scene:
+    /// `mask` its inliers, `focal` and `e` its model.
+    pub(in crate::geometry) fn assert_finds_inliers_and_focal(scene: &TwoViewScene, mask: &[bool], focal: f64, e: &Matrix3<f64>) {
+        let count = |truth: bool, found: bool| scene.is_inlier.iter().zip(mask).filter(|&(&t, &m)| t == truth && m == found).count();
         // 1 px noise per coordinate puts a true match past the 4 px Sampson
         // threshold with probability under 1%; a random outlier lands in the
         // 4 px band around its epipolar line with about that probability.
         assert!(count(true, true) >= 686, "{} of 700 inliers found", count(true, true));
         assert!(count(false, true) <= 9, "{} of 300 outliers accepted", count(false, true));
+        let true_focal = ransac_spec().focal_length;
+        assert!((focal - true_focal).abs() < 0.02 * true_focal, "focal {focal}");
+        assert!(e_distance(e, &truth_e(scene)) < 0.02, "E {e}");
+    }
+
+    #[test]
+    fn ransac_separates_inliers_from_outliers_and_finds_the_focal() {
+        let (p1, p2, scene) = centred(&ransac_spec());
+        let report = LoRansac::new(&RansacOptions::default(), SharedFocalEstimator, SharedFocalEstimator).estimate(&p1, &p2);
+        assert!(report.success);
         let model = report.model.expect("a model");
-        assert!((model.focal - spec.focal_length).abs() < 0.02 * spec.focal_length, "focal {}", model.focal);
-        assert!(e_distance(&model.e, &truth_e(&scene)) < 0.02, "E {}", model.e);
+        assert_finds_inliers_and_focal(&scene, &report.inlier_mask, model.focal, &model.e);
     }
 }

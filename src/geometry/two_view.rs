@@ -10,6 +10,7 @@ use super::error::GeometryError;
 use super::essential::{pose_from_essential, CamPoint, EssentialFivePoint};
 use super::fundamental::{FundamentalEightPoint, FundamentalSevenPoint};
 use super::homography::{pose_from_homography, HomographyEstimator};
+use super::one_sided_focal::OneSidedFocalEstimator;
 use super::pose::Rigid3;
 use super::ransac::{LoRansac, RansacOptions, Report};
 use super::shared_focal::{focal_is_identifiable, SharedFocalEstimator};
@@ -193,8 +194,9 @@ impl TwoViewGeometry {
 
 /// Verifies `matches` between keypoints `points1` (pixels, image 1) and
 /// `points2`: the essential matrix when both cameras have a prior focal length,
-/// the shared-focal pose when both images are of one camera without one, else
-/// the fundamental matrix, each against a homography, as COLMAP 4.x does.
+/// the pose and the other focal when one has, the shared-focal pose when both
+/// images are of one camera without one, else the fundamental matrix, each
+/// against a homography, as COLMAP 4.x does.
 pub fn estimate_two_view_geometry(
     camera1: &impl ImageToCamera,
     points1: &[Vector2<f64>],
@@ -237,6 +239,8 @@ fn estimate_single(
     let shared_camera = camera1.camera_id().is_some() && camera1.camera_id() == camera2.camera_id();
     let mut geometry = if camera1.has_prior_focal_length() && camera2.has_prior_focal_length() {
         estimate_calibrated(camera1, camera2, &pair, options)
+    } else if camera1.has_prior_focal_length() || camera2.has_prior_focal_length() {
+        estimate_one_sided_focal(camera1, camera2, &pair, options)
     } else if shared_camera && !camera1.has_prior_focal_length() {
         estimate_shared_focal(camera1, &pair, options)
     } else {
@@ -249,12 +253,15 @@ fn estimate_single(
         if options.compute_relative_pose {
             // The rays of the estimated focal, not the camera's own guess (with
             // them, E from F is the estimated E), as COLMAP 4.x.
+            let g = &mut geometry.geometry;
             match geometry.estimated_focal {
-                Some(focal) => {
+                EstimatedFocal::None => estimate_relative_pose(camera1, camera2, &pair, &mask, g),
+                EstimatedFocal::Shared(focal) => {
                     let camera = camera1.with_focal_length(focal);
-                    estimate_relative_pose(&camera, &camera, &pair, &mask, &mut geometry.geometry);
+                    estimate_relative_pose(&camera, &camera, &pair, &mask, g);
                 }
-                None => estimate_relative_pose(camera1, camera2, &pair, &mask, &mut geometry.geometry),
+                EstimatedFocal::First(focal) => estimate_relative_pose(&camera1.with_focal_length(focal), camera2, &pair, &mask, g),
+                EstimatedFocal::Second(focal) => estimate_relative_pose(camera1, &camera2.with_focal_length(focal), &pair, &mask, g),
             }
         }
     }
@@ -303,16 +310,28 @@ impl<'a> MatchedPoints<'a> {
 struct Decided {
     geometry: TwoViewGeometry,
     chosen_mask: Option<Vec<bool>>,
-    /// The focal length the shared-focal path estimated, when its model won
-    /// and the focal is identifiable (COLMAP's `camera1`/`camera2` of the geometry).
-    estimated_focal: Option<f64>,
+    /// The focal length a focal path estimated, when its model won (and,
+    /// shared, the focal is identifiable): COLMAP's `camera1`/`camera2` of the geometry.
+    estimated_focal: EstimatedFocal,
+}
+
+/// Which cameras of a pair a focal path found the focal length of.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum EstimatedFocal {
+    None,
+    /// Both images' (one camera).
+    Shared(f64),
+    /// Image 1's (image 2's camera has a focal prior).
+    First(f64),
+    /// Image 2's.
+    Second(f64),
 }
 
 impl Decided {
     fn degenerate(mut geometry: TwoViewGeometry) -> Self {
         geometry.config = TwoViewConfig::Degenerate;
         geometry.inlier_matches.clear();
-        Self { geometry, chosen_mask: None, estimated_focal: None }
+        Self { geometry, chosen_mask: None, estimated_focal: EstimatedFocal::None }
     }
 }
 
@@ -418,7 +437,7 @@ fn estimate_calibrated(
     if options.min_inlier_ratio > 0.0 && (num_inliers as f64 / pair.len() as f64) < options.min_inlier_ratio {
         return Decided::degenerate(geometry);
     }
-    Decided { geometry, chosen_mask: Some(mask), estimated_focal: None }
+    Decided { geometry, chosen_mask: Some(mask), estimated_focal: EstimatedFocal::None }
 }
 
 /// COLMAP's `EstimateUncalibratedTwoViewGeometry`: F against H.
@@ -441,61 +460,150 @@ fn estimate_uncalibrated(pair: &MatchedPoints, options: &TwoViewGeometryOptions)
     let mask = chosen.inlier_mask.clone();
     geometry.config = config;
     geometry.inlier_matches = pair.inliers(&mask);
-    Decided { geometry, chosen_mask: Some(mask), estimated_focal: None }
+    Decided { geometry, chosen_mask: Some(mask), estimated_focal: EstimatedFocal::None }
 }
 
 /// COLMAP 4.x's `EstimateSharedFocalTwoViewGeometry`, for two images of one
 /// camera without a focal prior: the shared-focal pose against H.
 /// UNCALIBRATED when the pose wins, with its E and the F it implies.
 fn estimate_shared_focal(camera: &impl ImageToCamera, pair: &MatchedPoints, options: &TwoViewGeometryOptions) -> Decided {
-    let mut ransac = options.ransac.clone();
-    if options.min_inlier_ratio > 0.0 {
-        ransac.min_inlier_ratio = options.min_inlier_ratio;
-    }
-    let k = camera.calibration_matrix();
-    let principal_point = Vector2::new(k[(0, 2)], k[(1, 2)]);
+    let principal_point = principal_point(camera);
     let centred = |pixels: &[Vector2<f64>]| -> Vec<Vector2<f64>> { pixels.iter().map(|p| p - principal_point).collect() };
-    let sf_report =
-        LoRansac::new(&ransac, SharedFocalEstimator, SharedFocalEstimator).estimate(&centred(&pair.pixels1), &centred(&pair.pixels2));
-    let h_report = estimate_homography(pair, &ransac, options.max_h_inlier_ratio, sf_report.support.num_inliers);
-    let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);
-    geometry.h = h_report.model;
-    let (min, sf_inliers, h_inliers) = (options.min_num_inliers, sf_report.support.num_inliers, h_report.support.num_inliers);
-    if (!sf_report.success && !h_report.success) || (sf_inliers < min && h_inliers < min) {
-        return Decided::degenerate(geometry);
-    }
-    let mut estimated_focal = None;
-    let (config, mask) = if sf_report.success && sf_inliers >= min && h_inliers as f64 / sf_inliers as f64 <= options.max_h_inlier_ratio {
-        if let Some(model) = sf_report.model {
-            let k = Matrix3::new(model.focal, 0.0, principal_point.x, 0.0, model.focal, principal_point.y, 0.0, 0.0, 1.0);
-            let k_inv = k.try_inverse().unwrap_or_else(Matrix3::identity);
-            geometry.e = Some(model.e);
-            geometry.f = Some(k_inv.transpose() * model.e * k_inv);
-            estimated_focal = Some(model.focal);
+    let (x, y) = (centred(&pair.pixels1), centred(&pair.pixels2));
+    let estimate = |ransac: &RansacOptions| LoRansac::new(ransac, SharedFocalEstimator, SharedFocalEstimator).estimate(&x, &y);
+    focal_path(pair, options, estimate, |geometry, mask, model| {
+        let k_inv = focal_calibration(principal_point, model.focal).try_inverse().unwrap_or_else(Matrix3::identity);
+        geometry.e = Some(model.e);
+        geometry.f = Some(k_inv.transpose() * model.e * k_inv);
+        // A focal the pose cannot determine is dropped with its E, as COLMAP
+        // does: the pair is then a plain uncalibrated one (F stays).
+        let estimated = camera.with_focal_length(model.focal);
+        let (rays1, rays2) = pair.inlier_rays(&estimated, &estimated, mask);
+        let identifiable =
+            pose_from_essential(&model.e, &rays1, &rays2).is_some_and(|(pose, valid)| !valid.is_empty() && focal_is_identifiable(&pose));
+        if identifiable {
+            EstimatedFocal::Shared(model.focal)
+        } else {
+            geometry.e = None;
+            EstimatedFocal::None
         }
-        (TwoViewConfig::Uncalibrated, sf_report.inlier_mask)
-    } else if h_report.success && h_inliers >= min {
-        (TwoViewConfig::PlanarOrPanoramic, h_report.inlier_mask)
-    } else {
+    })
+}
+
+/// COLMAP 4.x's `EstimateOneSidedFocalTwoViewGeometry`, for a pair of which
+/// exactly one camera has a focal prior: the pose and the other camera's
+/// focal against H, UNCALIBRATED with E and F when the pose wins. It
+/// estimates with the uncalibrated image first, as COLMAP does (the
+/// geometry is inverted back when that is image 2).
+fn estimate_one_sided_focal(
+    camera1: &impl ImageToCamera,
+    camera2: &impl ImageToCamera,
+    pair: &MatchedPoints,
+    options: &TwoViewGeometryOptions,
+) -> Decided {
+    if !camera1.has_prior_focal_length() {
+        return estimate_one_sided_focal_first(camera1, camera2, pair, options);
+    }
+    let swapped_matches: Vec<FeatureMatch> = pair.matches.iter().map(|&[a, b]| [b, a]).collect();
+    let swapped = MatchedPoints { matches: &swapped_matches, pixels1: pair.pixels2.clone(), pixels2: pair.pixels1.clone() };
+    let mut decided = estimate_one_sided_focal_first(camera2, camera1, &swapped, options);
+    decided.geometry = decided.geometry.inverted();
+    if let EstimatedFocal::First(focal) = decided.estimated_focal {
+        decided.estimated_focal = EstimatedFocal::Second(focal);
+    }
+    decided
+}
+
+/// The one-sided path with image 1 the uncalibrated one.
+fn estimate_one_sided_focal_first(
+    uncalibrated: &impl ImageToCamera,
+    calibrated: &impl ImageToCamera,
+    pair: &MatchedPoints,
+    options: &TwoViewGeometryOptions,
+) -> Decided {
+    let principal_point = principal_point(uncalibrated);
+    let x: Vec<Vector2<f64>> = pair.pixels1.iter().map(|p| p - principal_point).collect();
+    let y = cam_points(calibrated, &pair.pixels2);
+    let estimate = |ransac: &RansacOptions| LoRansac::new(ransac, OneSidedFocalEstimator, OneSidedFocalEstimator).estimate(&x, &y);
+    focal_path(pair, options, estimate, |geometry, _, model| {
+        let k1_inv = focal_calibration(principal_point, model.focal).try_inverse().unwrap_or_else(Matrix3::identity);
+        let k2_inv = calibrated.calibration_matrix().try_inverse().unwrap_or_else(Matrix3::identity);
+        geometry.e = Some(model.e);
+        geometry.f = Some(k2_inv.transpose() * model.e * k1_inv);
+        EstimatedFocal::First(model.focal)
+    })
+}
+
+/// What the focal paths share: the pose model of `estimate` against H
+/// ([`pose_or_homography`]), `finish` writing a winning model into the
+/// geometry and saying which focal it estimated, and the inlier-ratio test.
+fn focal_path<M: Clone>(
+    pair: &MatchedPoints,
+    options: &TwoViewGeometryOptions,
+    estimate: impl FnOnce(&RansacOptions) -> Report<M>,
+    finish: impl FnOnce(&mut TwoViewGeometry, &[bool], M) -> EstimatedFocal,
+) -> Decided {
+    let ransac = focal_path_ransac(options);
+    let report = estimate(&ransac);
+    let mut geometry = TwoViewGeometry::without_models(TwoViewConfig::Undefined);
+    let Some((mask, model)) = pose_or_homography(pair, options, &ransac, report, &mut geometry) else {
         return Decided::degenerate(geometry);
     };
-    geometry.config = config;
-    geometry.inlier_matches = pair.inliers(&mask);
-    // A focal the pose cannot determine is dropped with its E, as COLMAP
-    // does: the pair is then a plain uncalibrated one (F stays).
-    if let (Some(focal), Some(e)) = (estimated_focal, geometry.e) {
-        let estimated = camera.with_focal_length(focal);
-        let (rays1, rays2) = pair.inlier_rays(&estimated, &estimated, &mask);
-        let identifiable =
-            pose_from_essential(&e, &rays1, &rays2).is_some_and(|(pose, valid)| !valid.is_empty() && focal_is_identifiable(&pose));
-        if !identifiable {
-            (geometry.e, estimated_focal) = (None, None);
-        }
-    }
+    let estimated_focal = model.map_or(EstimatedFocal::None, |model| finish(&mut geometry, &mask, model));
     if options.min_inlier_ratio > 0.0 && (geometry.inlier_matches.len() as f64 / pair.len() as f64) < options.min_inlier_ratio {
         return Decided::degenerate(geometry);
     }
     Decided { geometry, chosen_mask: Some(mask), estimated_focal }
+}
+
+/// The focal paths' RANSAC options: `min_inlier_ratio`, where set, replaces RANSAC's own.
+fn focal_path_ransac(options: &TwoViewGeometryOptions) -> RansacOptions {
+    let mut ransac = options.ransac.clone();
+    if options.min_inlier_ratio > 0.0 {
+        ransac.min_inlier_ratio = options.min_inlier_ratio;
+    }
+    ransac
+}
+
+fn principal_point(camera: &impl ImageToCamera) -> Vector2<f64> {
+    let k = camera.calibration_matrix();
+    Vector2::new(k[(0, 2)], k[(1, 2)])
+}
+
+fn focal_calibration(principal_point: Vector2<f64>, focal: f64) -> Matrix3<f64> {
+    Matrix3::new(focal, 0.0, principal_point.x, 0.0, focal, principal_point.y, 0.0, 0.0, 1.0)
+}
+
+/// The focal paths' choice between their pose model (`report`) and a
+/// homography, as COLMAP 4.x makes it, written into `geometry` (H, the
+/// configuration, the inliers): the pose (UNCALIBRATED; its model is
+/// returned) when it has enough inliers and H explains at most
+/// `max_h_inlier_ratio` of them, else H with enough inliers
+/// (PLANAR_OR_PANORAMIC), else none (DEGENERATE).
+fn pose_or_homography<M: Clone>(
+    pair: &MatchedPoints,
+    options: &TwoViewGeometryOptions,
+    ransac: &RansacOptions,
+    report: Report<M>,
+    geometry: &mut TwoViewGeometry,
+) -> Option<(Vec<bool>, Option<M>)> {
+    let h_report = estimate_homography(pair, ransac, options.max_h_inlier_ratio, report.support.num_inliers);
+    geometry.h = h_report.model;
+    let (min, pose_inliers, h_inliers) = (options.min_num_inliers, report.support.num_inliers, h_report.support.num_inliers);
+    if (!report.success && !h_report.success) || (pose_inliers < min && h_inliers < min) {
+        return None;
+    }
+    let (config, mask, model) =
+        if report.success && pose_inliers >= min && h_inliers as f64 / pose_inliers as f64 <= options.max_h_inlier_ratio {
+            (TwoViewConfig::Uncalibrated, report.inlier_mask, report.model)
+        } else if h_report.success && h_inliers >= min {
+            (TwoViewConfig::PlanarOrPanoramic, h_report.inlier_mask, None)
+        } else {
+            return None;
+        };
+    geometry.config = config;
+    geometry.inlier_matches = pair.inliers(&mask);
+    Some((mask, model))
 }
 
 /// Translations shorter than this (squared) mean a pure rotation (COLMAP's `1e-12`).
