@@ -71,10 +71,15 @@ reconstruct() {
         --SiftExtraction.use_gpu 0 --SiftExtraction.num_threads 2 > "$work/log" 2>&1
     colmap exhaustive_matcher --database_path "$work/db.db" --SiftMatching.use_gpu 0 --SiftMatching.num_threads 2 >> "$work/log" 2>&1
     colmap mapper --database_path "$work/db.db" --image_path "$1/images" --output_path "$work/default" >> "$work/log" 2>&1 || true
-    if [ -z "$(largest_model "$work/default")" ]; then
+    [ -n "$(largest_model "$work/default")" ] && return
+    # The mapper's multi-threaded runs differ: on lund one relaxed run in a
+    # few makes no model, so up to three are tried.
+    for _ in 1 2 3; do
+        [ -n "$(largest_model "$work/relaxed")" ] && return
+        rm -rf "$work/relaxed" && mkdir -p "$work/relaxed"
         colmap mapper --database_path "$work/db.db" --image_path "$1/images" --output_path "$work/relaxed" \
             --Mapper.init_min_tri_angle 4 --Mapper.init_min_num_inliers 50 >> "$work/log" 2>&1 || true
-    fi
+    done
 }
 
 for scene in "$out"/scenes/*/; do
