@@ -98,28 +98,29 @@ fn true_matches(view1: &SceneView, view2: &SceneView) -> Vec<FeatureMatch> {
 }
 
 fn bench_two_thousand(options: &TwoViewGeometryOptions) {
-    // Camera ids: two images of one camera without a focal prior take the shared-focal path.
-    for (name, kind, calibrated, camera_ids, (num_inliers, num_outliers)) in [
-        ("calibrated (E, F, H)", SceneKind::General, true, [None, None], (1500, 500)),
-        ("uncalibrated (F, H)", SceneKind::General, false, [Some(1), Some(2)], (1500, 500)),
-        ("shared focal (SF, H)", SceneKind::General, false, [Some(1), Some(1)], (1500, 500)),
-        ("planar, calibrated", SceneKind::Planar, true, [None, None], (1500, 500)),
-        ("uncalibrated (F, H)", SceneKind::General, false, [Some(1), Some(2)], (400, 600)),
-        ("shared focal (SF, H)", SceneKind::General, false, [Some(1), Some(1)], (400, 600)),
+    // Focal priors and camera ids: two images of one camera without a prior
+    // take the shared-focal path, a prior on one camera only the one-sided path.
+    let (both, none, first) = ([true, true], [false, false], [true, false]);
+    for (name, kind, priors, camera_ids, (num_inliers, num_outliers)) in [
+        ("calibrated (E, F, H)", SceneKind::General, both, [None, None], (1500, 500)),
+        ("uncalibrated (F, H)", SceneKind::General, none, [Some(1), Some(2)], (1500, 500)),
+        ("shared focal (SF, H)", SceneKind::General, none, [Some(1), Some(1)], (1500, 500)),
+        ("one-sided focal (OF, H)", SceneKind::General, first, [Some(1), Some(2)], (1500, 500)),
+        ("planar, calibrated", SceneKind::Planar, both, [None, None], (1500, 500)),
+        ("uncalibrated (F, H)", SceneKind::General, none, [Some(1), Some(2)], (400, 600)),
+        ("shared focal (SF, H)", SceneKind::General, none, [Some(1), Some(1)], (400, 600)),
+        ("one-sided focal (OF, H)", SceneKind::General, first, [Some(1), Some(2)], (400, 600)),
     ] {
         let mut times = Vec::new();
         let mut inliers = 0;
         for seed in 0..20 {
-            let scene = TwoViewScene::generate(&TwoViewSpec {
-                kind,
-                num_inliers,
-                num_outliers,
-                has_prior_focal_length: calibrated,
-                seed,
-                ..Default::default()
-            });
-            let camera1 = SimpleRadialCamera { camera_id: camera_ids[0], ..scene.camera1.clone() };
-            let camera2 = SimpleRadialCamera { camera_id: camera_ids[1], ..scene.camera2.clone() };
+            let scene = TwoViewScene::generate(&TwoViewSpec { kind, num_inliers, num_outliers, seed, ..Default::default() });
+            let camera = |c: &SimpleRadialCamera, i: usize| SimpleRadialCamera {
+                camera_id: camera_ids[i],
+                has_prior_focal_length: priors[i],
+                ..c.clone()
+            };
+            let (camera1, camera2) = (camera(&scene.camera1, 0), camera(&scene.camera2, 1));
             let (ms, geometry) = timed(|| verify(&camera1, &scene.points1, &camera2, &scene.points2, &scene.matches, options));
             times.push(ms);
             inliers += geometry.inlier_matches.len();
