@@ -15,7 +15,8 @@ use crate::support::matching::{colmap_3_8_largest_model, pycolmap_json};
 use rdd_colmap::colmap::{Database, SchemaGeneration};
 use requirements::Need;
 
-const DENSE: usize = 4096;
+/// Dense points an image: the N at which RDD*'s goal (at least twice sparse matching's 3D points) is set.
+const DENSE: usize = 8192;
 
 fn rdd_colmap(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rdd-colmap")).args(args).output().unwrap()
