@@ -21,7 +21,7 @@ use super::warp::{warp, PlanarImage};
 pub const DESCRIPTOR_STRIDE: usize = 4;
 /// Photos are kept with their shorter side this many times the crop size,
 /// which leaves room for crops and for the homography's zoom-out.
-pub(super) const KEPT_SCALE: f64 = 1.5;
+const KEPT_SCALE: f64 = 1.5;
 /// A pair needs at least this fraction of A's cells visible in B.
 const MIN_OVERLAP: f64 = 0.25;
 const MAX_TRIES: usize = 50;
@@ -46,6 +46,11 @@ pub fn collect_images(dirs: &[PathBuf]) -> Result<Vec<PathBuf>, TrainError> {
         return Err(TrainError::NoImages(dirs.to_vec()));
     }
     Ok(files)
+}
+
+/// The shorter side photos are kept at for crops of `resolution`.
+pub(super) fn kept_short_side(resolution: usize) -> usize {
+    (resolution as f64 * KEPT_SCALE).round() as usize
 }
 
 /// Decode a photo, downscaled so that its shorter side is `short_side` (never upscaled below it).
@@ -123,7 +128,7 @@ impl PairGenerator {
         if resolution == 0 || !resolution.is_multiple_of(32) {
             return Err(TrainError::Resolution(resolution));
         }
-        let short_side = (resolution as f64 * KEPT_SCALE).round() as usize;
+        let short_side = kept_short_side(resolution);
         let photos = files.par_iter().map(|f| load_photo(f, short_side)).collect::<Result<Vec<_>, _>>()?;
         Ok(Self { photos, resolution, homographies: HomographySampler::default(), photometric: Photometric::default(), scenes: None })
     }

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::correspondences::Grid;
-use super::data::{load_photo, GroundTruth, PointMatches, TrainingPair, DESCRIPTOR_STRIDE, KEPT_SCALE};
+use super::data::{kept_short_side, load_photo, GroundTruth, PointMatches, TrainingPair, DESCRIPTOR_STRIDE};
 use super::error::TrainError;
 use super::homography::Homography;
 use super::photometric::Photometric;
@@ -92,7 +92,7 @@ pub struct ScenePairs {
 impl ScenePairs {
     /// Read every scene's reconstruction and decode its registered images.
     pub fn from_scenes(scenes: &[PathBuf], resolution: usize) -> Result<Self, TrainError> {
-        let short_side = (resolution as f64 * KEPT_SCALE).round() as usize;
+        let short_side = kept_short_side(resolution);
         let mut all = ScenePairs { photos: Vec::new(), pairs: Vec::new() };
         for scene in scenes {
             let images = read_images_txt(&scene.join("sparse").join("images.txt"))?;
