@@ -2,7 +2,8 @@
 //! (no network, no images): IMAGES images in SHARDS extract shards of
 //! random keypoints and unit descriptors, merged into one database; then
 //! the retrieval pair list every match shard computes (VLAD of every image,
-//! 20 neighbours) and one match shard of a thousandth of the pairs.
+//! 20 neighbours, without and with the default re-ranking) and one match
+//! shard of a thousandth of the pairs.
 //!
 //! `cargo bench --bench merge_scale -- [IMAGES [KEYPOINTS [DIM [SHARDS]]]]`
 //! (default 10000 256 128 10) runs IMAGES / 10 first, then IMAGES, so the
@@ -18,7 +19,7 @@ use rdd_colmap::colmap::{
 use rdd_colmap::match_pipeline::collection::Collection;
 use rdd_colmap::match_pipeline::schedule::strategy_pairs;
 use rdd_colmap::match_pipeline::{match_database, MatchOptions};
-use rdd_colmap::pairs::PairStrategy;
+use rdd_colmap::pairs::{PairStrategy, RetrievalOptions};
 use rdd_colmap::sharding::fingerprint::fingerprint;
 use rdd_colmap::sharding::{merge_databases, Shard};
 
@@ -59,9 +60,14 @@ fn bench(dir: &Path, images: usize, keypoints: usize, dim: usize, shards: usize)
     let db = Database::open_read_only(&features).expect("open merged");
     let started = Instant::now();
     let collection = Collection::read(&db).expect("collection");
-    let strategy = PairStrategy::Retrieval { num_neighbors: NEIGHBOURS };
+    let vlad_only = PairStrategy::Retrieval(RetrievalOptions { num_neighbors: NEIGHBOURS, rerank: None });
+    let pairs = strategy_pairs(&db, &collection, &vlad_only).expect("pairs");
+    println!("retrieval pair list ({NEIGHBOURS} neighbours, VLAD): {} pairs in {:.1} s", pairs.len(), started.elapsed().as_secs_f64());
+    let started = Instant::now();
+    let strategy = PairStrategy::Retrieval(RetrievalOptions::new(NEIGHBOURS));
     let pairs = strategy_pairs(&db, &collection, &strategy).expect("pairs");
-    println!("retrieval pair list ({NEIGHBOURS} neighbours): {} pairs in {:.1} s", pairs.len(), started.elapsed().as_secs_f64());
+    let seconds = started.elapsed().as_secs_f64();
+    println!("retrieval pair list ({NEIGHBOURS} neighbours, re-ranked): {} pairs in {seconds:.1} s", pairs.len());
     drop(db);
 
     let options = MatchOptions {

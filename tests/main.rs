@@ -25,6 +25,7 @@ mod matcher_parity;
 mod model_full_size;
 mod model_parity;
 mod pairs;
+mod retrieval_real;
 mod semi_dense;
 mod sharded_run;
 mod show_pictures;

@@ -63,7 +63,7 @@ fn auto_switches_to_retrieval_above_the_threshold_and_loop_closure_adds_pairs() 
     let dir = tempfile::tempdir().unwrap();
     let (db, _) = synthetic_database(dir.path(), "auto.db", SchemaGeneration::Legacy, &retrieval_scene());
     let summary = run_match_ok(&db, &["--exhaustive-if-fewer", "5", "--num-neighbors", "2", "--no-verify"]);
-    assert!(summary.contains("(retrieval, 2 neighbours)"), "{summary}");
+    assert!(summary.contains("(retrieval, 2 neighbours, re-ranked from 50 by the matches of 256 keypoints)"), "{summary}");
     assert!(summary_count(&summary, "selected") <= 16, "{summary}");
     let summary = run_match_ok(
         &db,

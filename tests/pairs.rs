@@ -9,8 +9,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rdd_colmap::pairs::kmeans;
 use rdd_colmap::pairs::{
-    canonical, collection_vlad, exhaustive_pairs, pairs_from_file, retrieval_pairs, select_pairs, sequential_pairs, GlobalDescriptors,
-    ImagePair, LoopClosure, PairStrategy, PairsError, SequentialOptions, VladOptions,
+    canonical, collection_vlad, exhaustive_pairs, pairs_from_file, reranked_retrieval_pairs, retrieval_pairs, select_pairs,
+    sequential_pairs, GlobalDescriptors, ImagePair, LoopClosure, PairStrategy, PairsError, SequentialOptions, StrongestDescriptors,
+    VladOptions,
 };
 
 const DIM: usize = 64;
@@ -43,6 +44,10 @@ fn collection(scenes: &[usize], seed: u64) -> Vec<Vec<f32>> {
         .collect()
 }
 
+fn strongest_of(images: &[Vec<f32>], keypoints: usize) -> Result<StrongestDescriptors, PairsError> {
+    StrongestDescriptors::collect(images.len(), DIM, keypoints, |k| Ok::<_, PairsError>(images[k].clone()))
+}
+
 fn vlad_of(images: &[Vec<f32>]) -> GlobalDescriptors {
     collection_vlad::<PairsError>(images.len(), DIM, &VladOptions::default(), |k| Ok(images[k].clone())).unwrap()
 }
@@ -59,7 +64,10 @@ fn exhaustive_has_n_choose_2_pairs() {
 #[test]
 fn auto_is_exhaustive_up_to_the_limit_and_retrieval_above() {
     let auto = PairStrategy::default();
-    let small = select_pairs::<PairsError>(&auto, &names(30), || panic!("no retrieval for 30 images"), || panic!("no priors")).unwrap();
+    let no_retrieval = |_| panic!("no re-ranking for 30 images");
+    let small =
+        select_pairs::<PairsError>(&auto, &names(30), || panic!("no retrieval for 30 images"), no_retrieval, || panic!("no priors"))
+            .unwrap();
     assert_eq!(small.len(), 30 * 29 / 2);
 
     // 31 images: retrieval with 20 neighbours each.
@@ -73,11 +81,14 @@ fn auto_is_exhaustive_up_to_the_limit_and_retrieval_above() {
             computed = true;
             Ok(vlad_of(&images))
         },
+        |keypoints| strongest_of(&images, keypoints),
         || panic!("no priors"),
     )
     .unwrap();
     assert!(computed);
-    assert_eq!(large, retrieval_pairs(&vlad_of(&images), 20));
+    // The default re-ranking: 20 of the 30 others by their keypoints' mutual nearest neighbours.
+    let reranked = reranked_retrieval_pairs(&vlad_of(&images), &strongest_of(&images, 256).unwrap(), 20, 50);
+    assert_eq!(large, reranked);
     // Fewer than 20 same-scene mates each: all of them are among the neighbours.
     for (a, b) in exhaustive_pairs(31) {
         if scenes[a] == scenes[b] {

@@ -10,7 +10,7 @@ use rdd_colmap::match_pipeline::{
     match_database, MatchOption, MatchOptions, MatchPipelineError, MatchProgress, MatcherSettings, DEFAULT_CACHE_BUDGET_BYTES,
 };
 use rdd_colmap::matching::SemiDenseOptions;
-use rdd_colmap::pairs::{LoopClosure, PairStrategy, SequentialOptions};
+use rdd_colmap::pairs::{LoopClosure, PairStrategy, RerankOptions, RetrievalOptions, SequentialOptions};
 use rdd_colmap::sharding::ShardSpec;
 
 use super::spatial::SpatialArgs;
@@ -49,6 +49,15 @@ pub struct Args {
     /// Retrieval neighbours per image [default: 20; 5 for loop closure].
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     num_neighbors: Option<u64>,
+    /// Retrieval: the most similar images by VLAD re-ranked by local matches, this many per image.
+    #[arg(long, value_name = "M", default_value_t = RerankOptions::default().shortlist)]
+    rerank_shortlist: usize,
+    /// Retrieval: the strongest keypoints of an image its re-ranking compares.
+    #[arg(long, value_name = "N", default_value_t = RerankOptions::default().keypoints as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    rerank_keypoints: u64,
+    /// Retrieval: keep VLAD's ranking, without re-ranking.
+    #[arg(long)]
+    no_rerank: bool,
     /// Auto: match exhaustively up to this many images.
     #[arg(long, value_name = "N", default_value_t = 30)]
     exhaustive_if_fewer: usize,
@@ -158,13 +167,15 @@ fn in_flag_spelling(e: MatchPipelineError) -> anyhow::Error {
 
 fn strategy(args: &Args) -> PairStrategy {
     let neighbors = |default: usize| args.num_neighbors.map_or(default, |k| k as usize);
+    let rerank = (!args.no_rerank).then_some(RerankOptions { shortlist: args.rerank_shortlist, keypoints: args.rerank_keypoints as usize });
+    let retrieval = RetrievalOptions { num_neighbors: neighbors(20), rerank };
     if let Some(path) = &args.pairs_file {
         return PairStrategy::File(path.clone());
     }
     match args.pairs {
-        Pairs::Auto => PairStrategy::Auto { exhaustive_if_fewer: args.exhaustive_if_fewer, num_neighbors: neighbors(20) },
+        Pairs::Auto => PairStrategy::Auto { exhaustive_if_fewer: args.exhaustive_if_fewer, retrieval },
         Pairs::Exhaustive => PairStrategy::Exhaustive,
-        Pairs::Retrieval => PairStrategy::Retrieval { num_neighbors: neighbors(20) },
+        Pairs::Retrieval => PairStrategy::Retrieval(retrieval),
         Pairs::Spatial => PairStrategy::Spatial(args.spatial.options()),
         Pairs::Sequential => PairStrategy::Sequential(SequentialOptions {
             overlap: args.overlap as usize,

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 use crate::colmap::{Database, SchemaGeneration, ShardRecord, ShardRole};
 use crate::matching::SemiDenseMatcher;
-use crate::pairs::{ImagePair, PairStrategy};
+use crate::pairs::{ImagePair, PairStrategy, RetrievalOptions};
 use crate::sharding::fingerprint::fingerprint;
 use crate::sharding::Shard;
 
@@ -211,7 +211,12 @@ fn describe(strategy: &PairStrategy) -> String {
                 format!("sequential, overlap {}, loop closure every {} frames with {} neighbours", o.overlap, l.interval, l.num_neighbors)
             }
         },
-        PairStrategy::Retrieval { num_neighbors } => format!("retrieval, {num_neighbors} neighbours"),
+        PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: None }) => format!("retrieval, {num_neighbors} neighbours"),
+        PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: Some(r) }) => format!(
+            "retrieval, {num_neighbors} neighbours, re-ranked from {} by the matches of {} keypoints",
+            r.shortlist.max(*num_neighbors),
+            r.keypoints
+        ),
         PairStrategy::Spatial(o) => format!("spatial, up to {} neighbours within {} m", o.max_num_neighbors, o.max_distance),
         PairStrategy::File(path) => format!("pairs file {}", path.display()),
         PairStrategy::Auto { .. } => "auto".into(),

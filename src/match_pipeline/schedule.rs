@@ -9,7 +9,9 @@ use std::collections::HashSet;
 
 use crate::colmap::{Database, ImageId};
 use crate::pairs::spatial::SpatialPriors;
-use crate::pairs::{collection_vlad, select_pairs, GlobalDescriptors, ImagePair, PairStrategy, SpatialRule, VladOptions};
+use crate::pairs::{
+    collection_vlad, select_pairs, GlobalDescriptors, ImagePair, PairStrategy, SpatialRule, StrongestDescriptors, VladOptions,
+};
 
 use super::collection::Collection;
 use super::error::MatchPipelineError;
@@ -32,7 +34,9 @@ pub fn strategy_pairs(db: &Database, collection: &Collection, strategy: &PairStr
         let priors = collection.images.iter().map(|image| priors.remove(&image.image_id)).collect();
         Ok(SpatialPriors { priors, rule: SpatialRule::for_schema(db.schema()) })
     };
-    let mut pairs = select_pairs(strategy, &collection.names(), || global_descriptors(db, collection), priors)?;
+    let global = || global_descriptors(db, collection);
+    let strongest = |keypoints| strongest_descriptors(db, collection, keypoints);
+    let mut pairs = select_pairs(strategy, &collection.names(), global, strongest, priors)?;
     pairs.sort_unstable();
     pairs.dedup();
     Ok(pairs)
@@ -40,10 +44,23 @@ pub fn strategy_pairs(db: &Database, collection: &Collection, strategy: &PairStr
 
 /// The collection's VLAD global descriptors (of the features in `db`), as retrieval uses them.
 pub fn global_descriptors(db: &Database, collection: &Collection) -> Result<GlobalDescriptors, MatchPipelineError> {
-    collection_vlad(collection.images.len(), collection.dim, &VladOptions::default(), |k| {
-        let descriptors = db.descriptors(collection.images[k].image_id)?;
-        Ok::<_, MatchPipelineError>(descriptors.map(|d| d.as_slice().to_vec()).unwrap_or_default())
+    collection_vlad(collection.images.len(), collection.dim, &VladOptions::default(), |k| local_descriptors(db, collection, k))
+}
+
+/// The descriptors of each image's `keypoints` strongest keypoints (its
+/// first rows, as `extract` writes them), as retrieval re-ranks by them.
+pub fn strongest_descriptors(db: &Database, collection: &Collection, keypoints: usize) -> Result<StrongestDescriptors, MatchPipelineError> {
+    StrongestDescriptors::collect(collection.images.len(), collection.dim, keypoints, |k| {
+        let mut descriptors = local_descriptors(db, collection, k)?;
+        descriptors.truncate(collection.sparse_points(k, descriptors.len() / collection.dim.max(1)) * collection.dim);
+        Ok(descriptors)
     })
+}
+
+/// All descriptors of image `k` of the collection (none if it has none).
+fn local_descriptors(db: &Database, collection: &Collection, k: usize) -> Result<Vec<f32>, MatchPipelineError> {
+    let descriptors = db.descriptors(collection.images[k].image_id)?;
+    Ok(descriptors.map(|d| d.as_slice().to_vec()).unwrap_or_default())
 }
 
 impl Schedule {

@@ -23,6 +23,9 @@ pub enum PairsError {
     /// A buffer of global descriptors is not a whole number of rows.
     #[error("global descriptors: {len} values is not a multiple of dimension {dim}")]
     GlobalDescriptorShape { len: usize, dim: usize },
+    /// Descriptors too long for re-ranking's exact arithmetic.
+    #[error("re-ranking compares descriptors of at most {max} values, these have {dim}")]
+    RerankDimension { dim: usize, max: usize },
     /// An option that must be positive is zero.
     #[error("{0} must be at least 1")]
     ZeroOption(&'static str),

@@ -12,6 +12,8 @@
 //! - [`spatial`]: the nearest images by position prior (COLMAP's
 //!   `spatial_matcher`);
 //! - [`file`]: hloc's `name1 name2` text format;
+//! - [`rerank`]: retrieval's shortlist re-ranked by local matches (COLMAP's
+//!   vocabulary-tree matcher's spatial verification);
 //! - [`vlad`] and [`kmeans`]: the global descriptor, VLAD over the RDD
 //!   descriptors themselves with a codebook learned from the collection;
 //! - [`strategy`]: the choice between them, including `auto`;
@@ -20,6 +22,7 @@ pub mod error;
 pub mod exhaustive;
 pub mod file;
 pub mod kmeans;
+pub mod rerank;
 pub mod retrieval;
 pub mod sequential;
 pub mod spatial;
@@ -29,7 +32,8 @@ pub mod vlad;
 pub use error::PairsError;
 pub use exhaustive::exhaustive_pairs;
 pub use file::pairs_from_file;
-pub use retrieval::{retrieval_pairs, GlobalDescriptors};
+pub use rerank::{RerankOptions, StrongestDescriptors};
+pub use retrieval::{reranked_retrieval_pairs, retrieval_pairs, GlobalDescriptors, RetrievalOptions};
 pub use sequential::{sequential_pairs, LoopClosure, SequentialOptions};
 pub use spatial::{spatial_pairs, SpatialOptions, SpatialRule};
 pub use strategy::{select_pairs, PairStrategy};

@@ -7,9 +7,13 @@
 //! VLAD is built on a codebook of the collection itself, so similarities
 //! centre near zero, and the threshold dropped true neighbours (Herz-Jesus-P8,
 //! K = 5: 9 pairs selected, 9 of the 18 pairs with 50 or more inliers).
+//!
+//! By default a longer shortlist is re-ranked by local matches
+//! ([`rerank`](super::rerank)), which hloc does not do.
 
 use rayon::prelude::*;
 
+use super::rerank::{reranked, RerankOptions, StrongestDescriptors};
 use super::{canonical, ImagePair, PairsError};
 use crate::matching::similarity::{scaled_dot_products, Descriptors};
 
@@ -50,6 +54,36 @@ impl GlobalDescriptors {
     fn as_descriptors(&self) -> Descriptors<'_> {
         Descriptors { data: &self.data, count: self.count(), dim: self.dim }
     }
+}
+
+/// What `--pairs retrieval` selects.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RetrievalOptions {
+    /// Neighbours kept per image.
+    pub num_neighbors: usize,
+    /// Re-ranking of a longer shortlist by local matches; `None` keeps the
+    /// global descriptors' ranking.
+    pub rerank: Option<RerankOptions>,
+}
+
+impl RetrievalOptions {
+    /// `num_neighbors` per image, re-ranked with the default options.
+    pub fn new(num_neighbors: usize) -> Self {
+        Self { num_neighbors, rerank: Some(RerankOptions::default()) }
+    }
+}
+
+/// Every image with the `num_neighbors` images of most mutual nearest
+/// neighbours among its `shortlist` most similar images, canonical.
+pub fn reranked_retrieval_pairs(
+    global: &GlobalDescriptors,
+    strongest: &StrongestDescriptors,
+    num_neighbors: usize,
+    shortlist: usize,
+) -> Vec<ImagePair> {
+    let queries: Vec<usize> = (0..global.count()).collect();
+    let candidates = top_neighbors(global, &queries, shortlist.max(num_neighbors), |q, db| q == db);
+    reranked(&candidates, num_neighbors, strongest)
 }
 
 /// Every image with its `num_neighbors` most similar images, canonical.

@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use super::spatial::{prior_positions, SpatialPriors};
 use super::{
-    exhaustive_pairs, pairs_from_file, retrieval_pairs, sequential_pairs, spatial_pairs, GlobalDescriptors, ImagePair, PairsError,
-    SequentialOptions, SpatialOptions,
+    exhaustive_pairs, pairs_from_file, reranked_retrieval_pairs, retrieval_pairs, sequential_pairs, spatial_pairs, GlobalDescriptors,
+    ImagePair, PairsError, RetrievalOptions, SequentialOptions, SpatialOptions, StrongestDescriptors,
 };
 
 /// Collections up to this many images are matched exhaustively by `auto`
@@ -21,19 +21,19 @@ pub enum PairStrategy {
     Exhaustive,
     /// Neighbours in name order, with optional loop closure.
     Sequential(SequentialOptions),
-    /// Each image with its most similar images by VLAD.
-    Retrieval { num_neighbors: usize },
+    /// Each image with its most similar images by VLAD, re-ranked by local matches.
+    Retrieval(RetrievalOptions),
     /// Each image with its nearest images by position prior.
     Spatial(SpatialOptions),
     /// The pairs of an hloc pairs file.
     File(PathBuf),
     /// Exhaustive up to `exhaustive_if_fewer` images, retrieval above.
-    Auto { exhaustive_if_fewer: usize, num_neighbors: usize },
+    Auto { exhaustive_if_fewer: usize, retrieval: RetrievalOptions },
 }
 
 impl Default for PairStrategy {
     fn default() -> Self {
-        Self::Auto { exhaustive_if_fewer: DEFAULT_EXHAUSTIVE_IF_FEWER, num_neighbors: DEFAULT_NUM_NEIGHBORS }
+        Self::Auto { exhaustive_if_fewer: DEFAULT_EXHAUSTIVE_IF_FEWER, retrieval: RetrievalOptions::new(DEFAULT_NUM_NEIGHBORS) }
     }
 }
 
@@ -42,7 +42,7 @@ impl PairStrategy {
     pub fn resolve(&self, count: usize) -> PairStrategy {
         match self {
             Self::Auto { exhaustive_if_fewer, .. } if count <= *exhaustive_if_fewer => Self::Exhaustive,
-            Self::Auto { num_neighbors, .. } => Self::Retrieval { num_neighbors: *num_neighbors },
+            Self::Auto { retrieval, .. } => Self::Retrieval(*retrieval),
             other => other.clone(),
         }
     }
@@ -50,7 +50,7 @@ impl PairStrategy {
     /// Whether selecting pairs for `count` images needs global descriptors.
     pub fn needs_global_descriptors(&self, count: usize) -> bool {
         match self.resolve(count) {
-            Self::Retrieval { .. } => true,
+            Self::Retrieval(_) => true,
             Self::Sequential(options) => options.loop_closure.is_some(),
             _ => false,
         }
@@ -58,12 +58,14 @@ impl PairStrategy {
 }
 
 /// The canonical pairs of the images named `names` under `strategy`;
-/// `global` computes the global descriptors and `priors` reads the position
-/// priors, each only if the strategy needs them.
+/// `global` computes the global descriptors, `strongest(n)` reads the
+/// descriptors of each image's `n` strongest keypoints and `priors` the
+/// position priors, each only if the strategy needs them.
 pub fn select_pairs<E: From<PairsError>>(
     strategy: &PairStrategy,
     names: &[String],
     global: impl FnOnce() -> Result<GlobalDescriptors, E>,
+    strongest: impl FnOnce(usize) -> Result<StrongestDescriptors, E>,
     priors: impl FnOnce() -> Result<SpatialPriors, E>,
 ) -> Result<Vec<ImagePair>, E> {
     let count = names.len();
@@ -76,7 +78,10 @@ pub fn select_pairs<E: From<PairsError>>(
             };
             sequential_pairs(names, &options, global.as_ref())
         }
-        PairStrategy::Retrieval { num_neighbors } => retrieval_pairs(&global()?, num_neighbors),
+        PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: None }) => retrieval_pairs(&global()?, num_neighbors),
+        PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: Some(rerank) }) => {
+            reranked_retrieval_pairs(&global()?, &strongest(rerank.keypoints)?, num_neighbors, rerank.shortlist)
+        }
         PairStrategy::Spatial(options) => {
             let priors = priors()?;
             spatial_pairs(&prior_positions(&priors, &options), &options, priors.rule)
