@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Issue 19's retrieval figures: on each image set, every pair matched and
 # verified (`match --pairs exhaustive`), then `benches/retrieval_quality.rs`
-# compares `--pairs retrieval` at K = 5 and 10 with an oracle ranking of each
-# image's partners by their true inlier counts, and prints the mAP.
+# compares `--pairs retrieval` at K = 5 and 10 (VLAD's ranking alone and the
+# default re-ranked one) with an oracle ranking of each image's partners by
+# their true inlier counts, and prints the mAP.
 #
 #   scripts/retrieval_recall.sh [--weights FILE] WORK_DIR [SET_DIR...]
 #
