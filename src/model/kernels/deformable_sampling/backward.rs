@@ -4,6 +4,10 @@
 //!
 //! Heads run in parallel: a head owns its value plane, its offsets and its
 //! logits, so its scatter into the value gradient needs no synchronisation.
+//! Each head reads its offsets, logits and `dL/dout` as planes of its own
+//! (copied out of the `[tokens, heads, ...]` layouts once), so that its pass
+//! over the queries reads memory in order rather than at the stride of all
+//! heads.
 use rayon::prelude::*;
 
 use super::forward::{head_major, softmax_into, HeadSampler, Inputs, SampleLevels};
@@ -24,10 +28,21 @@ struct HeadGradients {
     logits: Vec<f32>,
 }
 
+/// One head's offsets `[tokens, samples * 2]`, logits `[tokens, samples]`
+/// and `dL/dout` `[tokens, head_dim]`.
+struct HeadInputs<'a> {
+    offsets: &'a [f32],
+    logits: &'a [f32],
+    grad_out: &'a [f32],
+}
+
 /// `grad_out`: `dL/dout`, `[tokens, d]`.
 pub(super) fn backward(inputs: &Inputs, grad_out: &[f32]) -> Gradients {
-    let (tokens, head_dim, heads) = (inputs.tokens(), inputs.head_dim(), inputs.layout.heads);
+    let (tokens, head_dim, heads, samples) = (inputs.tokens(), inputs.head_dim(), inputs.layout.heads, inputs.samples());
     let planes = head_major(inputs.value, tokens, heads, head_dim);
+    let offsets = head_major(inputs.offsets, tokens, heads, samples * 2);
+    let logits = head_major(inputs.logits, tokens, heads, samples);
+    let grads_out = head_major(grad_out, tokens, heads, head_dim);
     let refs = inputs.layout.reference_points();
     let starts = inputs.layout.level_starts();
     let per_head: Vec<HeadGradients> = (0..heads)
@@ -35,20 +50,21 @@ pub(super) fn backward(inputs: &Inputs, grad_out: &[f32]) -> Gradients {
         .map(|h| {
             let plane = planes.plane(h);
             let head = HeadSampler { layout: inputs.layout, starts: &starts, plane, head_dim, head: h };
-            head_backward(&head, &refs, inputs, grad_out)
+            let own = HeadInputs { offsets: offsets.plane(h), logits: logits.plane(h), grad_out: grads_out.plane(h) };
+            head_backward(&head, &refs, &own, tokens, samples)
         })
         .collect();
-    interleave_heads(&per_head, tokens, head_dim, inputs.samples())
+    interleave_heads(&per_head, tokens, head_dim, samples)
 }
 
 multiversion! {
-    fn head_backward(head: &HeadSampler, refs: &[[f32; 2]], inputs: &Inputs, grad_out: &[f32]) -> HeadGradients {
+    fn head_backward(head: &HeadSampler, refs: &[[f32; 2]], own: &HeadInputs, tokens: usize, lp: usize) -> HeadGradients {
         match head.head_dim {
-            8 => head_backward_with::<8>(head, refs, inputs, grad_out),
-            16 => head_backward_with::<16>(head, refs, inputs, grad_out),
-            32 => head_backward_with::<32>(head, refs, inputs, grad_out),
-            hd if hd % 8 == 0 => head_backward_with::<8>(head, refs, inputs, grad_out),
-            _ => head_backward_with::<1>(head, refs, inputs, grad_out),
+            8 => head_backward_with::<8>(head, refs, own, tokens, lp),
+            16 => head_backward_with::<16>(head, refs, own, tokens, lp),
+            32 => head_backward_with::<32>(head, refs, own, tokens, lp),
+            hd if hd % 8 == 0 => head_backward_with::<8>(head, refs, own, tokens, lp),
+            _ => head_backward_with::<1>(head, refs, own, tokens, lp),
         }
     }
 }
@@ -56,16 +72,15 @@ multiversion! {
 /// One head's gradients, `B` channels at a time (the whole head for the
 /// common head sizes, so that a sample's sums live in registers).
 #[inline(always)]
-fn head_backward_with<const B: usize>(head: &HeadSampler, refs: &[[f32; 2]], inputs: &Inputs, grad_out: &[f32]) -> HeadGradients {
-    let (tokens, d, hd, lp) = (inputs.tokens(), inputs.d(), head.head_dim, inputs.samples());
+fn head_backward_with<const B: usize>(head: &HeadSampler, refs: &[[f32; 2]], own: &HeadInputs, tokens: usize, lp: usize) -> HeadGradients {
+    let hd = head.head_dim;
     let mut grads = HeadGradients { value: vec![0f32; tokens * hd], offsets: vec![0f32; tokens * lp * 2], logits: vec![0f32; tokens * lp] };
     let mut weights = vec![0f32; lp];
     let mut taps = BackwardTaps::new(head);
-    for q in 0..tokens {
-        let at = (q * head.layout.heads + head.head) * lp;
-        softmax_into(&inputs.logits[at..at + lp], &mut weights);
-        taps.locate(refs[q], &inputs.offsets[at * 2..(at + lp) * 2]);
-        let g = &grad_out[q * d + head.head * hd..][..hd];
+    for (q, &reference) in refs[..tokens].iter().enumerate() {
+        softmax_into(&own.logits[q * lp..(q + 1) * lp], &mut weights);
+        taps.locate(reference, &own.offsets[q * lp * 2..(q + 1) * lp * 2]);
+        let g = &own.grad_out[q * hd..(q + 1) * hd];
         taps.sums.iter_mut().for_each(|s| *s = [0.0; 3]);
         for (block, g) in g.chunks_exact(B).enumerate() {
             taps.accumulate::<B>(head.plane, &mut grads.value, block * B, g, &weights);
