@@ -73,8 +73,8 @@ impl RetrievalOptions {
     }
 }
 
-/// Every image with the `num_neighbors` images of most mutual nearest
-/// neighbours among its `shortlist` most similar images, canonical.
+/// Every image with the `num_neighbors` images of most distinctive mutual
+/// matches among its `shortlist` most similar images, canonical.
 pub fn reranked_retrieval_pairs(
     global: &GlobalDescriptors,
     strongest: &StrongestDescriptors,
