@@ -10,8 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use rdd_colmap::pairs::kmeans;
 use rdd_colmap::pairs::{
     canonical, collection_vlad, exhaustive_pairs, pairs_from_file, reranked_retrieval_pairs, retrieval_pairs, select_pairs,
-    sequential_pairs, GlobalDescriptors, ImagePair, LoopClosure, PairStrategy, PairsError, SequentialOptions, StrongestDescriptors,
-    VladOptions,
+    sequential_pairs, GlobalDescriptors, ImagePair, LoopClosure, PairStrategy, PairsError, RerankOptions, SequentialOptions,
+    StrongestDescriptors, VladOptions,
 };
 
 const DIM: usize = 64;
@@ -86,8 +86,10 @@ fn auto_is_exhaustive_up_to_the_limit_and_retrieval_above() {
     )
     .unwrap();
     assert!(computed);
-    // The default re-ranking: 20 of the 30 others by their keypoints' mutual nearest neighbours.
-    let reranked = reranked_retrieval_pairs(&vlad_of(&images), &strongest_of(&images, 256).unwrap(), 20, 50);
+    // The default re-ranking: 20 of the 30 others by their keypoints' distinctive mutual matches.
+    let rerank = RerankOptions::default();
+    let strongest = strongest_of(&images, rerank.keypoints).unwrap();
+    let reranked = reranked_retrieval_pairs(&vlad_of(&images), &strongest, 20, &rerank);
     assert_eq!(large, reranked);
     // Fewer than 20 same-scene mates each: all of them are among the neighbours.
     for (a, b) in exhaustive_pairs(31) {

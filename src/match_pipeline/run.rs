@@ -214,7 +214,7 @@ fn describe(strategy: &PairStrategy) -> String {
         PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: None }) => format!("retrieval, {num_neighbors} neighbours"),
         PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: Some(r) }) => format!(
             "retrieval, {num_neighbors} neighbours, re-ranked from {} by the matches of {} keypoints",
-            r.shortlist.max(*num_neighbors),
+            r.candidates(*num_neighbors),
             r.keypoints
         ),
         PairStrategy::Spatial(o) => format!("spatial, up to {} neighbours within {} m", o.max_num_neighbors, o.max_distance),

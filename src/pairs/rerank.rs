@@ -37,6 +37,14 @@ impl Default for RerankOptions {
     }
 }
 
+impl RerankOptions {
+    /// Candidates per image when `num_neighbors` are kept: the shortlist,
+    /// and never fewer than the neighbours.
+    pub fn candidates(&self, num_neighbors: usize) -> usize {
+        self.shortlist.max(num_neighbors)
+    }
+}
+
 /// Quantisation of unit descriptors: no value of a unit vector exceeds 1 in
 /// magnitude, so none is clipped.
 const QUANTISATION_SCALE: f32 = 127.0;

@@ -74,16 +74,17 @@ impl RetrievalOptions {
 }
 
 /// Every image with the `num_neighbors` images of most distinctive mutual
-/// matches among its `shortlist` most similar images, canonical.
+/// matches among its most similar images, as many as `rerank` takes,
+/// canonical; `strongest` holds the `rerank.keypoints` of each image.
 pub fn reranked_retrieval_pairs(
     global: &GlobalDescriptors,
     strongest: &StrongestDescriptors,
     num_neighbors: usize,
-    shortlist: usize,
+    rerank: &RerankOptions,
 ) -> Vec<ImagePair> {
     let queries: Vec<usize> = (0..global.count()).collect();
-    let candidates = top_neighbors(global, &queries, shortlist.max(num_neighbors), |q, db| q == db);
-    reranked(&candidates, num_neighbors, strongest)
+    let shortlist = top_neighbors(global, &queries, rerank.candidates(num_neighbors), |q, db| q == db);
+    reranked(&shortlist, num_neighbors, strongest)
 }
 
 /// Every image with its `num_neighbors` most similar images, canonical.

@@ -80,7 +80,7 @@ pub fn select_pairs<E: From<PairsError>>(
         }
         PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: None }) => retrieval_pairs(&global()?, num_neighbors),
         PairStrategy::Retrieval(RetrievalOptions { num_neighbors, rerank: Some(rerank) }) => {
-            reranked_retrieval_pairs(&global()?, &strongest(rerank.keypoints)?, num_neighbors, rerank.shortlist)
+            reranked_retrieval_pairs(&global()?, &strongest(rerank.keypoints)?, num_neighbors, &rerank)
         }
         PairStrategy::Spatial(options) => {
             let priors = priors()?;
