@@ -28,12 +28,11 @@ fn cpu_kernel_gradients_match_candle_autograd_on_the_built_in_model() {
     let dir = tempfile::tempdir().unwrap();
     let init = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/rdd-small.safetensors");
     let stages = StageOptions { stage: Some(Stage::Both), init: Some(init) };
-    // 128 px: at 64 the fifth level is one pixel, whose GroupNorm (two
-    // values a group) turns last-bit differences into 1e-3 of a gradient;
-    // at 256 the keypoint branch's max-pools meet near-ties in flat regions
-    // of the photo, and the paths route some pixels' gradients differently
-    // (up to 19% of blocks 1-2's gradients, measured).
-    let options = TrainOptions { resolution: 128, ..support::training::tiny_run(dir.path()) };
+    // The campaign's 256 px: at 64 the fifth level is one pixel, whose
+    // GroupNorm (two values a group) turns last-bit differences into 1e-3
+    // of a gradient. Flat regions of the photo tie in the keypoint branch's
+    // max-pools, which both paths resolve to the window's first maximum.
+    let options = TrainOptions { resolution: 256, ..support::training::tiny_run(dir.path()) };
     let mut trainer = Trainer::with_stage(options, stages).unwrap();
     let mut losses_and_grads = Vec::new();
     for compute in [Compute::default(), Compute::candle_ops()] {

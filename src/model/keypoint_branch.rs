@@ -11,7 +11,7 @@ use candle_nn::VarBuilder;
 use super::architecture::KeypointArch;
 use super::kernels::convolution::reduce_relu_score;
 use super::kernels::pooling::max_pool2d;
-use super::layers::{normalize_rgb, resize_bilinear, BatchNormKind, Conv2d};
+use super::layers::{normalize_rgb, relu, resize_bilinear, BatchNormKind, Conv2d};
 use super::Compute;
 use crate::profile;
 
@@ -28,6 +28,7 @@ struct Block {
     first: Conv2d,
     second: Conv2d,
     skip: Option<Conv2d>,
+    compute: Compute,
 }
 
 impl Block {
@@ -37,13 +38,14 @@ impl Block {
             first: conv_bn(&vb, compute, "conv1", "bn1", c_in, c_out)?,
             second: conv_bn(&vb, compute, "conv2", "bn2", c_out, c_out)?,
             skip,
+            compute,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let y = self.first.forward_relu(x)?;
         match &self.skip {
-            Some(skip) => (self.second.forward(&y)? + skip.forward(x)?)?.relu(),
+            Some(skip) => relu(self.compute, &(self.second.forward(&y)? + skip.forward(x)?)?),
             None => self.second.forward_relu(&y),
         }
     }
@@ -96,7 +98,7 @@ impl LegacyKeypointBranch {
             let head = self.head.weight.narrow(1, i * c, c)?.contiguous()?;
             let share = match reduce_relu_score(self.compute, x, &reducer.weight, &head)? {
                 Some(share) => share,
-                None => Conv2d { weight: head, ..self.head.clone() }.forward(&reducer.forward(x)?.relu()?)?,
+                None => Conv2d { weight: head, ..self.head.clone() }.forward(&relu(self.compute, &reducer.forward(x)?)?)?,
             };
             let share = if share.dim(2)? == h { share } else { resize_bilinear(self.compute, &share, h, w, true)? };
             logits = (logits + share)?;

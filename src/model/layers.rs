@@ -61,7 +61,7 @@ impl Conv2d {
     pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
         match self.cpu_kernel(x, true)? {
             Some(y) => Ok(y),
-            None => self.forward(x)?.relu(),
+            None => relu(self.compute, &self.forward(x)?),
         }
     }
 
@@ -77,7 +77,7 @@ impl Conv2d {
             return Ok(None);
         }
         let y = autograd::convolution::conv2d(self.compute.gemm, x, &self.weight, bias, self.stride, self.padding)?;
-        Ok(Some(if relu { y.relu()? } else { y }))
+        Ok(Some(if relu { autograd::relu::relu(&y)? } else { y }))
     }
 }
 
@@ -275,10 +275,19 @@ impl Epilogue {
     fn on_tensor(self, y: Tensor, compute: Compute) -> Result<Tensor> {
         match self {
             Epilogue::None => Ok(y),
-            Epilogue::Relu => y.relu(),
+            Epilogue::Relu => relu(compute, &y),
             Epilogue::Gelu if compute.kernels_on(y.device()) => autograd::gelu::gelu_erf(&y),
             Epilogue::Gelu => y.gelu_erf(),
         }
+    }
+}
+
+/// `max(x, 0)`; differentiable by a kernel of ours on the CPU kernels.
+pub fn relu(compute: Compute, x: &Tensor) -> Result<Tensor> {
+    if compute.kernels_on(x.device()) {
+        autograd::relu::relu(x)
+    } else {
+        x.relu()
     }
 }
 

@@ -10,6 +10,7 @@ pub mod depthwise;
 pub mod gelu;
 pub mod layer_norm;
 pub mod linear;
+pub mod relu;
 
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
