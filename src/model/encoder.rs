@@ -7,6 +7,7 @@ use candle_nn::VarBuilder;
 use super::architecture::EncoderArch;
 use super::config::Activation;
 use super::deformable_attention::MsDeformAttn;
+use super::kernels::autograd::encoder_layer::{encoder_layer as differentiable_encoder_layer, EncoderLayerParams};
 use super::kernels::deformable_sampling::{AttentionLayers, DeformableLayout};
 use super::kernels::elementwise::add;
 use super::kernels::encoder_layer::{encoder_layer, EncoderLayerWeights};
@@ -47,6 +48,9 @@ impl EncoderLayer {
         if self.runs_fused(&src, pos) {
             return self.forward_fused(src, pos, layout, only);
         }
+        if self.compute.kernels_on(src.device()) {
+            return self.forward_differentiable(&src, pos, layout);
+        }
         let attended = self.self_attn.forward(add(self.compute, &src, pos)?, &src, layout)?;
         let src = profile::stage("encoder > norms", || self.norm1.forward_sum(&src, &attended))?;
         let out = profile::stage("encoder > feed-forward", || feed_forward(&src, &self.linear1, self.epilogue(), &self.linear2))?;
@@ -67,6 +71,17 @@ impl EncoderLayer {
         inputs.extend(self.self_attn.linears().into_iter().chain([&self.linear1, &self.linear2]).flat_map(Linear::tensors));
         inputs.extend([&self.norm1, &self.norm2].into_iter().flat_map(LayerNorm::tensors));
         self.compute.forward_kernels(&inputs)
+    }
+
+    /// The layer as one differentiable op with a backward pass of ours (training on the CPU kernels).
+    fn forward_differentiable(&self, src: &Tensor, pos: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
+        let [value, offsets, logits, output] = self.self_attn.linears().map(|l| l.tensors());
+        let params = EncoderLayerParams {
+            linears: [value, offsets, logits, output, self.linear1.tensors(), self.linear2.tensors()],
+            norms: [self.norm1.tensors(), self.norm2.tensors()],
+            eps: EPS,
+        };
+        differentiable_encoder_layer(self.compute.gemm, src, pos, &params, layout, self.activation)
     }
 
     /// The layer as [`encoder_layer`], a chunk of queries at a time, in
@@ -165,5 +180,51 @@ impl DeformableEncoder {
                 level
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use candle_core::{Device, Var};
+
+    use super::*;
+    use crate::gemm::GemmArithmetic;
+    use crate::model::kernels::autograd::gradient_check::{assert_same_gradients, weighted_sum};
+    use crate::model::weights::{seeded_normal, RandomWeights, TrackedWeights};
+    use crate::model::KernelPath;
+
+    /// One layer's output on the fused op of training and on the tensor-ops
+    /// twin, with the gradients of the tokens, the positions and every
+    /// parameter. Heads of 8 channels (the built-in model's kernel path) and
+    /// of 6 (the generic one); both activations.
+    #[test]
+    fn fused_training_layer_matches_autograd_of_tensor_ops() -> Result<()> {
+        for (d, activation) in [(16, Activation::Gelu), (12, Activation::Relu)] {
+            let layout = DeformableLayout { shapes: vec![(6, 5), (3, 3), (2, 1)], heads: 2, points: 3 };
+            let arch = EncoderArch { layers: 1, heads: 2, points: 3, ffn_dim: 24, activation };
+            let random = RandomWeights::new(7);
+            EncoderLayer::new(random.var_builder(&Device::Cpu), Compute::default(), &arch, d, 3)?;
+            let vars: BTreeMap<String, Var> =
+                random.tensors().into_iter().map(|(name, t)| Ok((name, Var::from_tensor(&t)?))).collect::<Result<_>>()?;
+            let weights = TrackedWeights::new(vars.iter().map(|(name, v)| (name.clone(), v.as_tensor().clone())).collect());
+            let src = Var::from_tensor(&seeded_normal(0.0, 1.0, (layout.tokens(), d), 11)?)?;
+            let pos = Var::from_tensor(&seeded_normal(0.0, 1.0, (layout.tokens(), d), 12)?)?;
+            let output = |compute| -> Result<Tensor> {
+                let layer = EncoderLayer::new(weights.var_builder(&Device::Cpu), compute, &arch, d, 3)?;
+                layer.forward(src.as_tensor().clone(), &pos, &layout, None)
+            };
+            // fp32 products on both sides: the comparison's bound is that of
+            // two fp32 summation orders.
+            let fast = output(Compute::new(KernelPath::CpuKernels, GemmArithmetic::Fp32))?;
+            let reference = output(Compute::candle_ops())?;
+            let diff = (&fast - &reference)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?;
+            assert!(diff < 1e-5, "d {d}: forward differs by {diff}");
+            let mut inputs = vec![&src, &pos];
+            inputs.extend(vars.values());
+            assert_same_gradients(&weighted_sum(&fast, 13)?, &weighted_sum(&reference, 13)?, &inputs, 1e-4)?;
+        }
+        Ok(())
     }
 }

@@ -33,12 +33,17 @@ impl CustomOp1 for Gelu {
         let grad = with_cpu_slice(x, |xs| {
             with_cpu_slice(grad_out, |g| {
                 let mut grad = g.to_vec();
-                grad.par_chunks_mut(CHUNK).zip(xs.par_chunks(CHUNK)).for_each(|(g, x)| scale_by_derivative(x, g));
+                backward_in_place(xs, &mut grad);
                 grad
             })
         })??;
         Ok(Some(Tensor::from_vec(grad, x.shape(), x.device())?))
     }
+}
+
+/// Turns `grad`, the gradient of `gelu(x)`, into that of `x`.
+pub(crate) fn backward_in_place(x: &[f32], grad: &mut [f32]) {
+    grad.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(g, x)| scale_by_derivative(x, g));
 }
 
 multiversion! {

@@ -42,28 +42,31 @@ impl CustomOp3 for LayerNorm {
     }
 
     fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
-        let d = weight.dim(0)?;
-        let (grad_x, partials) = with_cpu_slice(x, |xs| {
-            with_cpu_slice(weight, |w| {
-                with_cpu_slice(grad_out, |g| {
-                    let mut grad_x = vec![0f32; xs.len()];
-                    let partials: Vec<Vec<f32>> = grad_x
-                        .par_chunks_mut(REDUCTION_ROWS * d)
-                        .zip(xs.par_chunks(REDUCTION_ROWS * d).zip(g.par_chunks(REDUCTION_ROWS * d)))
-                        .map(|(dx, (x, g))| {
-                            // The weight's gradient, then the bias's.
-                            let mut sums = vec![0f32; 2 * d];
-                            backward_rows(x, g, w, self.eps, dx, &mut sums);
-                            sums
-                        })
-                        .collect();
-                    (grad_x, partials)
-                })
-            })
-        })???;
-        let sums = sum_in_order(partials, 2 * d);
-        like_inputs([(grad_x, x), (sums[..d].to_vec(), weight), (sums[d..].to_vec(), bias)])
+        let [grad_x, grad_weight, grad_bias] =
+            with_cpu_slice(x, |xs| with_cpu_slice(weight, |w| with_cpu_slice(grad_out, |g| backward(xs, w, self.eps, g))))???;
+        like_inputs([(grad_x, x), (grad_weight, weight), (grad_bias, bias)])
     }
+}
+
+/// The backward pass of the norm of the rows of `x` (rows of
+/// `weight.len()` values) for `grad_out`: the gradients of the input, the
+/// weight and the bias.
+pub(crate) fn backward(x: &[f32], weight: &[f32], eps: f32, grad_out: &[f32]) -> [Vec<f32>; 3] {
+    let d = weight.len();
+    let mut grad_x = vec![0f32; x.len()];
+    let partials: Vec<Vec<f32>> = grad_x
+        .par_chunks_mut(REDUCTION_ROWS * d)
+        .zip(x.par_chunks(REDUCTION_ROWS * d).zip(grad_out.par_chunks(REDUCTION_ROWS * d)))
+        .map(|(dx, (x, g))| {
+            // The weight's gradient, then the bias's.
+            let mut sums = vec![0f32; 2 * d];
+            backward_rows(x, g, weight, eps, dx, &mut sums);
+            sums
+        })
+        .collect();
+    let mut sums = sum_in_order(partials, 2 * d);
+    let grad_bias = sums.split_off(d);
+    [grad_x, sums, grad_bias]
 }
 
 multiversion! {

@@ -43,23 +43,36 @@ impl CustomOp3 for Linear {
     }
 
     fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
-        let (rows, c_in) = x.dims2()?;
         let c_out = weight.dim(0)?;
-        let (grad_x, grad_weight, grad_bias) = with_cpu_slice(grad_out, |g| {
-            let grad_x = with_cpu_slice(weight, |w| {
-                let mut grad_x = par_zeros(rows * c_in);
-                self.gemm.sgemm(rows, c_in, c_out, g, w, false, &mut grad_x, 1.0, 0.0);
-                grad_x
-            })?;
-            let grad_weight = with_cpu_slice(x, |xs| {
-                let mut grad_weight = vec![0f32; c_out * c_in];
-                sgemm_a_transposed(c_out, c_in, rows, g, xs, &mut grad_weight, 0.0);
-                grad_weight
-            })?;
-            Ok::<_, candle_core::Error>((grad_x, grad_weight, column_sums(g, c_out)))
-        })??;
+        let mut grad_x = par_zeros(x.elem_count());
+        let (grad_weight, grad_bias) = with_cpu_slice(grad_out, |g| {
+            with_cpu_slice(weight, |w| with_cpu_slice(x, |xs| backward_into(self.gemm, xs, (w, c_out), g, &mut grad_x, false)))
+        })????;
         like_inputs([(grad_x, x), (grad_weight, weight), (grad_bias, bias)])
     }
+}
+
+/// The backward pass of a linear layer on the rows of `x` (`weight`
+/// `[c_out, c_in]`, `grad_out` `[rows, c_out]`): `dY . W` added into
+/// `grad_x` with `accumulate`, written over it without; returns the
+/// weight's and the bias's gradients.
+pub(crate) fn backward_into(
+    gemm: Gemm,
+    x: &[f32],
+    (weight, c_out): (&[f32], usize),
+    grad_out: &[f32],
+    grad_x: &mut [f32],
+    accumulate: bool,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let c_in = weight.len() / c_out.max(1);
+    let rows = x.len() / c_in.max(1);
+    if c_out * c_in != weight.len() || rows * c_in != x.len() || rows * c_out != grad_out.len() || grad_x.len() != x.len() {
+        candle_core::bail!("linear backward: input of {} values, weight of {}, gradient of {}", x.len(), weight.len(), grad_out.len());
+    }
+    gemm.sgemm(rows, c_in, c_out, grad_out, weight, false, grad_x, 1.0, if accumulate { 1.0 } else { 0.0 });
+    let mut grad_weight = vec![0f32; c_out * c_in];
+    sgemm_a_transposed(c_out, c_in, rows, grad_out, x, &mut grad_weight, 0.0);
+    Ok((grad_weight, column_sums(grad_out, c_out)))
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 //! devices.
 pub mod convolution;
 pub mod depthwise;
+pub mod encoder_layer;
 pub mod gelu;
 pub mod layer_norm;
 pub mod linear;

@@ -11,6 +11,7 @@
 //! `loc * (W_l, H_l) - 0.5` with zero outside the map.
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
+use super::autograd::{like_inputs, ThreeGradients};
 use super::{contiguous_f32, with_cpu_slice};
 use crate::model::Compute;
 
@@ -81,6 +82,25 @@ fn deformable_sampling_cpu(value: &Tensor, offsets: &Tensor, logits: &Tensor, la
     value.contiguous()?.apply_op3(&offsets.contiguous()?, &logits.contiguous()?, FusedSampling(layout.clone()))
 }
 
+/// The sampling of `value` (`[tokens, heads * head_dim]`) at `offsets`
+/// with the softmax of `logits`, on CPU slices.
+pub(crate) fn sample(layout: &DeformableLayout, value: &[f32], offsets: &[f32], logits: &[f32]) -> Vec<f32> {
+    forward::forward(&forward::Inputs { layout, value, offsets, logits })
+}
+
+/// The gradients of [`sample`] for `grad_out`: of the value, the offsets
+/// and the logits.
+pub(crate) fn sample_backward(
+    layout: &DeformableLayout,
+    value: &[f32],
+    offsets: &[f32],
+    logits: &[f32],
+    grad_out: &[f32],
+) -> [Vec<f32>; 3] {
+    let grads = backward::backward(&forward::Inputs { layout, value, offsets, logits }, grad_out);
+    [grads.value, grads.offsets, grads.logits]
+}
+
 /// The CPU kernels as one candle op, so that the autograd sees a single
 /// node with its own backward pass (training runs on them too).
 struct FusedSampling(DeformableLayout);
@@ -115,29 +135,14 @@ impl CustomOp3 for FusedSampling {
     ) -> Result<(CpuStorage, Shape)> {
         let (value, offsets, logits) = (contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?);
         self.check(value, offsets, logits)?;
-        let out = forward::forward(&forward::Inputs { layout: &self.0, value, offsets, logits });
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+        Ok((CpuStorage::F32(sample(&self.0, value, offsets, logits)), l1.shape().clone()))
     }
 
-    fn bwd(
-        &self,
-        value: &Tensor,
-        offsets: &Tensor,
-        logits: &Tensor,
-        _out: &Tensor,
-        grad_out: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grads = with_cpu_slice(value, |v| {
-            with_cpu_slice(offsets, |o| {
-                with_cpu_slice(logits, |l| {
-                    with_cpu_slice(grad_out, |g| {
-                        backward::backward(&forward::Inputs { layout: &self.0, value: v, offsets: o, logits: l }, g)
-                    })
-                })
-            })
+    fn bwd(&self, value: &Tensor, offsets: &Tensor, logits: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
+        let [grad_value, grad_offsets, grad_logits] = with_cpu_slice(value, |v| {
+            with_cpu_slice(offsets, |o| with_cpu_slice(logits, |l| with_cpu_slice(grad_out, |g| sample_backward(&self.0, v, o, l, g))))
         })????;
-        let like = |data: Vec<f32>, t: &Tensor| Tensor::from_vec(data, t.shape(), t.device()).map(Some);
-        Ok((like(grads.value, value)?, like(grads.offsets, offsets)?, like(grads.logits, logits)?))
+        like_inputs([(grad_value, value), (grad_offsets, offsets), (grad_logits, logits)])
     }
 }
 
