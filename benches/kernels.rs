@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
 use rdd_colmap::model::kernels::activation::gelu_erf_serial;
+use rdd_colmap::model::kernels::autograd::convolution::conv2d;
 use rdd_colmap::model::kernels::channels_last::{depthwise_conv_nhwc, depthwise_conv_nhwc_ops};
 use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, DeformableLayout};
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
@@ -44,6 +45,7 @@ fn main() -> candle_core::Result<()> {
 
     deformable_training_pass(&dev)?;
     training_reliability(&dev)?;
+    training_convolution(&dev)?;
 
     let x = Tensor::randn(0f32, 1.0, (1, 168, 256, 96), &dev)?;
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
@@ -112,6 +114,22 @@ fn deformable_training_pass(dev: &Device) -> candle_core::Result<()> {
     let alone = best_of(5, || drop(forward()));
     let both = best_of(5, || drop((forward() * &weights).unwrap().sum_all().unwrap().backward().unwrap()));
     println!("deformable sampling, {t} queries (built-in model, 256 px view): forward {alone:.4} s, forward and backward {both:.4} s");
+    Ok(())
+}
+
+/// The keypoint branch's second 3x3 convolution of block 1 (8 to 8
+/// channels) on one 256 px view, forward and backward.
+fn training_convolution(dev: &Device) -> candle_core::Result<()> {
+    let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1, 8, 256, 256), dev)?)?;
+    let weight = Var::from_tensor(&Tensor::randn(0f32, 0.1, (8, 8, 3, 3), dev)?)?;
+    let bias = Var::from_tensor(&Tensor::zeros(8, candle_core::DType::F32, dev)?)?;
+    let weights = Tensor::randn(0f32, 1.0, (1, 8, 256, 256), dev)?;
+    let gemm = Compute::default().gemm;
+    let both = best_of(5, || {
+        let out = conv2d(gemm, &x, &weight, &bias, 1, 1).unwrap();
+        drop((out * &weights).unwrap().sum_all().unwrap().backward().unwrap())
+    });
+    println!("convolution 3x3, 8 to 8 channels, 256 x 256 (keypoint branch, 256 px view): forward and backward {both:.4} s");
     Ok(())
 }
 

@@ -63,29 +63,46 @@ struct Gradients {
     bias: Vec<f32>,
 }
 
+/// Floats of one tile's patches in the backward pass: a quarter of the
+/// forward's tiles, so that even a 256 px map splits into enough tiles for
+/// every thread, each tile's products on its own.
+const BACKWARD_TILE_FLOATS: usize = 1 << 18;
+
 fn backward(gemm: Gemm, xs: &[f32], weight: &[f32], g: &[f32], c_out: usize, s: &Geometry) -> Gradients {
     let (taps, plane, image_len) = (s.taps(), s.h_out * s.w_out, s.c_in * s.h * s.w);
-    let rows_per_tile = s.rows_per_tile();
+    let rows_per_tile = (BACKWARD_TILE_FLOATS / (taps * s.w_out).max(1)).clamp(1, s.h_out.max(1));
+    let tiles: Vec<usize> = (0..s.h_out).step_by(rows_per_tile).collect();
     let mut grad_x = par_zeros(xs.len());
-    let mut grad_weight = vec![0f32; c_out * taps];
-    let mut patches = vec![0f32; taps * rows_per_tile * s.w_out];
-    let mut grad_tile = vec![0f32; c_out * rows_per_tile * s.w_out];
+    let mut weight_shares = Vec::with_capacity(tiles.len() * xs.len() / image_len.max(1));
     for ((image, grad_image), g_image) in
         xs.chunks_exact(image_len).zip(grad_x.chunks_exact_mut(image_len)).zip(g.chunks_exact(c_out * plane))
     {
-        for y0 in (0..s.h_out).step_by(rows_per_tile) {
-            let cols = rows_per_tile.min(s.h_out - y0) * s.w_out;
-            let (patches, grad_tile) = (&mut patches[..taps * cols], &mut grad_tile[..c_out * cols]);
-            for (c, row) in grad_tile.chunks_exact_mut(cols).enumerate() {
-                row.copy_from_slice(&g_image[c * plane + y0 * s.w_out..][..cols]);
-            }
-            im2col(image, s, y0, cols / s.w_out, patches);
-            gemm.sgemm(c_out, taps, cols, grad_tile, patches, true, &mut grad_weight, 1.0, 1.0);
-            sgemm_a_transposed(taps, cols, c_out, weight, grad_tile, patches, 0.0);
-            col2im(patches, s, y0, cols / s.w_out, grad_image);
+        // Each tile's share of dW and its patches' gradients, tiles in parallel.
+        let per_tile: Vec<(Vec<f32>, Vec<f32>)> = tiles
+            .par_iter()
+            .map(|&y0| {
+                let rows = rows_per_tile.min(s.h_out - y0);
+                let cols = rows * s.w_out;
+                let mut grad_tile = vec![0f32; c_out * cols];
+                for (c, row) in grad_tile.chunks_exact_mut(cols).enumerate() {
+                    row.copy_from_slice(&g_image[c * plane + y0 * s.w_out..][..cols]);
+                }
+                let mut patches = vec![0f32; taps * cols];
+                im2col(image, s, y0, rows, &mut patches);
+                // Added to zeros: the product that AMX accumulates.
+                let mut share = vec![0f32; c_out * taps];
+                gemm.sgemm(c_out, taps, cols, &grad_tile, &patches, true, &mut share, 1.0, 1.0);
+                sgemm_a_transposed(taps, cols, c_out, weight, &grad_tile, &mut patches, 0.0);
+                (share, patches)
+            })
+            .collect();
+        // Tile by tile, in order: the input rows that two tiles read take their sums in one order.
+        for (&y0, (share, grad_patches)) in tiles.iter().zip(per_tile) {
+            col2im(&grad_patches, s, y0, rows_per_tile.min(s.h_out - y0), grad_image);
+            weight_shares.push(share);
         }
     }
-    Gradients { x: grad_x, weight: grad_weight, bias: bias_gradient(g, c_out, plane) }
+    Gradients { x: grad_x, weight: sum_in_order(weight_shares, c_out * taps), bias: bias_gradient(g, c_out, plane) }
 }
 
 /// `dL/db`: each channel's sum over the pixels of every image, the images
@@ -129,11 +146,12 @@ mod tests {
     fn conv2d_backward_matches_autograd_of_tensor_ops() -> Result<()> {
         // (c_in, c_out, h, w, k, stride, padding): the keypoint branch's 3x3,
         // the descriptor branch's strided 3x3, a 1x1 and a 5x5 with less
-        // padding than k / 2, odd sizes. Strided sizes leave no remainder:
+        // padding than k / 2, odd sizes; an 80 x 100 map of three backward
+        // tiles, the last one short. Strided sizes leave no remainder:
         // candle's backward (conv_transpose2d without output padding)
         // returns a narrower input gradient otherwise.
         for (c_in, c_out, h, w, k, stride, padding) in
-            [(3, 8, 17, 23, 3, 1, 1), (5, 12, 11, 13, 3, 2, 1), (7, 5, 9, 11, 1, 1, 0), (4, 6, 8, 9, 5, 1, 1)]
+            [(3, 8, 17, 23, 3, 1, 1), (5, 12, 11, 13, 3, 2, 1), (7, 5, 9, 11, 1, 1, 0), (4, 6, 8, 9, 5, 1, 1), (8, 4, 80, 100, 3, 1, 1)]
         {
             let x = Var::from_tensor(&seeded_normal(0.0, 1.0, (2, c_in, h, w), 21)?)?;
             let weight = Var::from_tensor(&seeded_normal(0.0, 0.3, (c_out, c_in, k, k), 22)?)?;
