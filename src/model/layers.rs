@@ -151,17 +151,26 @@ impl GroupNorm {
 
 impl Module for GroupNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        const EPS: f32 = 1e-5;
         if self.compute.forward_kernels(&[x, &self.weight, &self.bias]) {
-            return group_norm_cpu(x, self.groups, &self.weight, &self.bias, 1e-5);
+            group_norm_cpu(x, self.groups, &self.weight, &self.bias, EPS)
+        } else if self.compute.kernels_on(x.device()) {
+            autograd::group_norm::group_norm(x, self.groups, &self.weight, &self.bias, EPS)
+        } else {
+            group_norm_ops(x, self.groups, &self.weight, &self.bias, EPS.into())
         }
-        let (n, c, h, w) = x.dims4()?;
-        let g = x.reshape((n, self.groups, (c / self.groups) * h * w))?;
-        let mean = g.mean_keepdim(D::Minus1)?;
-        let centred = g.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        let normed = centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?.reshape((n, c, h, w))?;
-        normed.broadcast_mul(&self.weight.reshape((1, c, 1, 1))?)?.broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
     }
+}
+
+/// The tensor-ops twin of `nn.GroupNorm`, differentiable by candle's autograd.
+pub(crate) fn group_norm_ops(x: &Tensor, groups: usize, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    let (n, c, h, w) = x.dims4()?;
+    let g = x.reshape((n, groups, (c / groups) * h * w))?;
+    let mean = g.mean_keepdim(D::Minus1)?;
+    let centred = g.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+    let normed = centred.broadcast_div(&(var + eps)?.sqrt()?)?.reshape((n, c, h, w))?;
+    normed.broadcast_mul(&weight.reshape((1, c, 1, 1))?)?.broadcast_add(&bias.reshape((1, c, 1, 1))?)
 }
 
 /// LayerNorm over the last dimension.
@@ -230,13 +239,22 @@ impl Module for LayerNorm {
     }
 }
 
-/// Bilinear resize of NCHW to `(h, w)`, as `upsample_bilinear2d`. candle 0.11
-/// has no backward pass for that op, so off the CPU kernels (training) it is
-/// two matrix products with the interpolation weights, which are differentiable.
+/// Bilinear resize of NCHW to `(h, w)`, as `upsample_bilinear2d`;
+/// differentiable by a kernel of ours on the CPU kernels.
 pub fn resize_bilinear(compute: Compute, x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
     if compute.forward_kernels(&[x]) {
-        return resize_bilinear_cpu(x, h, w, align_corners);
+        resize_bilinear_cpu(x, h, w, align_corners)
+    } else if compute.kernels_on(x.device()) {
+        autograd::resize::resize_bilinear(x, h, w, align_corners)
+    } else {
+        resize_bilinear_ops(x, h, w, align_corners)
     }
+}
+
+/// The tensor-ops twin: candle 0.11 has no backward pass for its
+/// `upsample_bilinear2d`, so the resize is two matrix products with the
+/// interpolation weights, which are differentiable.
+pub(crate) fn resize_bilinear_ops(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
     let (_, _, h_in, w_in) = x.dims4()?;
     let rows = interpolation_matrix(h_in, h, align_corners, x.device())?; // [h, h_in]
     let cols = interpolation_matrix(w_in, w, align_corners, x.device())?; // [w, w_in]

@@ -14,23 +14,33 @@ pub fn group_norm_cpu(x: &Tensor, groups: usize, weight: &Tensor, bias: &Tensor,
         candle_core::bail!("group norm: {c} channels do not split into {groups} groups");
     }
     let (weight, bias) = (cpu_f32(weight)?, cpu_f32(bias)?);
-    let (channels, plane) = (c / groups, h * w);
-    let out = with_cpu_slice(x, |xs| {
-        par_overwrite(xs.len(), channels * plane, |i, out| {
-            let first = (i % groups) * channels;
-            let affine = (&weight[first..first + channels], &bias[first..first + channels]);
-            normalise_group(&xs[i * channels * plane..][..channels * plane], plane, affine, eps, out);
-        })
-    })?;
+    let out = with_cpu_slice(x, |xs| group_norm_planes(xs, h * w, groups, (&weight, &bias), eps))?;
     Tensor::from_vec(out, x.shape(), x.device())
+}
+
+/// The norm of `xs` (images of `weight.len()` planes of `plane` values,
+/// whose channels split into `groups`).
+pub(crate) fn group_norm_planes(xs: &[f32], plane: usize, groups: usize, (weight, bias): (&[f32], &[f32]), eps: f32) -> Vec<f32> {
+    let channels = weight.len() / groups;
+    par_overwrite(xs.len(), channels * plane, |i, out| {
+        let first = (i % groups) * channels;
+        let affine = (&weight[first..first + channels], &bias[first..first + channels]);
+        normalise_group(&xs[i * channels * plane..][..channels * plane], plane, affine, eps, out);
+    })
+}
+
+/// A group's mean and `1 / sigma`, as the forward pass computes them.
+#[inline(always)]
+pub(crate) fn group_statistics(xs: &[f32], eps: f32) -> (f32, f32) {
+    let n = xs.len() as f64;
+    let mean = (sum(xs, |v| v) / n) as f32;
+    (mean, 1.0 / ((sum(xs, |v| (v - mean) * (v - mean)) / n) as f32 + eps).sqrt())
 }
 
 multiversion! {
     fn normalise_group(xs: &[f32], plane: usize, affine: (&[f32], &[f32]), eps: f32, out: &mut [f32]) {
         let (weight, bias) = affine;
-        let n = xs.len() as f64;
-        let mean = (sum(xs, |v| v) / n) as f32;
-        let inv = 1.0 / ((sum(xs, |v| (v - mean) * (v - mean)) / n) as f32 + eps).sqrt();
+        let (mean, inv) = group_statistics(xs, eps);
         for ((o, x), (w, b)) in out.chunks_exact_mut(plane).zip(xs.chunks_exact(plane)).zip(weight.iter().zip(bias)) {
             let (scale, shift) = (inv * w, b - mean * inv * w);
             o.iter_mut().zip(x).for_each(|(o, x)| *o = x * scale + shift);

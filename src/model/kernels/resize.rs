@@ -38,11 +38,15 @@ pub(crate) fn linear_taps(size_in: usize, size_out: usize, align_corners: bool) 
 /// `x` `[N, C, H, W]` resized to `[N, C, h, w]`, every plane in parallel.
 pub fn resize_bilinear_cpu(x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
     let (n, c, h_in, w_in) = x.dims4()?;
-    let (rows, cols) = (linear_taps(h_in, h, align_corners), linear_taps(w_in, w, align_corners));
-    let out = with_cpu_slice(x, |xs| {
-        par_overwrite(n * c * h * w, h * w, |p, dst| resize_plane(&xs[p * h_in * w_in..][..h_in * w_in], w_in, &rows, &cols, dst))
-    })?;
+    let out = with_cpu_slice(x, |xs| resize_planes(xs, (h_in, w_in), (h, w), align_corners))?;
     Tensor::from_vec(out, (n, c, h, w), x.device())
+}
+
+/// The planes of `h_in x w_in` values in `xs`, each resized to `h x w`.
+pub(crate) fn resize_planes(xs: &[f32], (h_in, w_in): (usize, usize), (h, w): (usize, usize), align_corners: bool) -> Vec<f32> {
+    let (rows, cols) = (linear_taps(h_in, h, align_corners), linear_taps(w_in, w, align_corners));
+    let planes = xs.len() / (h_in * w_in).max(1);
+    par_overwrite(planes * h * w, h * w, |p, dst| resize_plane(&xs[p * h_in * w_in..][..h_in * w_in], w_in, &rows, &cols, dst))
 }
 
 multiversion! {

@@ -9,9 +9,11 @@ pub mod convolution;
 pub mod depthwise;
 pub mod encoder_layer;
 pub mod gelu;
+pub mod group_norm;
 pub mod layer_norm;
 pub mod linear;
 pub mod relu;
+pub mod resize;
 
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
