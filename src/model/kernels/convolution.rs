@@ -199,7 +199,7 @@ multiversion! {
 }
 
 /// Pixels a task of [`reduce_relu_score`] computes.
-const SCORE_CHUNK: usize = 1024;
+pub(crate) const SCORE_CHUNK: usize = 1024;
 
 /// `head . relu(reducer . x)` at every pixel: a 1x1 convolution,
 /// ReLU, and a 1x1 convolution to one channel, both without bias (the
@@ -210,9 +210,15 @@ const SCORE_CHUNK: usize = 1024;
 /// The `c_mid`-channel map between the two exists a chunk at a time: at
 /// full resolution it is 44 MB, and the three passes over it (candle's
 /// matmul, ReLU, the head) took 0.08 s.
+///
+/// Where an input needs a gradient, the op of
+/// [`autograd::reduced_score`](super::autograd::reduced_score) computes it.
 pub fn reduce_relu_score(compute: Compute, x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<Option<Tensor>> {
-    if !compute.forward_kernels(&[x, reducer, head]) {
+    if !compute.kernels_on(x.device()) {
         return Ok(None);
+    }
+    if !compute.forward_kernels(&[x, reducer, head]) {
+        return super::autograd::reduced_score::reduce_relu_score(x, reducer, head).map(Some);
     }
     let (n, c_in, h, w) = x.dims4()?;
     let c_mid = reducer.dim(0)?;
@@ -223,25 +229,26 @@ pub fn reduce_relu_score(compute: Compute, x: &Tensor, reducer: &Tensor, head: &
             head.dims()
         );
     }
-    let plane = h * w;
-    let out = with_cpu_slice(x, |xs| {
-        with_cpu_slice(reducer, |rs| {
-            with_cpu_slice(head, |hs| {
-                par_overwrite(n * plane, SCORE_CHUNK, |task, out| {
-                    // A chunk may straddle images: one run of pixels per image.
-                    let (mut at, mut rest) = (task * SCORE_CHUNK, out);
-                    while !rest.is_empty() {
-                        let (image, p) = (at / plane, at % plane);
-                        let (run, tail) = rest.split_at_mut((plane - p).min(rest.len()));
-                        score_pixels(&xs[image * c_in * plane..][..c_in * plane], plane, p, rs, hs, run);
-                        at += run.len();
-                        rest = tail;
-                    }
-                })
-            })
-        })
-    })???;
+    let out = with_cpu_slice(x, |xs| with_cpu_slice(reducer, |rs| with_cpu_slice(head, |hs| score_planes(xs, h * w, rs, hs))))???;
     Ok(Some(Tensor::from_vec(out, (n, 1, h, w), &Device::Cpu)?))
+}
+
+/// [`reduce_relu_score`] of the images in `xs` (planes of `plane` pixels,
+/// as many a image as `reducer` has inputs): one value a pixel.
+pub(crate) fn score_planes(xs: &[f32], plane: usize, reducer: &[f32], head: &[f32]) -> Vec<f32> {
+    let c_in = reducer.len() / head.len();
+    let n = xs.len() / (c_in * plane);
+    par_overwrite(n * plane, SCORE_CHUNK, |task, out| {
+        // A chunk may straddle images: one run of pixels per image.
+        let (mut at, mut rest) = (task * SCORE_CHUNK, out);
+        while !rest.is_empty() {
+            let (image, p) = (at / plane, at % plane);
+            let (run, tail) = rest.split_at_mut((plane - p).min(rest.len()));
+            score_pixels(&xs[image * c_in * plane..][..c_in * plane], plane, p, reducer, head, run);
+            at += run.len();
+            rest = tail;
+        }
+    })
 }
 
 multiversion! {

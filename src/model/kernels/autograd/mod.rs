@@ -12,6 +12,7 @@ pub mod gelu;
 pub mod group_norm;
 pub mod layer_norm;
 pub mod linear;
+pub mod reduced_score;
 pub mod relu;
 pub mod resize;
 
