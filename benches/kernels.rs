@@ -126,7 +126,7 @@ fn training_convolution(dev: &Device) -> candle_core::Result<()> {
     let weights = Tensor::randn(0f32, 1.0, (1, 8, 256, 256), dev)?;
     let gemm = Compute::default().gemm;
     let both = best_of(5, || {
-        let out = conv2d(gemm, &x, &weight, &bias, 1, 1).unwrap();
+        let out = conv2d(gemm, &x, &weight, &bias, (1, 1), false).unwrap();
         drop((out * &weights).unwrap().sum_all().unwrap().backward().unwrap())
     });
     println!("convolution 3x3, 8 to 8 channels, 256 x 256 (keypoint branch, 256 px view): forward and backward {both:.4} s");

@@ -76,8 +76,7 @@ impl Conv2d {
         if !self.compute.kernels_on(x.device()) || self.weight.dim(2)? != self.weight.dim(3)? {
             return Ok(None);
         }
-        let y = autograd::convolution::conv2d(self.compute.gemm, x, &self.weight, bias, self.stride, self.padding)?;
-        Ok(Some(if relu { autograd::relu::relu(&y)? } else { y }))
+        autograd::convolution::conv2d(self.compute.gemm, x, &self.weight, bias, (self.stride, self.padding), relu).map(Some)
     }
 }
 

@@ -5,23 +5,24 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{like_inputs, sum_in_order, ThreeGradients};
+use super::{like_inputs, relu, sum_in_order, ThreeGradients};
 use crate::buffers::par_zeros;
 use crate::gemm::{sgemm_a_transposed, Gemm};
 use crate::model::kernels::convolution::{convolve, im2col, Geometry};
 use crate::model::kernels::{contiguous_f32, with_cpu_slice};
 
 /// `x` `[n, c_in, h, w]`, `weight` `[c_out, c_in, k, k]`, `bias` `[c_out]`;
-/// returns `[n, c_out, h_out, w_out]`, differentiable in all three.
-/// The forward's products run on `gemm`.
-pub fn conv2d(gemm: Gemm, x: &Tensor, weight: &Tensor, bias: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
-    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Convolution { gemm, stride, padding })
+/// returns `[n, c_out, h_out, w_out]`, through a ReLU with `relu`,
+/// differentiable in all three. The forward's products run on `gemm`.
+pub fn conv2d(gemm: Gemm, x: &Tensor, weight: &Tensor, bias: &Tensor, (stride, padding): (usize, usize), relu: bool) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(&weight.contiguous()?, &bias.contiguous()?, Convolution { gemm, stride, padding, relu })
 }
 
 struct Convolution {
     gemm: Gemm,
     stride: usize,
     padding: usize,
+    relu: bool,
 }
 
 impl CustomOp3 for Convolution {
@@ -43,15 +44,28 @@ impl CustomOp3 for Convolution {
         if l3.shape().dims1()? != c_out {
             candle_core::bail!("conv2d: bias {:?} does not fit weight {:?}", l3.shape(), l2.shape());
         }
-        let out = convolve(self.gemm, contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?, n, c_out, &s, false);
+        let out = convolve(self.gemm, contiguous_f32(s1, l1)?, contiguous_f32(s2, l2)?, contiguous_f32(s3, l3)?, n, c_out, &s, self.relu);
         Ok((CpuStorage::F32(out), Shape::from((n, c_out, s.h_out, s.w_out))))
     }
 
-    fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, _out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
+    fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
         let s = Geometry::of(x.shape(), weight.shape(), self.stride, self.padding)?;
         let c_out = weight.dim(0)?;
-        let grads =
-            with_cpu_slice(x, |xs| with_cpu_slice(weight, |ws| with_cpu_slice(grad_out, |g| backward(self.gemm, xs, ws, g, c_out, &s))))???;
+        // Through the ReLU first: its output is positive exactly where it passed its input on.
+        let grad_out = if self.relu {
+            with_cpu_slice(out, |ys| {
+                with_cpu_slice(grad_out, |g| {
+                    let mut g = g.to_vec();
+                    relu::backward_in_place(ys, &mut g);
+                    Tensor::from_vec(g, out.shape(), out.device())
+                })
+            })???
+        } else {
+            grad_out.clone()
+        };
+        let grads = with_cpu_slice(x, |xs| {
+            with_cpu_slice(weight, |ws| with_cpu_slice(&grad_out, |g| backward(self.gemm, xs, ws, g, c_out, &s)))
+        })???;
         like_inputs([(grads.x, x), (grads.weight, weight), (grads.bias, bias)])
     }
 }
@@ -156,10 +170,13 @@ mod tests {
             let x = Var::from_tensor(&seeded_normal(0.0, 1.0, (2, c_in, h, w), 21)?)?;
             let weight = Var::from_tensor(&seeded_normal(0.0, 0.3, (c_out, c_in, k, k), 22)?)?;
             let bias = Var::from_tensor(&seeded_normal(0.0, 1.0, c_out, 23)?)?;
-            let fast = conv2d(Gemm::default(), &x, &weight, &bias, stride, padding)?;
-            let reference = x.conv2d(&weight, padding, stride, 1, 1)?.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
-            assert_eq!(fast.dims(), reference.dims());
-            assert_same_gradients(&weighted_sum(&fast, 24)?, &weighted_sum(&reference, 24)?, &[&x, &weight, &bias], 1e-4)?;
+            for relu in [false, true] {
+                let fast = conv2d(Gemm::default(), &x, &weight, &bias, (stride, padding), relu)?;
+                let reference = x.conv2d(&weight, padding, stride, 1, 1)?.broadcast_add(&bias.reshape((1, c_out, 1, 1))?)?;
+                let reference = if relu { reference.relu()? } else { reference };
+                assert_eq!(fast.dims(), reference.dims());
+                assert_same_gradients(&weighted_sum(&fast, 24)?, &weighted_sum(&reference, 24)?, &[&x, &weight, &bias], 1e-4)?;
+            }
         }
         Ok(())
     }
