@@ -8,6 +8,7 @@ use rayon::prelude::*;
 use super::{like_inputs, sum_in_order, ThreeGradients};
 use crate::model::kernels::convolution::{score_planes, SCORE_CHUNK};
 use crate::model::kernels::{contiguous_f32, with_cpu_slice};
+use crate::simd::{dot, multiversion};
 
 /// `x` `[n, c_in, h, w]`, `reducer` `[c_mid, c_in, 1, 1]`, `head` `[1,
 /// c_mid, 1, 1]`; returns `[n, 1, h, w]`, differentiable in all three.
@@ -54,7 +55,7 @@ impl CustomOp3 for ReducedScore {
                                 let (image, p) = (task / chunks, task % chunks * SCORE_CHUNK);
                                 let len = SCORE_CHUNK.min(plane - p);
                                 let pixels = Pixels { image: &xs[image * c_in * plane..][..c_in * plane], plane, p, len };
-                                pixels.backward(rs, hs, &g[image * plane + p..][..len])
+                                chunk_backward(&pixels, rs, hs, &g[image * plane + p..][..len])
                             })
                             .collect()
                     })
@@ -94,27 +95,32 @@ struct Pixels<'a> {
 }
 
 impl Pixels<'_> {
+    #[inline(always)]
     fn input(&self, ci: usize) -> &[f32] {
         &self.image[ci * self.plane + self.p..][..self.len]
     }
+}
 
+multiversion! {
     /// With `z = reducer . x` and `s = head . relu(z)`: `dhead = sum relu(z) ds`,
     /// `dz = head ds` where `z > 0`, `dreducer = sum dz x`, `dx = reducer^T dz`.
-    fn backward(&self, reducer: &[f32], head: &[f32], g: &[f32]) -> ChunkGradients {
+    fn chunk_backward(pixels: &Pixels, reducer: &[f32], head: &[f32], g: &[f32]) -> ChunkGradients {
         let c_in = reducer.len() / head.len();
-        let mut grads = ChunkGradients { x: vec![0f32; c_in * self.len], reducer: vec![0f32; reducer.len()], head: vec![0f32; head.len()] };
-        let mut z = vec![0f32; self.len];
+        let len = pixels.len;
+        let mut grads = ChunkGradients { x: vec![0f32; c_in * len], reducer: vec![0f32; reducer.len()], head: vec![0f32; head.len()] };
+        let mut z = vec![0f32; len];
         for (m, (weights, &h)) in reducer.chunks_exact(c_in).zip(head).enumerate() {
             z.fill(0.0);
             for (ci, &wt) in weights.iter().enumerate() {
-                z.iter_mut().zip(self.input(ci)).for_each(|(z, &v)| *z = wt.mul_add(v, *z));
+                z.iter_mut().zip(pixels.input(ci)).for_each(|(z, &v)| *z = wt.mul_add(v, *z));
             }
-            grads.head[m] = z.iter().zip(g).map(|(&z, g)| z.max(0.0) * g).sum();
+            z.iter_mut().for_each(|z| *z = z.max(0.0));
+            grads.head[m] = dot(&z, g);
             // z becomes dz.
             z.iter_mut().zip(g).for_each(|(z, g)| *z = if *z > 0.0 { h * g } else { 0.0 });
             for (ci, &wt) in weights.iter().enumerate() {
-                grads.reducer[m * c_in + ci] = z.iter().zip(self.input(ci)).map(|(dz, v)| dz * v).sum();
-                let dx = &mut grads.x[ci * self.len..][..self.len];
+                grads.reducer[m * c_in + ci] = dot(&z, pixels.input(ci));
+                let dx = &mut grads.x[ci * len..][..len];
                 dx.iter_mut().zip(&z).for_each(|(d, dz)| *d = wt.mul_add(*dz, *d));
             }
         }
