@@ -293,7 +293,7 @@ impl Epilogue {
         match self {
             Epilogue::None => Ok(y),
             Epilogue::Relu => relu(compute, &y),
-            Epilogue::Gelu if compute.kernels_on(y.device()) => autograd::gelu::gelu_erf(&y),
+            Epilogue::Gelu if compute.kernels_on(y.device()) => autograd::activation::gelu_erf(&y),
             Epilogue::Gelu => y.gelu_erf(),
         }
     }
@@ -302,7 +302,7 @@ impl Epilogue {
 /// `max(x, 0)`; differentiable by a kernel of ours on the CPU kernels.
 pub fn relu(compute: Compute, x: &Tensor) -> Result<Tensor> {
     if compute.kernels_on(x.device()) {
-        autograd::relu::relu(x)
+        autograd::activation::relu(x)
     } else {
         x.relu()
     }

@@ -5,7 +5,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{like_inputs, relu, sum_in_order, ThreeGradients};
+use super::{activation, like_inputs, sum_in_order, ThreeGradients};
 use crate::buffers::par_zeros;
 use crate::gemm::{sgemm_a_transposed, Gemm};
 use crate::model::kernels::convolution::{convolve, im2col, Geometry};
@@ -51,12 +51,12 @@ impl CustomOp3 for Convolution {
     fn bwd(&self, x: &Tensor, weight: &Tensor, bias: &Tensor, out: &Tensor, grad_out: &Tensor) -> Result<ThreeGradients> {
         let s = Geometry::of(x.shape(), weight.shape(), self.stride, self.padding)?;
         let c_out = weight.dim(0)?;
-        // Through the ReLU first: its output is positive exactly where it passed its input on.
+        // Through the ReLU first.
         let grad_out = if self.relu {
             with_cpu_slice(out, |ys| {
                 with_cpu_slice(grad_out, |g| {
                     let mut g = g.to_vec();
-                    relu::backward_in_place(ys, &mut g);
+                    activation::relu_backward_in_place(ys, &mut g);
                     Tensor::from_vec(g, out.shape(), out.device())
                 })
             })???

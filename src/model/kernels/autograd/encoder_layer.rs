@@ -10,11 +10,10 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{gelu, layer_norm, like_inputs, linear, relu, ThreeGradients};
+use super::{activation, layer_norm, like_inputs, linear, ThreeGradients};
 use crate::buffers::par_zeros;
 use crate::gemm::{Gemm, LinearWeights};
 use crate::model::config::Activation;
-use crate::model::kernels::activation::{gelu_erf_serial, relu_serial};
 use crate::model::kernels::deformable_sampling::{sample, sample_backward, DeformableLayout};
 use crate::model::kernels::layer_norm::NormWeights;
 use crate::model::kernels::{contiguous_f32, with_cpu_slice};
@@ -124,22 +123,6 @@ impl FusedLayer {
         }
     }
 
-    fn activate(&self, values: &mut [f32]) {
-        values.par_chunks_mut(CHUNK).for_each(|c| match self.activation {
-            Activation::Relu => relu_serial(c),
-            Activation::Gelu => gelu_erf_serial(c),
-        });
-    }
-
-    /// Turns `grad`, the gradient of the activation of `hidden`, into that of `hidden`.
-    fn activation_backward(&self, hidden: &[f32], grad: &mut [f32]) {
-        match self.activation {
-            Activation::Gelu => gelu::backward_in_place(hidden, grad),
-            // The hidden values are positive exactly where their ReLU is.
-            Activation::Relu => relu::backward_in_place(hidden, grad),
-        }
-    }
-
     /// The layer's output and what its backward pass reads.
     fn forward(&self, src: &[f32], pos: &[f32], w: &Weights) -> (Vec<f32>, Saved) {
         let gemm = self.gemm;
@@ -152,7 +135,7 @@ impl FusedLayer {
         let first_norm = w.norm(0, self.eps).par_rows(&first_sum, None);
         let hidden = linear(&first_norm, FIRST);
         let mut activated = hidden.clone();
-        self.activate(&mut activated);
+        activation::apply_in_place(self.activation, &mut activated);
         let second_sum = sum(&first_norm, &linear(&activated, SECOND));
         let out = w.norm(1, self.eps).par_rows(&second_sum, None);
         (out, Saved { value, offsets, logits, sampled, first_sum, first_norm, hidden, activated, second_sum })
@@ -171,7 +154,7 @@ impl FusedLayer {
         keep(7, (norm_weight, norm_bias));
         let mut grad_hidden = par_zeros(s.hidden.len());
         keep(SECOND, linear::backward_into(gemm, &s.activated, w.linear_weight(SECOND), &grad_second_sum, &mut grad_hidden, false)?);
-        self.activation_backward(&s.hidden, &mut grad_hidden);
+        activation::backward_in_place(self.activation, &s.hidden, &s.activated, &mut grad_hidden);
         let mut grad_first_norm = grad_second_sum;
         keep(FIRST, linear::backward_into(gemm, &s.first_norm, w.linear_weight(FIRST), &grad_hidden, &mut grad_first_norm, true)?);
         drop(grad_hidden);

@@ -5,15 +5,14 @@
 //! over groups and whose broadcast reductions stride through memory).
 //! Their candle-ops twins stay the reference, and the path on other
 //! devices.
+pub mod activation;
 pub mod convolution;
 pub mod depthwise;
 pub mod encoder_layer;
-pub mod gelu;
 pub mod group_norm;
 pub mod layer_norm;
 pub mod linear;
 pub mod reduced_score;
-pub mod relu;
 pub mod resize;
 
 use candle_core::{Result, Tensor};
