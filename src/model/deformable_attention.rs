@@ -31,8 +31,10 @@ impl MsDeformAttn {
 
     /// `query`, `input`: `[tokens, d]`, tokens of all levels in order. The
     /// query is taken by value and dropped before the sampling, where the
-    /// encoder's memory peaks. (Inference on CPU runs the whole encoder
-    /// layer fused instead, [`crate::model::kernels::encoder_layer`].)
+    /// encoder's memory peaks. (On the CPU kernels the whole encoder layer
+    /// runs as one kernel instead: [`crate::model::kernels::encoder_layer`]
+    /// for inference, [`crate::model::kernels::autograd::encoder_layer`]
+    /// for training.)
     pub fn forward(&self, query: Tensor, input: &Tensor, layout: &DeformableLayout) -> Result<Tensor> {
         let (value, offsets, logits) = profile::stage("encoder > attention linears", || -> Result<_> {
             Ok((self.value_proj.forward(input)?, self.sampling_offsets.forward(&query)?, self.attention_weights.forward(&query)?))
