@@ -8,18 +8,15 @@ use std::ops::Range;
 use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
-use rayon::prelude::*;
 
 use super::{activation, layer_norm, like_inputs, linear, ThreeGradients};
 use crate::buffers::par_zeros;
 use crate::gemm::{Gemm, LinearWeights};
 use crate::model::config::Activation;
 use crate::model::kernels::deformable_sampling::{sample, sample_backward, DeformableLayout};
+use crate::model::kernels::elementwise::{add_in_place, sum};
 use crate::model::kernels::layer_norm::NormWeights;
 use crate::model::kernels::{contiguous_f32, with_cpu_slice};
-
-/// Values a parallel task of the element-wise passes covers.
-const CHUNK: usize = 1 << 14;
 
 /// A layer's parameters, each `[weight, bias]`: the value projection, the
 /// sampling offsets, the attention weights, the output projection, the
@@ -172,16 +169,9 @@ impl FusedLayer {
         keep(OFFSETS, linear::backward_into(gemm, &query, w.linear_weight(OFFSETS), &grad_offsets, &mut grad_pos, false)?);
         keep(LOGITS, linear::backward_into(gemm, &query, w.linear_weight(LOGITS), &grad_logits, &mut grad_pos, true)?);
         // The query is src + pos: its gradient is both's.
-        grad_src.par_chunks_mut(CHUNK).zip(grad_pos.par_chunks(CHUNK)).for_each(|(s, q)| s.iter_mut().zip(q).for_each(|(s, q)| *s += q));
+        add_in_place(&mut grad_src, &grad_pos);
         Ok([grad_src, grad_pos, params.concat()])
     }
-}
-
-/// `a + b`, element-wise.
-fn sum(a: &[f32], b: &[f32]) -> Vec<f32> {
-    let mut out = a.to_vec();
-    out.par_chunks_mut(CHUNK).zip(b.par_chunks(CHUNK)).for_each(|(o, b)| o.iter_mut().zip(b).for_each(|(o, b)| *o += b));
-    out
 }
 
 impl CustomOp3 for FusedLayer {
