@@ -5,9 +5,8 @@ use candle_nn::VarBuilder;
 
 use super::kernels::activation::{gelu_erf_serial, relu_serial};
 use super::kernels::convolution::conv2d_nchw;
-use super::kernels::group_norm::group_norm_cpu;
 use super::kernels::layer_norm::{layer_norm_cpu, NormWeights};
-use super::kernels::resize::{linear_taps, resize_bilinear_cpu};
+use super::kernels::resize::linear_taps;
 use super::kernels::{autograd, cpu_f32, with_cpu_slice};
 use super::Compute;
 use crate::gemm::LinearWeights;
@@ -151,9 +150,7 @@ impl GroupNorm {
 impl Module for GroupNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         const EPS: f32 = 1e-5;
-        if self.compute.forward_kernels(&[x, &self.weight, &self.bias]) {
-            group_norm_cpu(x, self.groups, &self.weight, &self.bias, EPS)
-        } else if self.compute.kernels_on(x.device()) {
+        if self.compute.kernels_on(x.device()) {
             autograd::group_norm::group_norm(x, self.groups, &self.weight, &self.bias, EPS)
         } else {
             group_norm_ops(x, self.groups, &self.weight, &self.bias, EPS.into())
@@ -241,9 +238,7 @@ impl Module for LayerNorm {
 /// Bilinear resize of NCHW to `(h, w)`, as `upsample_bilinear2d`;
 /// differentiable by a kernel of ours on the CPU kernels.
 pub fn resize_bilinear(compute: Compute, x: &Tensor, h: usize, w: usize, align_corners: bool) -> Result<Tensor> {
-    if compute.forward_kernels(&[x]) {
-        resize_bilinear_cpu(x, h, w, align_corners)
-    } else if compute.kernels_on(x.device()) {
+    if compute.kernels_on(x.device()) {
         autograd::resize::resize_bilinear(x, h, w, align_corners)
     } else {
         resize_bilinear_ops(x, h, w, align_corners)

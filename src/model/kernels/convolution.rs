@@ -211,26 +211,13 @@ pub(crate) const SCORE_CHUNK: usize = 1024;
 /// full resolution it is 44 MB, and the three passes over it (candle's
 /// matmul, ReLU, the head) took 0.08 s.
 ///
-/// Where an input needs a gradient, the op of
-/// [`autograd::reduced_score`](super::autograd::reduced_score) computes it.
+/// One op computes it, forward-only or tracked for a gradient:
+/// [`autograd::reduced_score`](super::autograd::reduced_score).
 pub fn reduce_relu_score(compute: Compute, x: &Tensor, reducer: &Tensor, head: &Tensor) -> Result<Option<Tensor>> {
     if !compute.kernels_on(x.device()) {
         return Ok(None);
     }
-    if !compute.forward_kernels(&[x, reducer, head]) {
-        return super::autograd::reduced_score::reduce_relu_score(x, reducer, head).map(Some);
-    }
-    let (n, c_in, h, w) = x.dims4()?;
-    let c_mid = reducer.dim(0)?;
-    if reducer.elem_count() != c_mid * c_in || head.elem_count() != c_mid {
-        candle_core::bail!(
-            "reduce_relu_score: input [{n}, {c_in}, {h}, {w}] does not fit reducer {:?} and head {:?}",
-            reducer.dims(),
-            head.dims()
-        );
-    }
-    let out = with_cpu_slice(x, |xs| with_cpu_slice(reducer, |rs| with_cpu_slice(head, |hs| score_planes(xs, h * w, rs, hs))))???;
-    Ok(Some(Tensor::from_vec(out, (n, 1, h, w), &Device::Cpu)?))
+    super::autograd::reduced_score::reduce_relu_score(x, reducer, head).map(Some)
 }
 
 /// [`reduce_relu_score`] of the images in `xs` (planes of `plane` pixels,

@@ -1,25 +1,13 @@
 //! GroupNorm on NCHW, on CPU: each group (contiguous in NCHW) in parallel,
 //! two passes over it, instead of candle's seven single-threaded passes.
-use candle_core::{Result, Tensor};
-
-use super::{cpu_f32, with_cpu_slice};
 use crate::buffers::par_overwrite;
 use crate::simd::{lane_sum, multiversion};
 
-/// `nn.GroupNorm(groups, C)` with PyTorch's conventions: biased variance,
-/// `eps` inside the square root, a per-channel affine map after.
-pub fn group_norm_cpu(x: &Tensor, groups: usize, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
-    let (_, c, h, w) = x.dims4()?;
-    if groups == 0 || !c.is_multiple_of(groups) {
-        candle_core::bail!("group norm: {c} channels do not split into {groups} groups");
-    }
-    let (weight, bias) = (cpu_f32(weight)?, cpu_f32(bias)?);
-    let out = with_cpu_slice(x, |xs| group_norm_planes(xs, h * w, groups, (&weight, &bias), eps))?;
-    Tensor::from_vec(out, x.shape(), x.device())
-}
-
-/// The norm of `xs` (images of `weight.len()` planes of `plane` values,
-/// whose channels split into `groups`).
+/// `nn.GroupNorm(groups, C)` of `xs` (images of `weight.len()` planes of
+/// `plane` values, whose channels split into `groups`) with PyTorch's
+/// conventions: biased variance, `eps` inside the square root, a
+/// per-channel affine map after. The differentiable op
+/// ([`autograd::group_norm`](super::autograd::group_norm)) checks the sizes.
 pub(crate) fn group_norm_planes(xs: &[f32], plane: usize, groups: usize, (weight, bias): (&[f32], &[f32]), eps: f32) -> Vec<f32> {
     let channels = weight.len() / groups;
     par_overwrite(xs.len(), channels * plane, |i, out| {
@@ -57,14 +45,16 @@ fn sum(values: &[f32], f: impl Fn(f32) -> f32 + Copy) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use candle_core::Result;
+
+    use crate::model::kernels::autograd::group_norm::group_norm;
     use crate::model::weights::seeded_normal;
 
     #[test]
     fn matches_the_definition() -> Result<()> {
         let x = seeded_normal(0.5, 2.0, (2, 12, 5, 7), 101)?;
         let (w, b) = (seeded_normal(1.0, 0.2, 12, 102)?, seeded_normal(0.0, 0.2, 12, 103)?);
-        let got = group_norm_cpu(&x, 4, &w, &b, 1e-5)?;
+        let got = group_norm(&x, 4, &w, &b, 1e-5)?;
         // Each group of 3 channels normalised over its 3 x 5 x 7 values.
         let g = x.reshape((2, 4, 3 * 5 * 7))?;
         let centred = g.broadcast_sub(&g.mean_keepdim(2)?)?;
