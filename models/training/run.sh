@@ -21,7 +21,7 @@ train_until() {
              "$data/CUrban100" "$data/CSun_Hays80" \
     --scenes "$data"/scenes/* --scene-share 0.5 \
     --output "$checkpoint" --steps "$1" --batch 2 --resolution 256 \
-    --lr 3e-4 --lr-decay-start 60000 --lr-decay-every 10000 --checkpoint-every 50 --seed 17 --quiet
+    --lr 3e-4 --lr-decay-start 13600 --lr-decay-every 2000 --checkpoint-every 50 --seed 17 --quiet
 }
 
 # evaluated STEP: whether the evaluation log already holds STEP.
