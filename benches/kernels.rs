@@ -11,6 +11,7 @@ use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, Defor
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
 use rdd_colmap::model::kernels::transpose::transposed;
 use rdd_colmap::model::Compute;
+use rdd_colmap::train::losses::dual_softmax_focal_loss;
 use rdd_colmap::train::reliability::reliability;
 
 fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
@@ -46,6 +47,7 @@ fn main() -> candle_core::Result<()> {
     deformable_training_pass(&dev)?;
     training_reliability(&dev)?;
     training_convolution(&dev)?;
+    training_descriptor_loss(&dev)?;
 
     let x = Tensor::randn(0f32, 1.0, (1, 168, 256, 96), &dev)?;
     let w = Tensor::randn(0f32, 1.0, (96, 1, 7, 7), &dev)?;
@@ -135,6 +137,17 @@ fn training_convolution(dev: &Device) -> candle_core::Result<()> {
 
 /// Stage 2's reliability as training runs it on a 256 px pair: 1024
 /// keypoints of A matched densely against B's 64 x 64 descriptor map.
+/// Stage 1's dual-softmax focal loss of one pair (1024 correspondences
+/// of 64-d descriptors), forward and backward: the op and its tensor-ops twin.
+fn training_descriptor_loss(dev: &Device) -> candle_core::Result<()> {
+    let a = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1024, 64), dev)?)?;
+    let b = Var::from_tensor(&(a.as_tensor() + Tensor::randn(0f32, 2.0, (1024, 64), dev)?)?)?;
+    let pass = |compute| best_of(5, || drop(dual_softmax_focal_loss(compute, &a, &b, 20.0).unwrap().backward().unwrap()));
+    let (op, ops) = (pass(Compute::default()), pass(Compute::candle_ops()));
+    println!("dual-softmax focal loss, 1024 correspondences, forward and backward: op {op:.4} s, tensor ops {ops:.4} s");
+    Ok(())
+}
+
 fn training_reliability(dev: &Device) -> candle_core::Result<()> {
     let (map_a, map_b) = (Tensor::randn(0f32, 1.0, (1, 64, 64, 64), dev)?, Tensor::randn(0f32, 1.0, (1, 64, 64, 64), dev)?);
     let points: Vec<[f32; 2]> = (0..1024).map(|k| [(k * 37 % 256) as f32 + 0.25, (k * 101 % 256) as f32 + 0.5]).collect();

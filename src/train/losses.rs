@@ -14,7 +14,9 @@
 use candle_core::{DType, Result, Tensor, D};
 
 use super::data::{GroundTruth, HomographyTruth, PointMatches, TrainingPair};
+use super::dual_softmax_focal::dual_softmax_focal_loss_cpu;
 use crate::model::descriptor_branch::DescriptorOutput;
+use crate::model::Compute;
 
 /// Focal loss parameters of the paper.
 pub const FOCAL_ALPHA: f64 = 0.25;
@@ -45,9 +47,19 @@ pub(crate) fn l2_normalize_rows(x: &Tensor) -> Result<Tensor> {
 }
 
 /// Dual-softmax focal loss of matching descriptors: row `i` of `desc_a`
-/// (`[N, D]`) corresponds to row `i` of `desc_b`. `log P_ii` is computed as
+/// (`[N, D]`) corresponds to row `i` of `desc_b`; one op on the CPU
+/// kernels ([`dual_softmax_focal_loss_cpu`]), else its tensor-ops twin.
+pub fn dual_softmax_focal_loss(compute: Compute, desc_a: &Tensor, desc_b: &Tensor, inverse_temperature: f64) -> Result<Tensor> {
+    if compute.kernels_on(desc_a.device()) {
+        dual_softmax_focal_loss_cpu(desc_a, desc_b, inverse_temperature)
+    } else {
+        dual_softmax_focal_loss_ops(desc_a, desc_b, inverse_temperature)
+    }
+}
+
+/// [`dual_softmax_focal_loss`] in tensor ops: `log P_ii` is computed as
 /// `2 S_ii - lse_row_i - lse_col_i`, without the `N x N` softmaxes.
-pub fn dual_softmax_focal_loss(desc_a: &Tensor, desc_b: &Tensor, inverse_temperature: f64) -> Result<Tensor> {
+pub fn dual_softmax_focal_loss_ops(desc_a: &Tensor, desc_b: &Tensor, inverse_temperature: f64) -> Result<Tensor> {
     let a = l2_normalize_rows(desc_a)?;
     let b = l2_normalize_rows(desc_b)?;
     let scores = (a.matmul(&b.t()?)? * inverse_temperature)?;
@@ -150,21 +162,36 @@ pub fn spread<T: Copy>(matches: &[T], max_matches: usize) -> Vec<T> {
     (0..max_matches).map(|k| matches[k * matches.len() / max_matches]).collect()
 }
 
-/// Stage-1 loss of one pair from the two descriptor branch outputs.
-pub fn stage1_loss(a: &DescriptorOutput, b: &DescriptorOutput, pair: &TrainingPair, max_matches: usize) -> Result<Stage1Loss> {
+/// Stage-1 loss of one pair from the two descriptor branch outputs, on
+/// the kernels `compute` names.
+pub fn stage1_loss(
+    compute: Compute,
+    a: &DescriptorOutput,
+    b: &DescriptorOutput,
+    pair: &TrainingPair,
+    max_matches: usize,
+) -> Result<Stage1Loss> {
     match &pair.truth {
-        GroundTruth::Homography(truth) => homography_loss(a, b, truth, max_matches),
-        GroundTruth::Reconstruction(matches) => Ok(Stage1Loss { descriptor: point_loss(a, b, matches, max_matches)?, matchability: None }),
+        GroundTruth::Homography(truth) => homography_loss(compute, a, b, truth, max_matches),
+        GroundTruth::Reconstruction(matches) => {
+            Ok(Stage1Loss { descriptor: point_loss(compute, a, b, matches, max_matches)?, matchability: None })
+        }
     }
 }
 
-fn homography_loss(a: &DescriptorOutput, b: &DescriptorOutput, truth: &HomographyTruth, max_matches: usize) -> Result<Stage1Loss> {
+fn homography_loss(
+    compute: Compute,
+    a: &DescriptorOutput,
+    b: &DescriptorOutput,
+    truth: &HomographyTruth,
+    max_matches: usize,
+) -> Result<Stage1Loss> {
     let matches = spread(&truth.matches, max_matches);
     let cells: Vec<usize> = matches.iter().map(|m| m.cell_a).collect();
     let points: Vec<[f64; 2]> = matches.iter().map(|m| m.point_b).collect();
     let desc_a = descriptors_at_cells(&a.descriptor_map, &cells)?;
     let desc_b = descriptors_at_points(&b.descriptor_map, &points)?;
-    let descriptor = dual_softmax_focal_loss(&desc_a, &desc_b, INVERSE_TEMPERATURE)?;
+    let descriptor = dual_softmax_focal_loss(compute, &desc_a, &desc_b, INVERSE_TEMPERATURE)?;
     let target = |m: &[f32], like: &Tensor| Tensor::from_vec(m.to_vec(), like.shape(), like.device())?.to_dtype(DType::F32);
     let matchability_a = matchability_loss(&a.matchability, &target(&truth.matchable_a, &a.matchability)?)?;
     let matchability_b = matchability_loss(&b.matchability, &target(&truth.matchable_b, &b.matchability)?)?;
@@ -173,10 +200,10 @@ fn homography_loss(a: &DescriptorOutput, b: &DescriptorOutput, truth: &Homograph
 }
 
 /// The descriptor loss of sparse correspondences, both sides sampled bilinearly.
-fn point_loss(a: &DescriptorOutput, b: &DescriptorOutput, matches: &PointMatches, max_matches: usize) -> Result<Tensor> {
+fn point_loss(compute: Compute, a: &DescriptorOutput, b: &DescriptorOutput, matches: &PointMatches, max_matches: usize) -> Result<Tensor> {
     let desc_a = descriptors_at_points(&a.descriptor_map, &spread(&matches.a, max_matches))?;
     let desc_b = descriptors_at_points(&b.descriptor_map, &spread(&matches.b, max_matches))?;
-    dual_softmax_focal_loss(&desc_a, &desc_b, INVERSE_TEMPERATURE)
+    dual_softmax_focal_loss(compute, &desc_a, &desc_b, INVERSE_TEMPERATURE)
 }
 
 #[cfg(test)]
@@ -194,12 +221,14 @@ mod tests {
         let dev = Device::Cpu;
         // Orthonormal matching pairs, tau = 1: P_ii = (e / (e + 1))^2 = 0.534447.
         let eye = Tensor::new(&[[1f32, 0.0], [0.0, 1.0]], &dev).unwrap();
-        let loss = scalar(&dual_softmax_focal_loss(&eye, &eye, 1.0).unwrap());
+        let loss = scalar(&dual_softmax_focal_loss_ops(&eye, &eye, 1.0).unwrap());
         assert!((loss - 0.0339482).abs() < 1e-6, "{loss}");
         // Unequal pairs (norms removed first), tau = 0.5: S = [[1.6, 0], [1.92, 1.6]].
         let a = Tensor::new(&[[2f32, 0.0], [0.6, 0.8]], &dev).unwrap();
         let b = Tensor::new(&[[0.8f32, 0.6], [0.0, 3.0]], &dev).unwrap();
-        let loss = scalar(&dual_softmax_focal_loss(&a, &b, 2.0).unwrap());
+        let loss = scalar(&dual_softmax_focal_loss_ops(&a, &b, 2.0).unwrap());
+        assert!((loss - 0.1108811).abs() < 1e-6, "{loss}");
+        let loss = scalar(&dual_softmax_focal_loss_cpu(&a, &b, 2.0).unwrap());
         assert!((loss - 0.1108811).abs() < 1e-6, "{loss}");
     }
 

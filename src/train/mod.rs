@@ -10,7 +10,8 @@
 //! - [`scene_pairs`]: real pairs and their correspondences from COLMAP reconstructions;
 //! - [`prefetch`]: the next step's batch, prepared while this one runs;
 //! - [`losses`]: stage 1 (descriptor branch): dual-softmax focal loss and
-//!   the matchability loss;
+//!   the matchability loss; [`dual_softmax_focal`] the first as one op on
+//!   the CPU kernels, over the sums of [`dual_softmax`];
 //! - stage 2 (keypoint branch): [`soft_detection`] (DKD with its graph),
 //!   [`score_sampling`], [`training_keypoints`] (DKD plus random points),
 //!   [`reliability`] (the frozen descriptors' matching certainty) and
@@ -21,6 +22,8 @@
 pub mod adamw;
 pub mod correspondences;
 pub mod data;
+pub mod dual_softmax;
+pub mod dual_softmax_focal;
 pub mod error;
 pub mod homography;
 pub mod keypoint_losses;

@@ -11,12 +11,11 @@
 //! spreads `P` over 16 interpolated copies of each cell). No graph: the
 //! descriptors are frozen in stage 2, `r` is a constant weight.
 use candle_core::{Result, Tensor};
-use rayon::prelude::*;
 
 use super::correspondences::Grid;
 use super::data::DESCRIPTOR_STRIDE;
+use super::dual_softmax::DualSoftmax;
 use super::losses::{descriptors_at_points, l2_normalize_rows, INVERSE_TEMPERATURE};
-use crate::simd::{self, multiversion};
 
 /// `t_rel` (the reference's detector-loss temperature).
 pub const RELIABILITY_TEMPERATURE: f64 = 0.1;
@@ -35,7 +34,7 @@ pub fn reliability(map_a: &Tensor, map_b: &Tensor, points_a: &[[f32; 2]], target
     let queries = l2_normalize_rows(&queries)?;
     let cells = l2_normalize_rows(&map_b.detach().squeeze(0)?.flatten_from(1)?.t()?)?;
     let cosines = queries.matmul(&cells.t()?)?.flatten_all()?.to_vec1::<f32>()?;
-    let p = DualSoftmax::of_cosines(&cosines, w * h);
+    let p = DualSoftmax::of_cosines(&cosines, w * h, INVERSE_TEMPERATURE as f32);
     let r_of = |p: f32| ((p.clamp(PROBABILITY_EPS, 1.0 - PROBABILITY_EPS) as f64 - 1.0) / RELIABILITY_TEMPERATURE).exp() as f32;
     Ok(targets_b
         .iter()
@@ -45,74 +44,6 @@ pub fn reliability(map_a: &Tensor, map_b: &Tensor, points_a: &[[f32; 2]], target
             bilinear_taps(x, y, w, h).map(|(cell, weight)| weight * r_of(p.at(i, cell))).sum()
         })
         .collect())
-}
-
-/// The matcher's dual-softmax of `INVERSE_TEMPERATURE * cosine`, kept as
-/// its row and column sums of `exp(logit - INVERSE_TEMPERATURE)`: a cosine
-/// is at most 1, so no sum overflows and no maximum is needed, and one pass
-/// over the `keypoints x cells` matrix makes both sums (only four entries a
-/// row are ever read).
-struct DualSoftmax<'a> {
-    cosines: &'a [f32],
-    cols: usize,
-    row_sums: Vec<f32>,
-    col_sums: Vec<f32>,
-}
-
-/// Columns a thread sums at a time (their sums stay in cache).
-const COLUMN_BLOCK: usize = 512;
-
-impl<'a> DualSoftmax<'a> {
-    fn of_cosines(cosines: &'a [f32], cols: usize) -> Self {
-        let rows = cosines.len() / cols;
-        let blocks: Vec<(Vec<f32>, Vec<f32>)> = (0..cols.div_ceil(COLUMN_BLOCK))
-            .into_par_iter()
-            .map(|b| {
-                let (first, width) = (b * COLUMN_BLOCK, COLUMN_BLOCK.min(cols - b * COLUMN_BLOCK));
-                let (mut row_sums, mut col_sums) = (vec![0f32; rows], vec![0f32; width]);
-                for (row, sum) in cosines.chunks_exact(cols).zip(&mut row_sums) {
-                    *sum = add_exponentials(&row[first..first + width], &mut col_sums);
-                }
-                (row_sums, col_sums)
-            })
-            .collect();
-        let mut row_sums = vec![0f32; rows];
-        let mut col_sums = Vec::with_capacity(cols);
-        for (rs, cs) in blocks {
-            row_sums.iter_mut().zip(rs).for_each(|(s, r)| *s += r);
-            col_sums.extend(cs);
-        }
-        Self { cosines, cols, row_sums, col_sums }
-    }
-
-    /// `P` of row `i`, column `j`.
-    fn at(&self, i: usize, j: usize) -> f32 {
-        let t = INVERSE_TEMPERATURE as f32;
-        let shifted = t * (self.cosines[i * self.cols + j] - 1.0);
-        (2.0 * shifted - self.row_sums[i].ln() - self.col_sums[j].ln()).exp()
-    }
-}
-
-multiversion! {
-    /// Adds `exp(t (cosine - 1))` of each of `row` to its column's sum in
-    /// `col_sums`; returns their sum (16 lanes, so that the loop vectorises).
-    fn add_exponentials(row: &[f32], col_sums: &mut [f32]) -> f32 {
-        let t = INVERSE_TEMPERATURE as f32;
-        let add = |sum: &mut f32, c: f32| {
-            let e = simd::exp(t * (c - 1.0));
-            *sum += e;
-            e
-        };
-        let (mut chunks, mut sums) = (row.chunks_exact(16), col_sums.chunks_exact_mut(16));
-        let mut lanes = [0f32; 16];
-        for (chunk, sums) in (&mut chunks).zip(&mut sums) {
-            for ((lane, sum), &c) in lanes.iter_mut().zip(sums).zip(chunk) {
-                *lane += add(sum, c);
-            }
-        }
-        let tail: f32 = chunks.remainder().iter().zip(sums.into_remainder()).map(|(&c, sum)| add(sum, c)).sum();
-        lanes.iter().sum::<f32>() + tail
-    }
 }
 
 /// The keypoints in A's map coordinates, moved onto the map where they lie
@@ -168,26 +99,6 @@ mod tests {
             assert!((got[0] as f64 - w).abs() < 1e-5, "at {target:?}: {got:?} vs {w}");
         }
         assert!((want[1] - 0.835_38).abs() < 1e-5);
-    }
-
-    #[test]
-    fn the_one_pass_dual_softmax_is_the_definitions() {
-        // 37 keypoints against 600 cells (two column blocks), cosines of seeded random unit vectors.
-        let (rows, cols) = (37, 600);
-        let unit = |n, seed| l2_normalize_rows(&crate::model::weights::seeded_normal(0.0, 1.0, (n, 8), seed).unwrap()).unwrap();
-        let cosines = unit(rows, 5).matmul(&unit(cols, 6).t().unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let p = DualSoftmax::of_cosines(&cosines, cols);
-        let e: Vec<f64> = cosines.iter().map(|&c| (INVERSE_TEMPERATURE * c as f64).exp()).collect();
-        let row: Vec<f64> = e.chunks(cols).map(|r| r.iter().sum()).collect();
-        let col: Vec<f64> = (0..cols).map(|j| (0..rows).map(|i| e[i * cols + j]).sum()).collect();
-        for i in 0..rows {
-            for j in 0..cols {
-                let want = e[i * cols + j] / row[i] * e[i * cols + j] / col[j];
-                // f32 logits of up to 20 (an ulp is 2e-6) and f32 sums of up to 600 terms.
-                let got = p.at(i, j) as f64;
-                assert!((got - want).abs() <= 2e-5 * want + 1e-12, "P[{i}, {j}] = {got}, want {want}");
-            }
-        }
     }
 
     #[test]

@@ -330,7 +330,7 @@ impl Trainer {
                     // so that the descriptor branch only ever sees L_D.
                     let (a, b) = (network.forward(&image_a)?, network.forward(&image_b)?);
                     if self.stage.has_descriptor_loss() {
-                        descriptor.push(stage1_loss(&a.descriptor, &b.descriptor, pair, MAX_MATCHES)?);
+                        descriptor.push(stage1_loss(self.options.compute, &a.descriptor, &b.descriptor, pair, MAX_MATCHES)?);
                     }
                     keypoint.push(keypoint_loss(&a, &b, &truth.homography, &mut rng)?);
                 }
@@ -338,7 +338,7 @@ impl Trainer {
                 // refuses scenes, so its pairs all take the arm above).
                 _ => {
                     let (a, b) = (network.forward_descriptor(&image_a)?, network.forward_descriptor(&image_b)?);
-                    descriptor.push(stage1_loss(&a, &b, pair, MAX_MATCHES)?);
+                    descriptor.push(stage1_loss(self.options.compute, &a, &b, pair, MAX_MATCHES)?);
                 }
             }
         }
