@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Reconstruction benchmark of issue 5 on the Strecha sets (never trained on):
 # rdd-colmap extract (one SIMPLE_RADIAL camera per set, as the SIFT baseline)
-# + rdd-colmap match (exhaustive) + COLMAP's `colmap mapper`, scored against the
+# + rdd-colmap match (exhaustive) + COLMAP's `colmap mapper`, or with --sift
+# COLMAP's own SIFT pipeline in their place, scored against the
 # ground-truth cameras by ../shared/tools/eval_reconstruction.py (which uses the
 # largest model when the mapper makes several). Prints one markdown table with
 # the columns of the baseline table in ../shared/images/README.md, the SIFT
@@ -9,13 +10,16 @@
 #
 # Usage: scripts/eval_strecha.sh [--weights FILE] [--max-image-size S]
 #          [--cameras single|default] [--min-confidence P] [--features-from DIR]
-#          [--sets "SET..."] [--dense N] WORK_DIR
+#          [--sets "SET..."] [--dense N] [--sift] WORK_DIR
 #   --cameras default: COLMAP's defaults (one camera an image: these files
 #   have no EXIF) instead of one camera for the set; --min-confidence: match's
 #   threshold (default: match's own); --features-from: copy each set's
 #   database from an earlier WORK_DIR and match it again (--overwrite)
 #   instead of extracting; --sets: default all three Strecha sets; --dense N:
-#   RDD* (extract --dense N, match --semi-dense).
+#   RDD* (extract --dense N, match --semi-dense); --sift: COLMAP 3.8's
+#   feature_extractor and exhaustive_matcher (CPU, 2 threads, the camera
+#   setting of --cameras) instead of rdd-colmap, the baseline measured the
+#   same way (with --features-from: the matcher again on the copied features).
 #   WORK_DIR/<set>/ gets the database, the sparse models and one log per step;
 #   WORK_DIR/results.md the table; WORK_DIR/results.tsv one row a set (set,
 #   registered, AUC@5, @10, @20, verified pairs, mean inliers) for scripts.
@@ -33,8 +37,10 @@ sets=(fountain-P11 Herz-Jesus-P8 Herz-Jesus-P25)
 camera_args=(--single-camera --camera-model SIMPLE_RADIAL)
 match_args=()
 features_from=
+sift=
+single_camera=1
 
-usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] [--cameras single|default] [--min-confidence P] [--features-from DIR] [--sets \"SET...\"] [--dense N] WORK_DIR" >&2; exit 2; }
+usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] [--cameras single|default] [--min-confidence P] [--features-from DIR] [--sets \"SET...\"] [--dense N] [--sift] WORK_DIR" >&2; exit 2; }
 die() { echo "eval_strecha: $*" >&2; exit 1; }
 
 model_args=()
@@ -44,18 +50,19 @@ while [ $# -gt 0 ]; do
     --weights) [ $# -ge 2 ] || usage; model_args+=(--weights "$2"); weights=$2; shift 2 ;;
     --max-image-size) [ $# -ge 2 ] || usage; model_args+=(--max-image-size "$2"); max_size=$2; shift 2 ;;
     --cameras) [ $# -ge 2 ] || usage
-      case $2 in single) ;; default) camera_args=() ;; *) usage ;; esac; cameras=$2; shift 2 ;;
+      case $2 in single) ;; default) camera_args=(); single_camera=0 ;; *) usage ;; esac; cameras=$2; shift 2 ;;
     --min-confidence) [ $# -ge 2 ] || usage; match_args+=(--min-confidence "$2"); min_confidence=$2; shift 2 ;;
     --features-from) [ $# -ge 2 ] || usage; features_from=$(cd "$2" && pwd); shift 2 ;;
     --sets) [ $# -ge 2 ] || usage; read -r -a sets <<< "$2"; shift 2 ;;
     --dense) [ $# -ge 2 ] || usage; model_args+=(--dense "$2"); match_args+=(--semi-dense); shift 2 ;;
-    -h|--help) sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --sift) sift=1; shift ;;
+    -h|--help) sed -n '2,28p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     -*) usage ;;
     *) [ -z "$work" ] || usage; work=$1; shift ;;
   esac
 done
 [ -n "$work" ] || usage
-[ -x "$bin" ] || die "$bin not found (build it with \`cargo build --release\`, or set RDD_COLMAP)"
+[ -n "$sift" ] || [ -x "$bin" ] || die "$bin not found (build it with \`cargo build --release\`, or set RDD_COLMAP)"
 command -v "$colmap" > /dev/null || die "$colmap not found (COLMAP 3.8 is the reference mapper)"
 "$python" -c 'import pycolmap, numpy' 2> /dev/null || die "$python lacks pycolmap/numpy (set PYTHON)"
 [ -z "${weights:-}" ] || [ -f "$weights" ] || die "weights $weights not found"
@@ -108,12 +115,21 @@ evaluate() {
   t0=$(now)
   if [ -n "$features_from" ]; then
     cp "$features_from/$set/database.db" "$db"
+    [ -z "$sift" ] || "$python" -c 'import sqlite3, sys; c = sqlite3.connect(sys.argv[1]); c.execute("DELETE FROM matches"); c.execute("DELETE FROM two_view_geometries"); c.commit()' "$db"
+  elif [ -n "$sift" ]; then
+    run_step "$set" extract "$colmap" feature_extractor --database_path "$db" --image_path "$images" \
+      --ImageReader.camera_model SIMPLE_RADIAL --ImageReader.single_camera "$single_camera" \
+      --SiftExtraction.use_gpu 0 --SiftExtraction.num_threads 2
   else
     run_step "$set" extract "$bin" extract --database "$db" --image-path "$images" \
       "${camera_args[@]}" --quiet "${model_args[@]}"
   fi
   t1=$(now)
-  run_step "$set" match "$bin" match --database "$db" --pairs exhaustive --overwrite --quiet "${match_args[@]}"
+  if [ -n "$sift" ]; then
+    run_step "$set" match "$colmap" exhaustive_matcher --database_path "$db" --SiftMatching.use_gpu 0 --SiftMatching.num_threads 2
+  else
+    run_step "$set" match "$bin" match --database "$db" --pairs exhaustive --overwrite --quiet "${match_args[@]}"
+  fi
   t2=$(now)
   map_step "$set" "$images" "$db" "$dir/sparse"
   t3=$(now)
@@ -148,15 +164,19 @@ for set in "${sets[@]}"; do
 done
 
 {
-  echo "Strecha reconstruction: rdd-colmap extract + match (exhaustive) + colmap mapper"
-  echo "RDD weights: ${weights:-the binary default} ($(step_of)); --max-image-size ${max_size:-1024 (default)};" \
+  if [ -n "$sift" ]; then
+    echo "Strecha reconstruction: COLMAP SIFT feature_extractor + exhaustive_matcher + colmap mapper; cameras ${cameras:-single}"
+  else
+    echo "Strecha reconstruction: rdd-colmap extract + match (exhaustive) + colmap mapper"
+    echo "RDD weights: ${weights:-the binary default} ($(step_of)); --max-image-size ${max_size:-1024 (default)};" \
     "cameras ${cameras:-single}; --min-confidence ${min_confidence:-the match default}"
+  fi
   echo
   echo "| set | registered | AUC@5 | AUC@10 | AUC@20 | extract s | match s | mapper s | verified pairs, mean inliers |"
   echo "|---|---|---|---|---|---|---|---|---|"
   for set in "${sets[@]}"; do
     read -r reg a5 a10 a20 te tm tr models pairs inliers <<< "${ours[$set]}"
-    echo "| $set (RDD) | $reg | $a5 | $a10 | $a20 | $te | $tm | $tr | $pairs pairs, $inliers |"
+    echo "| $set ($([ -n "$sift" ] && echo "SIFT, this run" || echo RDD)) | $reg | $a5 | $a10 | $a20 | $te | $tm | $tr | $pairs pairs, $inliers |"
     read -r sreg sa5 sa10 sa20 ste stm str sinl <<< "$(baseline_row "$set")"
     echo "| $set (SIFT, README) | $sreg | $sa5 | $sa10 | $sa20 | $ste | $stm | $str | $sinl |"
   done
