@@ -135,8 +135,6 @@ fn training_convolution(dev: &Device) -> candle_core::Result<()> {
     Ok(())
 }
 
-/// Stage 2's reliability as training runs it on a 256 px pair: 1024
-/// keypoints of A matched densely against B's 64 x 64 descriptor map.
 /// Stage 1's dual-softmax focal loss of one pair (1024 correspondences
 /// of 64-d descriptors), forward and backward: the op and its tensor-ops twin.
 fn training_descriptor_loss(dev: &Device) -> candle_core::Result<()> {
@@ -148,6 +146,8 @@ fn training_descriptor_loss(dev: &Device) -> candle_core::Result<()> {
     Ok(())
 }
 
+/// Stage 2's reliability as training runs it on a 256 px pair: 1024
+/// keypoints of A matched densely against B's 64 x 64 descriptor map.
 fn training_reliability(dev: &Device) -> candle_core::Result<()> {
     let (map_a, map_b) = (Tensor::randn(0f32, 1.0, (1, 64, 64, 64), dev)?, Tensor::randn(0f32, 1.0, (1, 64, 64, 64), dev)?);
     let points: Vec<[f32; 2]> = (0..1024).map(|k| [(k * 37 % 256) as f32 + 0.25, (k * 101 % 256) as f32 + 0.5]).collect();
