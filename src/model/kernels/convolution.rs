@@ -150,13 +150,13 @@ fn pointwise(
 }
 
 /// Output channels up to which a stride-1 convolution runs [`direct`]ly.
-const DIRECT_MAX_OUTPUTS: usize = 32;
+pub(crate) const DIRECT_MAX_OUTPUTS: usize = 32;
 
 /// A stride-1 convolution with few output channels (the keypoint branch's
 /// 3x3 blocks at full and half resolution: 3-16 channels in, 8-16 out),
 /// computed as shifted row updates. im2col would copy every input pixel
 /// `k * k` times for a product of only 8-16 rows, and took 0.2 s there.
-fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Geometry, relu: bool) -> Vec<f32> {
+pub(crate) fn direct(x: &[f32], weight: &[f32], bias: &[f32], n: usize, c_out: usize, s: &Geometry, relu: bool) -> Vec<f32> {
     let plane = s.h_out * s.w_out;
     let image_len = s.c_in * s.h * s.w;
     let taps = s.c_in * s.k * s.k;
