@@ -11,6 +11,8 @@ use rdd_colmap::model::kernels::deformable_sampling::{deformable_sampling, Defor
 use rdd_colmap::model::kernels::resize::resize_bilinear_cpu;
 use rdd_colmap::model::kernels::transpose::transposed;
 use rdd_colmap::model::Compute;
+use rdd_colmap::train::homography::Homography;
+use rdd_colmap::train::keypoint_losses::mutual_matches;
 use rdd_colmap::train::losses::dual_softmax_focal_loss;
 use rdd_colmap::train::reliability::reliability;
 
@@ -46,6 +48,7 @@ fn main() -> candle_core::Result<()> {
 
     deformable_training_pass(&dev)?;
     training_reliability(&dev)?;
+    training_mutual_matches();
     training_convolution(&dev)?;
     training_descriptor_loss(&dev)?;
 
@@ -154,6 +157,19 @@ fn training_reliability(dev: &Device) -> candle_core::Result<()> {
     let seconds = best_of(5, || drop(reliability(&map_a, &map_b, &points, &points).unwrap()));
     println!("reliability, 1024 keypoints against a 64 x 64 map (256 px view): {seconds:.4} s");
     Ok(())
+}
+
+/// Stage 2's reprojection matching on a 256 px pair: the mutual nearest
+/// neighbours of 1000 points of A and 1000 of B (500 detections and 500
+/// random points an image) under a shift.
+fn training_mutual_matches() {
+    let points = |seed: usize| -> Vec<[f32; 2]> {
+        (0..1000).map(|k| [((k * 37 + seed) % 251) as f32 + 0.25, ((k * 101 + 3 * seed) % 241) as f32 + 0.5]).collect()
+    };
+    let (a, b) = (points(0), points(7));
+    let h = Homography::translation(3.0, -2.0);
+    let seconds = best_of(5, || drop(mutual_matches(&a, &b, &h, (256, 256), (256, 256), 5.0)));
+    println!("mutual matches, 1000 x 1000 points (256 px pair): {seconds:.4} s");
 }
 
 /// Offsets as Deformable DETR initialises their bias (and trained models

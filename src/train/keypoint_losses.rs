@@ -112,14 +112,21 @@ pub fn mutual_matches(
     let Some(h_inv) = h.inverse() else { return Vec::new() };
     let valid_a: Vec<(usize, [f32; 2])> = a.iter().enumerate().filter_map(|(i, &p)| Some((i, warp_inside(h, p, size_b)?))).collect();
     let valid_b: Vec<(usize, [f32; 2])> = b.iter().enumerate().filter_map(|(j, &p)| Some((j, warp_inside(&h_inv, p, size_a)?))).collect();
-    let l2 = |p: [f32; 2], q: [f32; 2]| (p[0] - q[0]).hypot(p[1] - q[1]);
+    // B's points and their warps into A by coordinate, so that each row of
+    // distances is one vectorised loop (not `hypot`, whose library call for
+    // each of the `|A| |B|` pairs took half the time: pixel distances cannot overflow).
+    let (bx, by): (Vec<f32>, Vec<f32>) = valid_b.iter().map(|&(j, _)| (b[j][0], b[j][1])).unzip();
+    let (wx, wy): (Vec<f32>, Vec<f32>) = valid_b.iter().map(|&(_, w)| (w[0], w[1])).unzip();
     let nb = valid_b.len();
-    let distances: Vec<f32> =
-        valid_a.iter().flat_map(|&(i, ab)| valid_b.iter().map(move |&(j, ba)| (l2(ab, b[j]) + l2(a[i], ba)) / 2.0)).collect();
-    // Row minima (nearest B of each A) and column minima (nearest A of each B), one pass.
+    // Row minima (nearest B of each A) and column minima (nearest A of each B), a row at a time.
     let mut row_best = vec![(usize::MAX, f32::INFINITY); valid_a.len()];
     let mut col_best = vec![(usize::MAX, f32::INFINITY); nb];
-    for (ia, row) in distances.chunks_exact(nb.max(1)).enumerate().take(valid_a.len()) {
+    let mut row = vec![0f32; nb];
+    for (ia, &(i, [ax, ay])) in valid_a.iter().enumerate() {
+        let [px, py] = a[i];
+        for ((((d, bx), by), wx), wy) in row.iter_mut().zip(&bx).zip(&by).zip(&wx).zip(&wy) {
+            *d = (((ax - bx).powi(2) + (ay - by).powi(2)).sqrt() + ((px - wx).powi(2) + (py - wy).powi(2)).sqrt()) / 2.0;
+        }
         for (ib, &d) in row.iter().enumerate() {
             if d < row_best[ia].1 {
                 row_best[ia] = (ib, d);
