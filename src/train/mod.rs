@@ -35,6 +35,7 @@ pub mod scene_pairs;
 pub mod score_sampling;
 pub mod soft_detection;
 pub mod stage;
+pub mod step_loss;
 pub mod trainer;
 pub mod training_keypoints;
 pub mod warp;

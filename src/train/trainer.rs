@@ -22,17 +22,14 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
 use super::adamw::{AdamW, ParamsAdamW};
 use super::data::{collect_images, PairGenerator, TrainingPair};
 use super::error::TrainError;
-use super::keypoint_losses::{keypoint_loss, KeypointLoss};
-use super::losses::{stage1_loss, Stage1Loss};
 use super::prefetch::Prefetcher;
 use super::scene_pairs::ScenePairs;
 use super::stage::Stage;
+use super::step_loss::{step_gradient, PairLoss, PairLosses, StepLoss};
 use crate::model::architecture::{Architecture, BackboneArch};
 use crate::model::checkpoint::{save_safetensors, Checkpoint, CONFIG_METADATA_KEY};
 use crate::model::config::{self, RddConfig};
@@ -43,10 +40,6 @@ use crate::model::{Compute, Rdd};
 pub const STEP_METADATA_KEY: &str = "rdd_train_step";
 /// Metadata key of the training stage (`1`, `2`, `both`) in checkpoints.
 pub const STAGE_METADATA_KEY: &str = "rdd_train_stage";
-/// Correspondences per pair in the dual-softmax (`N x N`).
-pub const MAX_MATCHES: usize = 1024;
-/// Stage 2's random points draw from the seed plus this (the pairs draw from the seed itself).
-const RANDOM_POINTS_SEED_OFFSET: u64 = 0x6b65_7970_6f69_6e74;
 
 /// The paper's schedule: the base rate, halved every `every` steps once `start` is reached.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -216,25 +209,6 @@ pub struct LossRecord {
     pub seconds: f64,
 }
 
-/// The losses of one batch, with their graphs: the stage's terms only.
-#[derive(Debug, Clone)]
-pub struct StepLoss {
-    pub descriptor: Option<Stage1Loss>,
-    pub keypoint: Option<KeypointLoss>,
-}
-
-impl StepLoss {
-    /// The loss minimised: `L_D`, `L_K` or their sum.
-    pub fn total(&self) -> candle_core::Result<Tensor> {
-        match (&self.descriptor, &self.keypoint) {
-            (Some(d), Some(k)) => d.total()? + k.total()?,
-            (Some(d), None) => d.total(),
-            (None, Some(k)) => k.total(),
-            (None, None) => candle_core::bail!("a step without losses"),
-        }
-    }
-}
-
 /// `M.safetensors` -> `M.<suffix>`.
 pub fn sibling(output: &Path, suffix: &str) -> PathBuf {
     let stem = output.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -312,39 +286,16 @@ impl Trainer {
 
     /// The stage's losses of the batch of step `index` on the current weights (with their graphs).
     pub fn batch_loss(&self, index: usize) -> Result<StepLoss, TrainError> {
-        self.loss_on(&self.generator.batch(self.options.seed, index as u64, self.options.batch)?, index)
+        let network = self.params.network(&self.arch, &self.options.device, self.options.compute)?;
+        let pairs = self.generator.batch(self.options.seed, index as u64, self.options.batch)?;
+        Ok(StepLoss::mean(&self.loss_on(&pairs, index, &network)?)?)
     }
 
-    /// The stage's losses of `pairs`, the batch of step `index`.
-    fn loss_on(&self, pairs: &[TrainingPair], index: usize) -> Result<StepLoss, TrainError> {
-        let network = self.params.network(&self.arch, &self.options.device, self.options.compute)?;
-        let mut rng = ChaCha8Rng::seed_from_u64(self.options.seed.wrapping_add(RANDOM_POINTS_SEED_OFFSET));
-        rng.set_stream(index as u64);
-        let (mut descriptor, mut keypoint) = (Vec::new(), Vec::new());
-        for pair in pairs {
-            let image_a = pair.image_a.to_tensor(&self.options.device)?;
-            let image_b = pair.image_b.to_tensor(&self.options.device)?;
-            match pair.homography() {
-                Some(truth) if self.stage.has_keypoint_loss() => {
-                    // The descriptor outputs enter L_K detached (keypoint_loss),
-                    // so that the descriptor branch only ever sees L_D.
-                    let (a, b) = (network.forward(&image_a)?, network.forward(&image_b)?);
-                    if self.stage.has_descriptor_loss() {
-                        descriptor.push(stage1_loss(self.options.compute, &a.descriptor, &b.descriptor, pair, MAX_MATCHES)?);
-                    }
-                    keypoint.push(keypoint_loss(&a, &b, &truth.homography, &mut rng)?);
-                }
-                // Stage 1, or a real pair (no keypoint ground truth; stage 2
-                // refuses scenes, so its pairs all take the arm above).
-                _ => {
-                    let (a, b) = (network.forward_descriptor(&image_a)?, network.forward_descriptor(&image_b)?);
-                    descriptor.push(stage1_loss(self.options.compute, &a, &b, pair, MAX_MATCHES)?);
-                }
-            }
-        }
-        let descriptor = if descriptor.is_empty() { None } else { Some(Stage1Loss::mean(&descriptor)?) };
-        let keypoint = if keypoint.is_empty() { None } else { Some(KeypointLoss::mean(&keypoint)?) };
-        Ok(StepLoss { descriptor, keypoint })
+    /// The stage's losses of `pairs`, the batch of step `index`, pair by pair.
+    fn loss_on(&self, pairs: &[TrainingPair], index: usize, network: &Rdd) -> Result<Vec<PairLoss>, TrainError> {
+        let losses =
+            PairLosses { network, stage: self.stage, compute: self.options.compute, device: &self.options.device, seed: self.options.seed };
+        Ok(losses.of_batch(pairs, index)?)
     }
 
     /// One update on the next batch; its losses are appended to the log.
@@ -359,10 +310,12 @@ impl Trainer {
         let learning_rate = self.options.schedule.rate(self.optimizer.steps());
         self.optimizer.params.lr = learning_rate;
         let pairs = self.prefetcher.take(index)?;
-        let loss = self.loss_on(&pairs, index)?;
-        let total = loss.total()?;
-        let grads = total.backward()?;
+        let network = self.params.network(&self.arch, &self.options.device, self.options.compute)?;
+        let losses = self.loss_on(&pairs, index, &network)?;
+        let grads = step_gradient(&losses, &self.params.trainable)?;
         self.optimizer.step(&self.params.trainable, &grads)?;
+        let loss = StepLoss::mean(&losses)?;
+        let total = loss.total()?;
         let of = |t: Option<&Tensor>| t.map_or(Ok(f64::NAN), scalar);
         let (d, k) = (loss.descriptor.as_ref(), loss.keypoint.as_ref());
         let record = LossRecord {
