@@ -175,23 +175,32 @@ multiversion! {
     /// tap, the input row shifted by the tap, times its weight, added to
     /// `out` (which holds the bias); columns off the input read zero.
     fn direct_row(image: &[f32], weight: &[f32], s: &Geometry, y: usize, out: &mut [f32]) {
-        let (k, pad) = (s.k, s.padding);
-        for ci in 0..s.c_in {
-            for ky in 0..k {
-                let Some(iy) = (y + ky).checked_sub(pad).filter(|&iy| iy < s.h) else { continue };
-                let src = &image[(ci * s.h + iy) * s.w..][..s.w];
-                for kx in 0..k {
-                    let tap = weight[(ci * k + ky) * k + kx];
-                    // Output column x reads input column x + kx - pad.
-                    let first = pad.saturating_sub(kx);
-                    let end = (s.w + pad).saturating_sub(kx).min(s.w_out);
-                    if first >= end {
-                        continue;
-                    }
-                    let src = &src[first + kx - pad..end + kx - pad];
-                    for (o, &v) in out[first..end].iter_mut().zip(src) {
-                        *o = tap.mul_add(v, *o);
-                    }
+        row_taps(image, s, y, |tap, columns, src| {
+            let tap = weight[tap];
+            for (o, &v) in out[columns].iter_mut().zip(src) {
+                *o = tap.mul_add(v, *o);
+            }
+        });
+    }
+}
+
+/// The taps that output row `y` of a stride-1 convolution reads: for every
+/// input channel and tap on an input row, `f(tap, columns, src)` with the
+/// tap's index `(c * k + ky) * k + kx`, the output columns it reaches and
+/// the input values they read (output column `x` reads input column
+/// `x + kx - padding`); columns off the input read zero, so they are left out.
+#[inline(always)]
+pub(crate) fn row_taps(image: &[f32], s: &Geometry, y: usize, mut f: impl FnMut(usize, std::ops::Range<usize>, &[f32])) {
+    let (k, pad) = (s.k, s.padding);
+    for ci in 0..s.c_in {
+        for ky in 0..k {
+            let Some(iy) = (y + ky).checked_sub(pad).filter(|&iy| iy < s.h) else { continue };
+            let src = &image[(ci * s.h + iy) * s.w..][..s.w];
+            for kx in 0..k {
+                let first = pad.saturating_sub(kx);
+                let end = (s.w + pad).saturating_sub(kx).min(s.w_out);
+                if first < end {
+                    f((ci * k + ky) * k + kx, first..end, &src[first + kx - pad..end + kx - pad]);
                 }
             }
         }

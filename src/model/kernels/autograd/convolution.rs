@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use super::{activation, sum_in_order, ThreeGradients};
 use crate::buffers::par_zeros;
 use crate::gemm::{sgemm_a_transposed, Gemm};
-use crate::model::kernels::convolution::{convolve, direct, im2col, Geometry, DIRECT_MAX_OUTPUTS};
+use crate::model::kernels::convolution::{convolve, direct, im2col, row_taps, Geometry, DIRECT_MAX_OUTPUTS};
 use crate::model::kernels::{contiguous_f32, with_cpu_slice};
 use crate::simd::{self, multiversion};
 
@@ -149,27 +149,14 @@ fn weight_gradient(xs: &[f32], g: &[f32], n: usize, c_out: usize, s: &Geometry) 
 multiversion! {
     /// Adds output row `y` of one output channel to its per-column sums of
     /// `dW` (`columns`, `w_out` a tap): for every input channel and tap,
-    /// `g_row` times the input row the tap reads, shifted as the forward's
-    /// `direct_row` shifts it.
+    /// `g_row` times the input row the tap reads.
     fn weight_row(image: &[f32], g_row: &[f32], s: &Geometry, y: usize, columns: &mut [f32]) {
-        let (k, pad) = (s.k, s.padding);
-        for ci in 0..s.c_in {
-            for ky in 0..k {
-                let Some(iy) = (y + ky).checked_sub(pad).filter(|&iy| iy < s.h) else { continue };
-                let src = &image[(ci * s.h + iy) * s.w..][..s.w];
-                for kx in 0..k {
-                    let first = pad.saturating_sub(kx);
-                    let end = (s.w + pad).saturating_sub(kx).min(s.w_out);
-                    if first >= end {
-                        continue;
-                    }
-                    let sums = &mut columns[((ci * k + ky) * k + kx) * s.w_out..][first..end];
-                    for ((sum, &g), &v) in sums.iter_mut().zip(&g_row[first..end]).zip(&src[first + kx - pad..end + kx - pad]) {
-                        *sum = g.mul_add(v, *sum);
-                    }
-                }
+        row_taps(image, s, y, |tap, reached, src| {
+            let sums = &mut columns[tap * s.w_out..][reached.clone()];
+            for ((sum, &g), &v) in sums.iter_mut().zip(&g_row[reached]).zip(src) {
+                *sum = g.mul_add(v, *sum);
             }
-        }
+        });
     }
 }
 
