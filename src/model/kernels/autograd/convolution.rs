@@ -2,14 +2,15 @@
 //! backward pass. Stride-1 convolutions with few channels (the keypoint
 //! branch's) run it as direct passes, as their forward: `dX` is the
 //! convolution of `dY` with the kernel flipped and its channels swapped,
-//! `dW` one shifted dot product a tap and output row. The others run it on
+//! `dW` a column-wise sum of `dY`'s rows times the input rows each tap
+//! reads. The others run it on
 //! the forward's tiles of im2col patches: per tile, `dW += dY_tile .
 //! patches^T` and `dpatches = W^T . dY_tile`, which col2im adds back onto
 //! the input pixels each patch value came from.
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{activation, sum_in_order, ThreeGradients};
+use super::{activation, like_input, sum_in_order, ThreeGradients};
 use crate::buffers::par_zeros;
 use crate::gemm::{sgemm_a_transposed, Gemm};
 use crate::model::kernels::convolution::{convolve, direct, im2col, row_taps, Geometry, DIRECT_MAX_OUTPUTS};
@@ -73,8 +74,7 @@ impl CustomOp3 for Convolution {
         let grads = with_cpu_slice(x, |xs| {
             with_cpu_slice(weight, |ws| with_cpu_slice(&grad_out, |g| backward(self.gemm, xs, ws, g, c_out, &s, input_gradient)))
         })???;
-        let like = |data: Vec<f32>, input: &Tensor| Tensor::from_vec(data, input.shape(), input.device());
-        Ok((grads.x.map(|g| like(g, x)).transpose()?, Some(like(grads.weight, weight)?), Some(like(grads.bias, bias)?)))
+        Ok((grads.x.map(|g| like_input(g, x)).transpose()?, Some(like_input(grads.weight, weight)?), Some(like_input(grads.bias, bias)?)))
     }
 }
 

@@ -24,8 +24,13 @@ pub(crate) type ThreeGradients = (Option<Tensor>, Option<Tensor>, Option<Tensor>
 
 /// `(gradient, input)` three times, as the op's [`ThreeGradients`].
 pub(crate) fn like_inputs([a, b, c]: [(Vec<f32>, &Tensor); 3]) -> Result<ThreeGradients> {
-    let like = |(data, input): (Vec<f32>, &Tensor)| Tensor::from_vec(data, input.shape(), input.device()).map(Some);
+    let like = |(data, input): (Vec<f32>, &Tensor)| like_input(data, input).map(Some);
     Ok((like(a)?, like(b)?, like(c)?))
+}
+
+/// A gradient as a tensor shaped like its input.
+pub(crate) fn like_input(data: Vec<f32>, input: &Tensor) -> Result<Tensor> {
+    Tensor::from_vec(data, input.shape(), input.device())
 }
 
 /// Rows of a reduction's partial sums: fixed, so that the order of the
