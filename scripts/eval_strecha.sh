@@ -8,7 +8,7 @@
 # the columns of the baseline table in ../shared/images/README.md, the SIFT
 # baseline rows beside ours.
 #
-# Usage: scripts/eval_strecha.sh [--weights FILE] [--max-image-size S]
+# Usage: scripts/eval_strecha.sh [--weights FILE] [--max-image-size S] [--max-keypoints K]
 #          [--cameras single|default] [--min-confidence P] [--features-from DIR]
 #          [--sets "SET..."] [--dense N] [--sift] WORK_DIR
 #   --cameras default: COLMAP's defaults (one camera an image: these files
@@ -40,7 +40,7 @@ features_from=
 sift=
 single_camera=1
 
-usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] [--cameras single|default] [--min-confidence P] [--features-from DIR] [--sets \"SET...\"] [--dense N] [--sift] WORK_DIR" >&2; exit 2; }
+usage() { echo "usage: $0 [--weights FILE] [--max-image-size S] [--max-keypoints K] [--cameras single|default] [--min-confidence P] [--features-from DIR] [--sets \"SET...\"] [--dense N] [--sift] WORK_DIR" >&2; exit 2; }
 die() { echo "eval_strecha: $*" >&2; exit 1; }
 
 model_args=()
@@ -49,6 +49,7 @@ while [ $# -gt 0 ]; do
   case $1 in
     --weights) [ $# -ge 2 ] || usage; model_args+=(--weights "$2"); weights=$2; shift 2 ;;
     --max-image-size) [ $# -ge 2 ] || usage; model_args+=(--max-image-size "$2"); max_size=$2; shift 2 ;;
+    --max-keypoints) [ $# -ge 2 ] || usage; model_args+=(--max-keypoints "$2"); max_keypoints=$2; shift 2 ;;
     --cameras) [ $# -ge 2 ] || usage
       case $2 in single) ;; default) camera_args=(); single_camera=0 ;; *) usage ;; esac; cameras=$2; shift 2 ;;
     --min-confidence) [ $# -ge 2 ] || usage; match_args+=(--min-confidence "$2"); min_confidence=$2; shift 2 ;;
@@ -169,6 +170,7 @@ done
   else
     echo "Strecha reconstruction: rdd-colmap extract + match (exhaustive) + colmap mapper"
     echo "RDD weights: ${weights:-the binary default} ($(step_of)); --max-image-size ${max_size:-1024 (default)};" \
+    "--max-keypoints ${max_keypoints:-4096 (default)};" \
     "cameras ${cameras:-single}; --min-confidence ${min_confidence:-the match default}"
   fi
   echo
