@@ -22,6 +22,14 @@ for folder in CUrban100 CSun_Hays80; do
     echo "$folder: $(find "$out/$folder" -type f | wc -l) photos"
 done
 
+# Kodak24 (the Kodak Lossless True Color Image Suite, 768 x 512) from
+# github:cszn/FFDNet's test sets; from the campaign's step 20000.
+kodak="$mirrors/cszn+FFDNet/repo"
+if [ ! -d "$out/Kodak24" ]; then
+    git --git-dir="$kodak" archive HEAD testsets/Kodak24 | tar -x -C "$out" --strip-components=1
+fi
+echo "Kodak24: $(find "$out/Kodak24" -type f | wc -l) photos"
+
 # Real multi-view scenes for the real-pair supervision: the images, and the
 # cameras and 3D points of COLMAP's own SIFT reconstruction of them (an
 # accurate reconstruction on scenes like these) as a text model, which the
@@ -42,6 +50,12 @@ scene_from_repo() {
 }
 scene_from_repo lund mapillary+OpenSfM data/lund/images
 scene_from_repo buddha alicevision+dataset_buddha buddha
+# From the campaign's step 20000: github:Shiaoming/ALIKED's sample
+# sequences of a TUM RGB-D room and two landmarks (its KITTI sequence is
+# non-commercial and left out).
+for name in tum piazza_san_marco st_pauls_cathedral; do
+    scene_from_repo "$name" Shiaoming+ALIKED "assets/$name"
+done
 for name in sacre_coeur sceaux_castle; do
     if [ ! -d "$out/scenes/$name/images" ]; then
         mkdir -p "$out/scenes/$name" && cp -r "$shared/images/$name" "$out/scenes/$name/images"

@@ -14,14 +14,26 @@ every=${3:-2500}
 checkpoint=models/training/campaign.safetensors
 last_step=100000
 
-# train_until STEP: trains (or resumes) up to STEP.
+# Phase 2 starts after this step: Kodak24 and three more real scenes, and
+# the rate back at 1e-4 (phase 1's had halved to 1.9e-5 while the
+# evaluations stayed level), halving every 2000 steps from step 26000.
+phase2=20000
+phase1_scenes=(buddha lund sacre_coeur sceaux_castle)
+
+# train_until STEP: trains (or resumes) up to STEP, in the phase of STEP.
 train_until() {
+  local images=(../shared/images/sacre_coeur ../shared/images/sceaux_castle fixtures/training-photos
+                "$data/CUrban100" "$data/CSun_Hays80")
+  local scenes=("${phase1_scenes[@]/#/$data/scenes/}") schedule=(--lr 3e-4 --lr-decay-start 13600 --lr-decay-every 2000)
+  if [ "$1" -gt "$phase2" ]; then
+    images+=("$data/Kodak24")
+    scenes=("$data"/scenes/*)
+    schedule=(--lr 1e-4 --lr-decay-start 26000 --lr-decay-every 2000)
+  fi
   nice -n 19 "$bin" --threads 1 train --stage both --init models/rdd-small.safetensors --resume \
-    --images ../shared/images/sacre_coeur ../shared/images/sceaux_castle fixtures/training-photos \
-             "$data/CUrban100" "$data/CSun_Hays80" \
-    --scenes "$data"/scenes/* --scene-share 0.5 \
+    --images "${images[@]}" --scenes "${scenes[@]}" --scene-share 0.5 \
     --output "$checkpoint" --steps "$1" --batch 2 --resolution 256 \
-    --lr 3e-4 --lr-decay-start 13600 --lr-decay-every 2000 --checkpoint-every 50 --seed 17 --quiet
+    "${schedule[@]}" --checkpoint-every 50 --seed 17 --quiet
 }
 
 # evaluated STEP: whether the evaluation log already holds STEP.
@@ -38,6 +50,8 @@ step_on_disk() {
 step=$(step_on_disk)
 while [ "$step" -lt "$last_step" ]; do
   next=$(( (step / every + 1) * every ))
+  # A phase ends at its own step, evaluated whatever EVAL_EVERY is.
+  [ "$step" -lt "$phase2" ] && [ "$next" -gt "$phase2" ] && next=$phase2
   train_until "$next"
   step=$(step_on_disk)
   if ! evaluated "$step"; then
