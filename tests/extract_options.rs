@@ -1,5 +1,5 @@
 //! The `extract` command line: COLMAP's option spellings, the image walk,
-//! camera options, `--quiet`, `--help`.
+//! camera options, the keypoints' default, `--quiet`, `--help`.
 use crate::support::requirements;
 
 use std::path::Path;
@@ -145,6 +145,20 @@ fn exif_focal_length_follows_the_schemas_colmap() {
         assert_eq!(cameras.len(), 1, "{schema}: one camera for photos of one camera");
         assert!((cameras[0].params[0] - focal).abs() < 1e-6 * focal, "{schema}: focal {} vs {focal}", cameras[0].params[0]);
         assert!(cameras[0].has_prior_focal_length);
+    }
+}
+
+#[test]
+fn keypoints_default_to_the_models_top_k() {
+    // The test weights' config keeps 512 keypoints (its TOP_K); a noise
+    // image of 256 x 256 has more candidates than either count below.
+    let dir = tempfile::tempdir().unwrap();
+    let images = noise_folder(dir.path(), 1, 256, 256);
+    for (args, want) in [(&[][..], 512), (&["--max-keypoints", "100"][..], 100)] {
+        let db = dir.path().join(format!("{want}.db"));
+        extract_ok(&db, &images, &[args, &["--max-image-size", "256"]].concat());
+        let rows: Vec<i64> = keypoint_rows(&db).into_iter().map(|(_, rows, _)| rows).collect();
+        assert_eq!(rows, [want], "keypoints kept with {args:?}");
     }
 }
 

@@ -39,9 +39,10 @@ pub struct Args {
     image_list: Option<PathBuf>,
     #[command(flatten)]
     weights: WeightsArgs,
-    /// Keypoints kept per image.
-    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u32).range(1..))]
-    max_keypoints: u32,
+    /// Keypoints kept per image (default: the model's own, its config's top_k: 4096 in the
+    /// reference's configs; the built-in model's is in its model card).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    max_keypoints: Option<u32>,
     /// Also store up to N RDD* dense points an image (the most matchable cells of the
     /// descriptor map), after its keypoints, for `match --semi-dense`.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
@@ -118,14 +119,15 @@ impl Args {
         }
     }
 
-    fn batch_options(&self) -> anyhow::Result<BatchOptions> {
+    /// `model_top_k`: the keypoints an image of the loaded model keeps unless `--max-keypoints` says.
+    fn batch_options(&self, model_top_k: usize) -> anyhow::Result<BatchOptions> {
         let shard = self.shard.map(super::shard::resolve).transpose()?;
         Ok(BatchOptions {
             image_list: self.image_list.clone(),
             camera_model: self.camera_model,
             camera_params: self.camera_params.clone(),
             camera_sharing: self.sharing(),
-            max_keypoints: self.max_keypoints as usize,
+            max_keypoints: self.max_keypoints.map_or(model_top_k, |k| k as usize),
             dense: self.dense.map(|n| n as usize),
             max_image_size: self.max_image_size,
             overwrite: self.overwrite,
@@ -141,8 +143,8 @@ impl Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     batch::check_folder(&args.image_path)?;
-    let options = args.batch_options()?;
     let (model, _) = args.weights.load()?;
+    let options = args.batch_options(model.arch.top_k)?;
     let mut db = batch::open_database(&args.database, args.schema)
         .map_err(in_flag_spelling)
         .with_context(|| format!("opening the COLMAP database {}", args.database.display()))?;
