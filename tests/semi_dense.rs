@@ -68,7 +68,11 @@ fn dense_points_are_keypoints_that_semi_dense_matching_tracks() {
     let images = photos(dir.path());
     let db = dir.path().join("dense.db");
     let db_arg = db.to_str().unwrap();
-    ok(&["extract", "--quiet", "--database", db_arg, "--image-path", images.to_str().unwrap(), "--dense", &DENSE.to_string()]);
+    // The reference's 4096 keypoints beside the dense points, as RDD* pairs
+    // them (the built-in model's own default of 8192 sparse keypoints
+    // already gives 7279 points here, and semi-dense 1.96x that).
+    let (images_arg, dense) = (images.to_str().unwrap(), DENSE.to_string());
+    ok(&["extract", "--quiet", "--database", db_arg, "--image-path", images_arg, "--max-keypoints", "4096", "--dense", &dense]);
     let counts = points(&db);
     assert_eq!(counts.len(), 6);
     for (id, (all, sparse)) in &counts {
