@@ -68,9 +68,10 @@ fn main() -> ExitCode {
     let dir = tempfile::tempdir().unwrap();
     let photos = photo_folder(dir.path());
     let model = model();
+    let max_keypoints = env_usize("RDD_BENCH_MAX_KEYPOINTS", 4096);
     let options = BatchOptions {
         max_image_size: env_usize("RDD_BENCH_MAX_IMAGE_SIZE", 1024),
-        max_keypoints: env_usize("RDD_BENCH_MAX_KEYPOINTS", 4096),
+        max_keypoints: Some(max_keypoints),
         ..BatchOptions::new(&photos)
     };
     // Warm-up on one photo (thread pools, allocator, page cache).
@@ -90,7 +91,7 @@ fn main() -> ExitCode {
         "extract, {} photos, --max-image-size {} --max-keypoints {}, {} threads (load average {})",
         s.extracted,
         options.max_image_size,
-        options.max_keypoints,
+        max_keypoints,
         rayon::current_num_threads(),
         load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
     );

@@ -170,7 +170,7 @@ done
   else
     echo "Strecha reconstruction: rdd-colmap extract + match (exhaustive) + colmap mapper"
     echo "RDD weights: ${weights:-the binary default} ($(step_of)); --max-image-size ${max_size:-1024 (default)};" \
-    "--max-keypoints ${max_keypoints:-4096 (default)};" \
+    "--max-keypoints ${max_keypoints:-the model default};" \
     "cameras ${cameras:-single}; --min-confidence ${min_confidence:-the match default}"
   fi
   echo

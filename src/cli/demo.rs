@@ -96,11 +96,7 @@ fn render(args: &Args) -> anyhow::Result<()> {
 fn extract(model: &Rdd, args: &Args) -> anyhow::Result<()> {
     let path = mapper::database_path(&args.output);
     let mut db = batch::open_database(&path, None).with_context(|| format!("creating the COLMAP database {}", path.display()))?;
-    let options = BatchOptions {
-        camera_sharing: CameraSharing::Single,
-        max_keypoints: model.arch.top_k,
-        ..BatchOptions::new(image_folder(&args.output))
-    };
+    let options = BatchOptions { camera_sharing: CameraSharing::Single, ..BatchOptions::new(image_folder(&args.output)) };
     let summary = batch::extract_batch(&mut db, model, &options, &mut ()).with_context(|| format!("extracting into {}", path.display()))?;
     println!(
         "extract: {} images into {}, mean {:.1} keypoints per image, {:.2} s per image ({:.1} s in all)",

@@ -119,15 +119,14 @@ impl Args {
         }
     }
 
-    /// `model_top_k`: the keypoints an image of the loaded model keeps unless `--max-keypoints` says.
-    fn batch_options(&self, model_top_k: usize) -> anyhow::Result<BatchOptions> {
+    fn batch_options(&self) -> anyhow::Result<BatchOptions> {
         let shard = self.shard.map(super::shard::resolve).transpose()?;
         Ok(BatchOptions {
             image_list: self.image_list.clone(),
             camera_model: self.camera_model,
             camera_params: self.camera_params.clone(),
             camera_sharing: self.sharing(),
-            max_keypoints: self.max_keypoints.map_or(model_top_k, |k| k as usize),
+            max_keypoints: self.max_keypoints.map(|k| k as usize),
             dense: self.dense.map(|n| n as usize),
             max_image_size: self.max_image_size,
             overwrite: self.overwrite,
@@ -143,8 +142,8 @@ impl Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     batch::check_folder(&args.image_path)?;
+    let options = args.batch_options()?;
     let (model, _) = args.weights.load()?;
-    let options = args.batch_options(model.arch.top_k)?;
     let mut db = batch::open_database(&args.database, args.schema)
         .map_err(in_flag_spelling)
         .with_context(|| format!("opening the COLMAP database {}", args.database.display()))?;

@@ -45,7 +45,8 @@ pub struct BatchOptions {
     /// Forced camera parameters in the model's order.
     pub camera_params: Option<Vec<f64>>,
     pub camera_sharing: CameraSharing,
-    pub max_keypoints: usize,
+    /// Keypoints kept per image; `None`: the model's own (its config's `top_k`).
+    pub max_keypoints: Option<usize>,
     /// RDD* dense points (at most) of each image, stored after its keypoints.
     pub dense: Option<usize>,
     /// Longer side given to the network (0: full size).
@@ -70,7 +71,7 @@ pub struct BatchOptions {
 
 impl BatchOptions {
     /// COLMAP's defaults (SIMPLE_RADIAL cameras shared by EXIF) and ours
-    /// (4096 keypoints, 1024 px).
+    /// (the model's own keypoint count, 1024 px).
     pub fn new(image_path: impl Into<PathBuf>) -> Self {
         BatchOptions {
             image_path: image_path.into(),
@@ -78,7 +79,7 @@ impl BatchOptions {
             camera_model: CameraModel::SimpleRadial,
             camera_params: None,
             camera_sharing: CameraSharing::ByExif,
-            max_keypoints: 4096,
+            max_keypoints: None,
             dense: None,
             max_image_size: 1024,
             overwrite: false,
@@ -89,6 +90,11 @@ impl BatchOptions {
             mask_path: None,
             camera_mask: None,
         }
+    }
+
+    /// Keypoints kept per image of `model`.
+    fn keypoints_of(&self, model: &Rdd) -> usize {
+        self.max_keypoints.unwrap_or(model.arch.top_k)
     }
 }
 
@@ -108,7 +114,7 @@ pub fn open_database(path: &Path, schema: Option<SchemaGeneration>) -> Result<Da
 /// an `Err` means the batch as a whole could not run or had to stop.
 pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, progress: &mut dyn ExtractProgress) -> Result<Summary> {
     let start = Instant::now();
-    if options.max_keypoints == 0 {
+    if options.keypoints_of(model) == 0 {
         return Err(ExtractError::InvalidOption { option: BatchOption::MaxKeypoints, reason: "must be at least 1".into() });
     }
     Descriptors::new(model.arch.d_model, Vec::new())
@@ -181,7 +187,7 @@ fn run_stages(
     let decoding =
         DecodeOptions { max_image_size: options.max_image_size, window: options.decode_window, mask_dir: options.mask_path.as_deref() };
     let network = NetworkOptions {
-        features: FeatureOptions { max_keypoints: options.max_keypoints, dense: options.dense, storage: options.descriptor_storage },
+        features: FeatureOptions { max_keypoints: options.keypoints_of(model), dense: options.dense, storage: options.descriptor_storage },
         camera_mask: camera_mask.as_ref(),
     };
     thread::scope(|scope| {
