@@ -94,6 +94,66 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     ((a0 + a4) + (a1 + a5)) + ((a2 + a6) + (a3 + a7)) + tail
 }
 
+/// `a_i b_i` summed into lane `i % 8`: [`dot`]'s first step, for
+/// [`row_sums8`] to finish many at once.
+#[inline(always)]
+pub fn lane_products8<const B: usize>(a: &[f32; B], b: &[f32; B]) -> [f32; 8] {
+    let mut lanes = [0f32; 8];
+    for (chunk_a, chunk_b) in a.chunks(8).zip(b.chunks(8)) {
+        for ((lane, x), y) in lanes.iter_mut().zip(chunk_a).zip(chunk_b) {
+            *lane = x.mul_add(*y, *lane);
+        }
+    }
+    lanes
+}
+
+/// Each row's sum of its eight lanes, into `sums` (one a row), as
+/// `((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))`: the order of AVX's
+/// horizontal additions, which sum eight rows in seven instructions where
+/// the compiler's reduction of a row at a time took some twenty.
+pub fn row_sums8(rows: &[[f32; 8]], sums: &mut [f32]) {
+    assert_eq!(rows.len(), sums.len(), "row_sums8: a sum a row");
+    let (groups, tail) = rows.split_at(rows.len() / 8 * 8);
+    let (group_sums, tail_sums) = sums.split_at_mut(groups.len());
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        for (group, out) in groups.chunks_exact(8).zip(group_sums.chunks_exact_mut(8)) {
+            // SAFETY: the CPU has AVX, checked above.
+            out.copy_from_slice(&unsafe { eight_row_sums_avx(group.try_into().expect("eight rows")) });
+        }
+        tail.iter().zip(tail_sums).for_each(|(row, sum)| *sum = row_sum8(row));
+        return;
+    }
+    groups.iter().chain(tail).zip(group_sums.iter_mut().chain(tail_sums)).for_each(|(row, sum)| *sum = row_sum8(row));
+}
+
+/// One row's sum in [`row_sums8`]' order.
+#[inline(always)]
+fn row_sum8(r: &[f32; 8]) -> f32 {
+    ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+}
+
+/// [`row_sums8`] of eight rows: two rounds of `vhaddps` sum pairs and then
+/// quadruples of lanes within each 128-bit half, and one addition adds the
+/// halves.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn eight_row_sums_avx(rows: &[[f32; 8]; 8]) -> [f32; 8] {
+    use std::arch::x86_64::*;
+    // SAFETY: each row is eight floats, the 32 bytes an unaligned load reads.
+    let r = rows.map(|row| unsafe { _mm256_loadu_ps(row.as_ptr()) });
+    let (r01, r23) = (_mm256_hadd_ps(r[0], r[1]), _mm256_hadd_ps(r[2], r[3]));
+    let (r45, r67) = (_mm256_hadd_ps(r[4], r[5]), _mm256_hadd_ps(r[6], r[7]));
+    // Lane i of each half: row i's lanes 0-3 (low half) or 4-7 (high half).
+    let (r0123, r4567) = (_mm256_hadd_ps(r01, r23), _mm256_hadd_ps(r45, r67));
+    let low = _mm256_permute2f128_ps::<0x20>(r0123, r4567);
+    let high = _mm256_permute2f128_ps::<0x31>(r0123, r4567);
+    let mut sums = [0f32; 8];
+    // SAFETY: `sums` has the eight floats the store writes.
+    unsafe { _mm256_storeu_ps(sums.as_mut_ptr(), _mm256_add_ps(low, high)) };
+    sums
+}
+
 /// The larger of `a` and `b`, `a` unless `b > a` (one `vmaxps`, unlike
 /// `f32::max`, whose NaN rule does not vectorise).
 #[inline(always)]
@@ -139,6 +199,24 @@ mod tests {
             let x = i as f32 * 0.1;
             let rel = ((exp(x) as f64 - (x as f64).exp()) / (x as f64).exp()).abs();
             assert!(rel < 1e-6, "exp({x}) rel error {rel}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod row_sum_tests {
+    use super::{row_sum8, row_sums8};
+
+    #[test]
+    fn row_sums_add_each_rows_lanes_in_the_documented_order() {
+        // Lanes of mixed magnitude, so that another order of addition
+        // would round differently; 19 rows: two groups of eight and a tail.
+        let rows: Vec<[f32; 8]> =
+            (0..19).map(|r| std::array::from_fn(|i| ((r * 8 + i) as f32 * 0.37).sin() * 10f32.powi((i % 4) as i32 * 2 - 3))).collect();
+        let mut sums = vec![0f32; rows.len()];
+        row_sums8(&rows, &mut sums);
+        for (row, sum) in rows.iter().zip(&sums) {
+            assert_eq!(sum.to_bits(), row_sum8(row).to_bits(), "row {row:?}");
         }
     }
 }

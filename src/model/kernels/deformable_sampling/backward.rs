@@ -43,28 +43,28 @@ pub(super) fn backward(inputs: &Inputs, grad_out: &[f32]) -> Gradients {
     let offsets = head_major(inputs.offsets, tokens, heads, samples * 2);
     let logits = head_major(inputs.logits, tokens, heads, samples);
     let grads_out = head_major(grad_out, tokens, heads, head_dim);
-    let refs = inputs.layout.reference_points();
     let starts = inputs.layout.level_starts();
+    let sampler = |h| HeadSampler { layout: inputs.layout, starts: &starts, plane: planes.plane(h), head_dim, head: h };
+    // The same for every head.
+    let bases = SampleLevels::new(&sampler(0)).pixel_bases(&inputs.layout.reference_points());
     let per_head: Vec<HeadGradients> = (0..heads)
         .into_par_iter()
         .map(|h| {
-            let plane = planes.plane(h);
-            let head = HeadSampler { layout: inputs.layout, starts: &starts, plane, head_dim, head: h };
             let own = HeadInputs { offsets: offsets.plane(h), logits: logits.plane(h), grad_out: grads_out.plane(h) };
-            head_backward(&head, &refs, &own, tokens, samples)
+            head_backward(&sampler(h), &bases, &own, tokens, samples)
         })
         .collect();
     interleave_heads(&per_head, tokens, head_dim, samples)
 }
 
 multiversion! {
-    fn head_backward(head: &HeadSampler, refs: &[[f32; 2]], own: &HeadInputs, tokens: usize, lp: usize) -> HeadGradients {
+    fn head_backward(head: &HeadSampler, bases: &[f32], own: &HeadInputs, tokens: usize, lp: usize) -> HeadGradients {
         match head.head_dim {
-            8 => head_backward_with::<8>(head, refs, own, tokens, lp),
-            16 => head_backward_with::<16>(head, refs, own, tokens, lp),
-            32 => head_backward_with::<32>(head, refs, own, tokens, lp),
-            hd if hd % 8 == 0 => head_backward_with::<8>(head, refs, own, tokens, lp),
-            _ => head_backward_with::<1>(head, refs, own, tokens, lp),
+            8 => head_backward_with::<8>(head, bases, own, tokens, lp),
+            16 => head_backward_with::<16>(head, bases, own, tokens, lp),
+            32 => head_backward_with::<32>(head, bases, own, tokens, lp),
+            hd if hd % 8 == 0 => head_backward_with::<8>(head, bases, own, tokens, lp),
+            _ => head_backward_with::<1>(head, bases, own, tokens, lp),
         }
     }
 }
@@ -72,19 +72,24 @@ multiversion! {
 /// One head's gradients, `B` channels at a time (the whole head for the
 /// common head sizes, so that a sample's sums live in registers).
 #[inline(always)]
-fn head_backward_with<const B: usize>(head: &HeadSampler, refs: &[[f32; 2]], own: &HeadInputs, tokens: usize, lp: usize) -> HeadGradients {
+fn head_backward_with<const B: usize>(head: &HeadSampler, bases: &[f32], own: &HeadInputs, tokens: usize, lp: usize) -> HeadGradients {
     let hd = head.head_dim;
     let mut grads = HeadGradients { value: vec![0f32; tokens * hd], offsets: vec![0f32; tokens * lp * 2], logits: vec![0f32; tokens * lp] };
     let mut weights = vec![0f32; lp];
     let mut taps = BackwardTaps::new(head);
-    for (q, &reference) in refs[..tokens].iter().enumerate() {
-        softmax_into(&own.logits[q * lp..(q + 1) * lp], &mut weights);
-        taps.locate(reference, &own.offsets[q * lp * 2..(q + 1) * lp * 2]);
-        let g = &own.grad_out[q * hd..(q + 1) * hd];
-        taps.sums.iter_mut().for_each(|s| *s = [0.0; 3]);
-        for (block, g) in g.chunks_exact(B).enumerate() {
-            taps.accumulate::<B>(head.plane, &mut grads.value, block * B, g, &weights);
+    for q in 0..tokens {
+        let in_block = q % QUERY_BLOCK;
+        if in_block == 0 {
+            let samples = 2 * lp * QUERY_BLOCK.min(tokens - q);
+            taps.locate(&bases[q * lp * 2..][..samples], &own.offsets[q * lp * 2..][..samples]);
         }
+        softmax_into(&own.logits[q * lp..(q + 1) * lp], &mut weights);
+        let g = &own.grad_out[q * hd..(q + 1) * hd];
+        taps.products.iter_mut().for_each(|p| *p = [[0.0; 8]; 3]);
+        for (block, g) in g.chunks_exact(B).enumerate() {
+            taps.accumulate::<B>(head.plane, &mut grads.value, in_block * lp, block * B, g, &weights);
+        }
+        simd::row_sums8(taps.products.as_flattened(), taps.sums.as_flattened_mut());
         let d_offsets = &mut grads.offsets[q * lp * 2..(q + 1) * lp * 2];
         for ((d_xy, w), [_, dx, dy]) in d_offsets.chunks_exact_mut(2).zip(&weights).zip(&taps.sums) {
             d_xy.copy_from_slice(&[w * dx, w * dy]);
@@ -98,9 +103,14 @@ fn head_backward_with<const B: usize>(head: &HeadSampler, refs: &[[f32; 2]], own
     grads
 }
 
-/// The bilinear corners of one query's samples for the backward pass:
-/// located for all samples in one loop (which vectorises, as the forward
-/// pass's taps do), then read sample by sample.
+/// Queries whose samples [`BackwardTaps::locate`] finds in one loop: a
+/// query's 20 samples alone left 4 to a scalar tail, which took as long as
+/// the 16 in vectors.
+const QUERY_BLOCK: usize = 32;
+
+/// The bilinear corners of a block of queries' samples for the backward
+/// pass: located for all samples in one loop (which vectorises, as the
+/// forward pass's taps do), then read query by query, sample by sample.
 struct BackwardTaps {
     levels: SampleLevels,
     at: [Vec<u32>; 4],
@@ -112,28 +122,47 @@ struct BackwardTaps {
     /// Per sample: `dL/d(attention weight)`, and `dL/dx`, `dL/dy` before
     /// the attention weight's factor.
     sums: Vec<[f32; 3]>,
+    /// Per sample: the three sums' terms, `g` times the corners' sum
+    /// weighted by the bilinear weights and their x and y derivatives, in
+    /// eight lanes (channel `i` in lane `i % 8`), summed across the lanes
+    /// for all samples at once ([`simd::row_sums8`]).
+    products: Vec<[[f32; 8]; 3]>,
 }
 
 impl BackwardTaps {
     fn new(head: &HeadSampler) -> Self {
-        let levels = SampleLevels::new(head);
-        let n = levels.len();
+        let levels = SampleLevels::repeated(head, QUERY_BLOCK);
+        let (n, lp) = (levels.len(), levels.len() / QUERY_BLOCK);
         let zeros = || std::array::from_fn(|_| vec![0f32; n]);
-        Self { at: std::array::from_fn(|_| vec![0; n]), weight: zeros(), d_dx: zeros(), d_dy: zeros(), sums: vec![[0.0; 3]; n], levels }
+        Self {
+            at: std::array::from_fn(|_| vec![0; n]),
+            weight: zeros(),
+            d_dx: zeros(),
+            d_dy: zeros(),
+            sums: vec![[0.0; 3]; lp],
+            products: vec![[[0.0; 8]; 3]; lp],
+            levels,
+        }
     }
 
-    /// Two loops over the samples, each locating them afresh: with the
-    /// sixteen outputs in one loop it did not vectorise.
+    /// The samples of a block of queries, with their [`pixel_bases`]
+    /// (`[samples, 2]`, as `offsets`). Two loops over the samples, each
+    /// locating them afresh: with the sixteen outputs in one loop it did
+    /// not vectorise.
+    ///
+    /// [`pixel_bases`]: SampleLevels::pixel_bases
     #[inline(always)]
-    fn locate(&mut self, reference: [f32; 2], offsets: &[f32]) {
-        let (n, levels) = (self.levels.len(), self.levels.view());
-        let offsets = &offsets[..2 * n];
+    fn locate(&mut self, bases: &[f32], offsets: &[f32]) {
+        let n = offsets.len() / 2;
+        let (levels, bases, offsets) = (self.levels.view_of(n), &bases[..2 * n], &offsets[..2 * n]);
+        let pixel = |k: usize| (bases[2 * k] + offsets[2 * k], bases[2 * k + 1] + offsets[2 * k + 1]);
         let [a0, a1, a2, a3] = &mut self.at;
         let (a0, a1, a2, a3) = (&mut a0[..n], &mut a1[..n], &mut a2[..n], &mut a3[..n]);
         let [w0, w1, w2, w3] = &mut self.weight;
         let (w0, w1, w2, w3) = (&mut w0[..n], &mut w1[..n], &mut w2[..n], &mut w3[..n]);
         for k in 0..n {
-            let c = levels.corners(k, reference, offsets);
+            let (x, y) = pixel(k);
+            let c = levels.corners_at(k, x, y);
             [a0[k], a1[k], a2[k], a3[k]] = c.at;
             [w0[k], w1[k], w2[k], w3[k]] = c.weights();
         }
@@ -142,29 +171,38 @@ impl BackwardTaps {
         let [y0, y1, y2, y3] = &mut self.d_dy;
         let (y0, y1, y2, y3) = (&mut y0[..n], &mut y1[..n], &mut y2[..n], &mut y3[..n]);
         for k in 0..n {
-            let c = levels.corners(k, reference, offsets);
+            let (x, y) = pixel(k);
+            let c = levels.corners_at(k, x, y);
             let ([wx0, wx1], [wy0, wy1], [dx0, dx1], [dy0, dy1]) = (c.wx, c.wy, c.dwx, c.dwy);
             [x0[k], x1[k], x2[k], x3[k]] = [dx0 * wy0, dx1 * wy0, dx0 * wy1, dx1 * wy1];
             [y0[k], y1[k], y2[k], y3[k]] = [wx0 * dy0, wx1 * dy0, wx0 * dy1, wx1 * dy1];
         }
     }
 
-    /// Channels `from..from + B` of every sample: adds `g . v` weighted by
-    /// each corner's weight and derivatives to the sample's sums (as one dot
-    /// product each with the corners' weighted sum), and scatters `g` times
-    /// the attention-weighted bilinear weight into the value gradient.
+    /// Channels `from..from + B` of the samples from `first` on of one
+    /// query: adds `g` times the
+    /// corners' sums weighted by their weights and derivatives to the
+    /// sample's products, and scatters `g` times the attention-weighted
+    /// bilinear weight into the value gradient.
     #[inline(always)]
     // k indexes the corner arrays at once; i the lanes of four rows.
     #[allow(clippy::needless_range_loop)]
-    fn accumulate<const B: usize>(&mut self, plane: &[f32], value_grad: &mut [f32], from: usize, g: &[f32], attention: &[f32]) {
-        let (n, head_dim) = (self.levels.len(), self.levels.head_dim as usize);
+    fn accumulate<const B: usize>(
+        &mut self,
+        plane: &[f32],
+        value_grad: &mut [f32],
+        first: usize,
+        from: usize,
+        g: &[f32],
+        attention: &[f32],
+    ) {
+        let (n, head_dim) = (self.products.len(), self.levels.head_dim as usize);
         let len = self.levels.tokens * head_dim;
         assert!(from + B <= head_dim && plane.len() >= len && value_grad.len() >= len && g.len() == B && attention.len() >= n);
         let g: &[f32; B] = g.try_into().expect("B channels");
-        let at = self.at.each_ref().map(|t| &t[..n]);
-        let (weight, d_dx, d_dy) =
-            (self.weight.each_ref().map(|t| &t[..n]), self.d_dx.each_ref().map(|t| &t[..n]), self.d_dy.each_ref().map(|t| &t[..n]));
-        for (k, sums) in self.sums[..n].iter_mut().enumerate() {
+        let at = self.at.each_ref().map(|t| &t[first..first + n]);
+        let (weight, d_dx, d_dy) = (query_of(&self.weight, first, n), query_of(&self.d_dx, first, n), query_of(&self.d_dy, first, n));
+        for (k, products) in self.products[..n].iter_mut().enumerate() {
             let corners: [usize; 4] = std::array::from_fn(|c| at[c][k] as usize + from);
             // SAFETY: `locate` clamps every corner onto its level, so its
             // token is below `self.levels.tokens`, and `from + B <= head_dim`.
@@ -177,9 +215,10 @@ impl BackwardTaps {
                     y[i] = d_dy[c][k].mul_add(rows[c][i], y[i]);
                 }
             }
-            sums[0] += simd::dot(g, &w);
-            sums[1] += simd::dot(g, &x);
-            sums[2] += simd::dot(g, &y);
+            for (lanes, v) in products.iter_mut().zip([w, x, y]) {
+                let product = simd::lane_products8(g, &v);
+                lanes.iter_mut().zip(product).for_each(|(l, p)| *l += p);
+            }
             for (c, &start) in corners.iter().enumerate() {
                 let scale = attention[k] * weight[c][k];
                 // SAFETY: as above; the value gradient has the plane's length.
@@ -190,6 +229,12 @@ impl BackwardTaps {
             }
         }
     }
+}
+
+/// The `n` samples from `first` on of each corner's array.
+#[inline(always)]
+fn query_of(corners: &[Vec<f32>; 4], first: usize, n: usize) -> [&[f32]; 4] {
+    corners.each_ref().map(|t| &t[first..first + n])
 }
 
 /// Per-head gradients back to the inputs' `[tokens, heads, ...]` layouts.

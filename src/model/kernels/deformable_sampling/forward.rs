@@ -218,9 +218,15 @@ impl SampleCorners {
 
 impl SampleLevels {
     pub fn new(head: &HeadSampler) -> Self {
+        Self::repeated(head, 1)
+    }
+
+    /// The samples of `queries` queries one after the other: a block of
+    /// queries located in one loop.
+    pub fn repeated(head: &HeadSampler, queries: usize) -> Self {
         let layout = head.layout;
         let per_sample = |l: usize| std::iter::repeat_n(l, layout.points);
-        let levels: Vec<usize> = (0..layout.levels()).flat_map(per_sample).collect();
+        let levels: Vec<usize> = (0..queries).flat_map(|_| (0..layout.levels()).flat_map(per_sample)).collect();
         let width = levels.iter().map(|&l| layout.shapes[l].1 as f32).collect();
         let height = levels.iter().map(|&l| layout.shapes[l].0 as f32).collect();
         let row_width = levels.iter().map(|&l| layout.shapes[l].1 as u32).collect();
@@ -239,7 +245,12 @@ impl SampleLevels {
     /// samples carries no bounds checks (which kept it from vectorising).
     #[inline(always)]
     pub fn view(&self) -> LevelsView<'_> {
-        let n = self.len();
+        self.view_of(self.len())
+    }
+
+    /// [`Self::view`] of the first `n` samples.
+    #[inline(always)]
+    pub fn view_of(&self, n: usize) -> LevelsView<'_> {
         LevelsView {
             width: &self.width[..n],
             height: &self.height[..n],
@@ -263,7 +274,13 @@ impl LevelsView<'_> {
     /// The corners of sample `k` of the query at `reference`.
     #[inline(always)]
     pub fn corners(&self, k: usize, reference: [f32; 2], offsets: &[f32]) -> SampleCorners {
-        let (x, y) = pixel(reference, (self.width[k], self.height[k]), offsets, k);
+        let (x, y) = pixel_base(reference, (self.width[k], self.height[k]));
+        self.corners_at(k, x + offsets[2 * k], y + offsets[2 * k + 1])
+    }
+
+    /// The corners of sample `k` at pixel `(x, y)` of its level.
+    #[inline(always)]
+    pub fn corners_at(&self, k: usize, x: f32, y: f32) -> SampleCorners {
         let (x0, y0) = (x.floor(), y.floor());
         let ([cx0, cx1], wx, dwx) = axis_taps(x0, x - x0, self.width[k] - 1.0);
         let ([cy0, cy1], wy, dwy) = axis_taps(y0, y - y0, self.height[k] - 1.0);
@@ -356,11 +373,28 @@ fn axis_taps(floor: f32, t: f32, max: f32) -> ([u32; 2], [f32; 2], [f32; 2]) {
     ([cell(floor), cell(next)], [on_map(floor, 1.0 - t), on_map(next, t)], [on_map(floor, -1.0), on_map(next, 1.0)])
 }
 
-/// Pixel `(x, y)` of sample `k` on its level of `width x height` cells:
-/// `(ref + offset / W) * W - 0.5`, without the division.
+/// A sample at `reference` on a level of `width x height` cells is at
+/// pixel `(ref + offset / W) * W - 0.5`, computed without the division as
+/// this base plus the offset.
 #[inline(always)]
-fn pixel(reference: [f32; 2], (width, height): (f32, f32), offsets: &[f32], k: usize) -> (f32, f32) {
-    (reference[0] * width - 0.5 + offsets[2 * k], reference[1] * height - 0.5 + offsets[2 * k + 1])
+fn pixel_base(reference: [f32; 2], (width, height): (f32, f32)) -> (f32, f32) {
+    (reference[0] * width - 0.5, reference[1] * height - 0.5)
+}
+
+impl SampleLevels {
+    /// Every query's [`pixel_base`] for each of its samples, `[queries,
+    /// samples, 2]`, for levels of one query ([`Self::new`]).
+    pub fn pixel_bases(&self, refs: &[[f32; 2]]) -> Vec<f32> {
+        let n = self.len();
+        let mut bases = Vec::with_capacity(refs.len() * n * 2);
+        for &reference in refs {
+            for k in 0..n {
+                let (x, y) = pixel_base(reference, (self.width[k], self.height[k]));
+                bases.extend([x, y]);
+            }
+        }
+        bases
+    }
 }
 
 /// Every query and head runs one over its `levels * points` logits, so the
