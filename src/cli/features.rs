@@ -43,7 +43,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let start = Instant::now();
     let (model, _) = profile::stage("load model", || args.weights.load())?;
     let image = profile::stage("decode image", || load_image(&args.image, args.max_image_size, &Device::Cpu))?;
-    let options = ExtractOptions { dense: args.dense, ..ExtractOptions::new(args.max_keypoints.unwrap_or(model.arch.top_k)) };
+    let options = ExtractOptions { dense: args.dense, ..ExtractOptions::new(model.keypoints(args.max_keypoints)) };
     let features = model.features(&image.tensor, &options).with_context(|| format!("extracting {}", args.image.display()))?;
 
     let mut out = HashMap::new();

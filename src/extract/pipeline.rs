@@ -91,11 +91,6 @@ impl BatchOptions {
             camera_mask: None,
         }
     }
-
-    /// Keypoints kept per image of `model`.
-    fn keypoints_of(&self, model: &Rdd) -> usize {
-        self.max_keypoints.unwrap_or(model.arch.top_k)
-    }
 }
 
 /// Open (or create) the database to extract into. `schema` is the
@@ -114,7 +109,7 @@ pub fn open_database(path: &Path, schema: Option<SchemaGeneration>) -> Result<Da
 /// an `Err` means the batch as a whole could not run or had to stop.
 pub fn extract_batch(db: &mut Database, model: &Rdd, options: &BatchOptions, progress: &mut dyn ExtractProgress) -> Result<Summary> {
     let start = Instant::now();
-    if options.keypoints_of(model) == 0 {
+    if model.keypoints(options.max_keypoints) == 0 {
         return Err(ExtractError::InvalidOption { option: BatchOption::MaxKeypoints, reason: "must be at least 1".into() });
     }
     Descriptors::new(model.arch.d_model, Vec::new())
@@ -187,7 +182,11 @@ fn run_stages(
     let decoding =
         DecodeOptions { max_image_size: options.max_image_size, window: options.decode_window, mask_dir: options.mask_path.as_deref() };
     let network = NetworkOptions {
-        features: FeatureOptions { max_keypoints: options.keypoints_of(model), dense: options.dense, storage: options.descriptor_storage },
+        features: FeatureOptions {
+            max_keypoints: model.keypoints(options.max_keypoints),
+            dense: options.dense,
+            storage: options.descriptor_storage,
+        },
         camera_mask: camera_mask.as_ref(),
     };
     thread::scope(|scope| {

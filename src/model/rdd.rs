@@ -47,6 +47,12 @@ impl Rdd {
         &self.device
     }
 
+    /// Keypoints kept an image: `requested`, else the model's own (its
+    /// config's `top_k`, as the reference's extract keeps).
+    pub fn keypoints(&self, requested: Option<usize>) -> usize {
+        requested.unwrap_or(self.arch.top_k)
+    }
+
     pub fn compute(&self) -> Compute {
         self.compute
     }
