@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use rdd_colmap::train::stage::Stage;
-use rdd_colmap::train::trainer::{LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
+use rdd_colmap::train::trainer::{ConvNeXtSizes, LossRecord, StageOptions, StepDecay, TrainOptions, Trainer};
 use rdd_colmap::train::TrainError;
 
 use super::compute::ComputeArgs;
@@ -57,6 +57,16 @@ pub struct Args {
     /// sizes); default: a small RDD (ConvNeXt [32, 64, 128, 256] x [1, 1, 2, 1], d_model 64).
     #[arg(long)]
     model_config: Option<PathBuf>,
+    /// ConvNeXt stage widths of a new run's backbone, four comma-separated
+    /// (e.g. 48,96,192,384), in place of the architecture's; with
+    /// `--convnext-depths`. For comparing model sizes; a resumed run keeps
+    /// its checkpoint's.
+    #[arg(long, value_parser = four_sizes, requires = "convnext_depths")]
+    convnext_dims: Option<[usize; 4]>,
+    /// ConvNeXt blocks a stage of a new run's backbone, four
+    /// comma-separated (e.g. 1,1,3,1); with `--convnext-dims`.
+    #[arg(long, value_parser = four_sizes, requires = "convnext_dims")]
+    convnext_depths: Option<[usize; 4]>,
     /// Steps between checkpoints.
     #[arg(long, default_value_t = 50)]
     checkpoint_every: usize,
@@ -91,6 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         resume: args.resume,
         model_config: args.model_config,
+        convnext: args.convnext_dims.zip(args.convnext_depths).map(|(dims, depths)| ConvNeXtSizes { dims, depths }),
         checkpoint_every: args.checkpoint_every,
         schedule: StepDecay { base: args.lr, start: args.lr_decay_start, every: args.lr_decay_every, gamma: 0.5 },
         weight_decay: args.weight_decay,
@@ -154,4 +165,14 @@ fn progress_bar(quiet: bool, steps: u64, done: u64) -> ProgressBar {
     bar.set_position(done);
     bar.reset_eta();
     bar
+}
+
+/// Four comma-separated positive sizes, one a ConvNeXt stage.
+fn four_sizes(text: &str) -> Result<[usize; 4], String> {
+    let sizes: Vec<usize> =
+        text.split(',').map(|part| part.trim().parse().map_err(|e| format!("{part:?}: {e}"))).collect::<Result<_, _>>()?;
+    match <[usize; 4]>::try_from(sizes) {
+        Ok(four) if four.iter().all(|&n| n > 0) => Ok(four),
+        _ => Err("four positive numbers, comma-separated (one a stage)".into()),
+    }
 }

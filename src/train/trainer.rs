@@ -86,6 +86,12 @@ pub struct TrainOptions {
     /// Architecture YAML (the reference's sizes of the named backbone);
     /// `None`: [`small_model`].
     pub model_config: Option<PathBuf>,
+    /// ConvNeXt stage widths and depths in place of the architecture's
+    /// (which must be a ConvNeXt): the backbone sizes of an architecture
+    /// sweep, which the reference's YAML cannot state (it names a backbone
+    /// of fixed sizes). `None`: the architecture's own. A resumed run keeps
+    /// its checkpoint's.
+    pub convnext: Option<ConvNeXtSizes>,
     pub checkpoint_every: usize,
     pub schedule: StepDecay,
     pub weight_decay: f64,
@@ -113,6 +119,7 @@ impl TrainOptions {
             seed: 0,
             resume: false,
             model_config: None,
+            convnext: None,
             checkpoint_every: 50,
             schedule: StepDecay::default(),
             weight_decay: 0.01,
@@ -120,6 +127,13 @@ impl TrainOptions {
             compute: Compute::default(),
         }
     }
+}
+
+/// A ConvNeXt's four stage widths and depths.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvNeXtSizes {
+    pub dims: [usize; 4],
+    pub depths: [usize; 4],
 }
 
 /// Which stage a run trains and where a fresh run starts from.
@@ -422,7 +436,7 @@ fn load_model(path: &Path) -> Result<(Architecture, RddConfig, BTreeMap<String, 
 
 /// Seeded random weights of `options.model_config`'s architecture (default: [`small_model`]).
 fn random_model(options: &TrainOptions) -> Result<(Architecture, RddConfig, BTreeMap<String, Tensor>), TrainError> {
-    let (arch, config) = match &options.model_config {
+    let (mut arch, config) = match &options.model_config {
         Some(path) => {
             let resolved = config::resolve(Some(path), None).map_err(|e| TrainError::Config(e.to_string()))?;
             let arch = Architecture::from_config(&resolved.config).map_err(|e| TrainError::Config(e.to_string()))?;
@@ -430,6 +444,12 @@ fn random_model(options: &TrainOptions) -> Result<(Architecture, RddConfig, BTre
         }
         None => small_model()?,
     };
+    if let Some(ConvNeXtSizes { dims, depths }) = options.convnext {
+        if !matches!(arch.backbone, BackboneArch::ConvNeXt { .. }) {
+            return Err(TrainError::Config("ConvNeXt sizes given for a backbone that is not a ConvNeXt".into()));
+        }
+        arch.backbone = BackboneArch::ConvNeXt { dims, depths };
+    }
     let random = RandomWeights::new(options.seed);
     Rdd::new(&random.var_builder(&options.device), arch.clone(), options.compute)?;
     Ok((arch, config, random.tensors()))
@@ -514,6 +534,23 @@ mod tests {
         let (arch, config) = small_model().unwrap();
         assert_eq!(arch.backbone, BackboneArch::ConvNeXt { dims: [32, 64, 128, 256], depths: [1, 1, 2, 1] });
         assert_eq!((arch.d_model, arch.num_levels, config.descriptor.enc_n_points), (64, 5, 4));
+    }
+
+    #[test]
+    fn convnext_sizes_replace_the_backbones_and_reach_the_weights() {
+        let sizes = ConvNeXtSizes { dims: [16, 32, 48, 96], depths: [1, 1, 1, 2] };
+        let options = TrainOptions { convnext: Some(sizes), ..TrainOptions::new(Vec::new(), PathBuf::from("m.safetensors")) };
+        let (arch, _, tensors) = random_model(&options).unwrap();
+        assert_eq!(arch.backbone, BackboneArch::ConvNeXt { dims: sizes.dims, depths: sizes.depths });
+        // The loader reads the sizes back from these shapes (architecture::backbone_from_shapes).
+        let stage_widths: Vec<usize> = (0..4)
+            .map(|s| tensors.iter().find(|(name, _)| name.ends_with(&format!("stages.{s}.0.dwconv.weight"))).unwrap().1.dim(0).unwrap())
+            .collect();
+        assert_eq!(stage_widths, sizes.dims);
+        assert!(
+            tensors.keys().any(|name| name.ends_with("stages.3.1.dwconv.weight"))
+                && !tensors.keys().any(|name| name.ends_with("stages.2.1.dwconv.weight"))
+        );
     }
 
     #[test]
