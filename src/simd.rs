@@ -201,11 +201,6 @@ mod tests {
             assert!(rel < 1e-6, "exp({x}) rel error {rel}");
         }
     }
-}
-
-#[cfg(test)]
-mod row_sum_tests {
-    use super::{row_sum8, row_sums8};
 
     #[test]
     fn row_sums_add_each_rows_lanes_in_the_documented_order() {

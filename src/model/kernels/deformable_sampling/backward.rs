@@ -180,10 +180,9 @@ impl BackwardTaps {
     }
 
     /// Channels `from..from + B` of the samples from `first` on of one
-    /// query: adds `g` times the
-    /// corners' sums weighted by their weights and derivatives to the
-    /// sample's products, and scatters `g` times the attention-weighted
-    /// bilinear weight into the value gradient.
+    /// query: adds `g` times the corners' sums weighted by their weights
+    /// and derivatives to the sample's products, and scatters `g` times the
+    /// attention-weighted bilinear weight into the value gradient.
     #[inline(always)]
     // k indexes the corner arrays at once; i the lanes of four rows.
     #[allow(clippy::needless_range_loop)]
@@ -200,7 +199,7 @@ impl BackwardTaps {
         let len = self.levels.tokens * head_dim;
         assert!(from + B <= head_dim && plane.len() >= len && value_grad.len() >= len && g.len() == B && attention.len() >= n);
         let g: &[f32; B] = g.try_into().expect("B channels");
-        let at = self.at.each_ref().map(|t| &t[first..first + n]);
+        let at = query_of(&self.at, first, n);
         let (weight, d_dx, d_dy) = (query_of(&self.weight, first, n), query_of(&self.d_dx, first, n), query_of(&self.d_dy, first, n));
         for (k, products) in self.products[..n].iter_mut().enumerate() {
             let corners: [usize; 4] = std::array::from_fn(|c| at[c][k] as usize + from);
@@ -233,7 +232,7 @@ impl BackwardTaps {
 
 /// The `n` samples from `first` on of each corner's array.
 #[inline(always)]
-fn query_of(corners: &[Vec<f32>; 4], first: usize, n: usize) -> [&[f32]; 4] {
+fn query_of<T>(corners: &[Vec<T>; 4], first: usize, n: usize) -> [&[T]; 4] {
     corners.each_ref().map(|t| &t[first..first + n])
 }
 
